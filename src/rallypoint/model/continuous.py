@@ -1,0 +1,158 @@
+"""Continuous-time closed loop (ALGORITHM.md §3 (4)–(5), §4, §5): exact LTI propagation and
+a scipy ``solve_ivp`` path to cross-check it.
+
+State per vehicle, vehicle-major: q_i = (x, v, z, x̂, v̂, ẑ) — plant then observer — so the
+fleet state is q ∈ R^{N·2(2+nz)}. The leader's x_0 enters affinely and is piecewise
+constant, so each piece is propagated exactly by one matrix exponential of the system
+augmented with x_0 as a constant state.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+from scipy.integrate import solve_ivp
+
+from rallypoint.model.design import Design
+from rallypoint.model.fleet import FleetMatrices
+from rallypoint.model.profile import RallyProfile
+from rallypoint.model.reference import InitialState
+from rallypoint.model.topology import Topology
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """q̇ = M q + m·x_0 for the whole fleet (dense; meant for N up to a few hundred)."""
+
+    M: FloatArray
+    m: FloatArray
+    n: int
+    n_obs: int
+
+    def initial(self, initial: InitialState) -> FloatArray:
+        """Stack (plant, observer) per vehicle into q(0)."""
+        return np.asarray(np.hstack([initial.plant, initial.observer]).ravel(), dtype=np.float64)
+
+    def split(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(plant (N, 2+nz), observer (N, 2+nz)) from q."""
+        blk = q.reshape(self.n, 2 * self.n_obs)
+        return blk[:, : self.n_obs], blk[:, self.n_obs :]
+
+
+def closed_loop(design: Design, topology: Topology) -> ClosedLoop:
+    """Assemble M, m with K_cd = −C_d (the continuous-time law cancels exactly)."""
+    fm = FleetMatrices.build(design, topology)
+    n, no = topology.n, design.n_obs
+    a_o, b_u, c_o, k_o = design.A_o, design.B_u, design.C_o, design.K_o
+    ex, ev = np.eye(no)[0], np.eye(no)[1]
+    kz = np.zeros(no)
+    kz[2:] = design.K_cd
+    lc = fm.consensus.toarray()
+    hs = fm.sense.toarray()
+    eye = np.eye(n)
+    # u = F_u ê (+ f_u x0): the control law on the observer states only.
+    f_u = (
+        np.kron(eye, -design.alpha_v * ev + kz)
+        + design.k_cx * np.kron(lc, ex)
+        + design.k_cv * np.kron(lc, ev)
+    )
+    f_x0 = -design.k_cx * fm.b if fm.leader_follower else np.zeros(n)
+    # ε = (Hs ⊗ C_o)(ê − s); the leader's y_0 cancels between ŷ_r and y_r.
+    g_eps = np.kron(hs, c_o)
+    bu = np.kron(eye, b_u.reshape(-1, 1))
+    ko = np.kron(eye, k_o.reshape(-1, 1))
+    big_a = np.kron(eye, a_o)
+    m_ss = big_a
+    m_se = bu @ f_u
+    m_es = -ko @ g_eps
+    m_ee = big_a + bu @ f_u + ko @ g_eps
+    # Interleave per vehicle: q_i = (s_i, ê_i).
+    perm = np.concatenate(
+        [np.arange(n * no).reshape(n, no), n * no + np.arange(n * no).reshape(n, no)], axis=1
+    ).ravel()
+    full = np.block([[m_ss, m_se], [m_es, m_ee]])
+    aff = np.concatenate([bu @ f_x0, bu @ f_x0])
+    mm = full[np.ix_(perm, perm)]
+    return ClosedLoop(M=mm, m=aff[perm], n=n, n_obs=no)
+
+
+def propagate_exact(
+    loop: ClosedLoop,
+    q0: FloatArray,
+    times: FloatArray,
+    profile: RallyProfile | None = None,
+) -> FloatArray:
+    """q(t) at the (increasing) ``times``, exact, piecewise over the rally point's steps.
+
+    A uniform grid reuses one matrix exponential per piece: q(t+h) = Φ_h q(t) + Γ_h x_0.
+    """
+    dim = q0.size
+    aug = np.zeros((dim + 1, dim + 1))
+    aug[:dim, :dim] = loop.M
+    aug[:dim, dim] = loop.m
+    out = np.empty((len(times), dim))
+    state = np.append(q0, profile.value(0.0) if profile else 0.0)
+    t_now = 0.0
+    breaks = [t for t, _ in profile.steps[1:]] if profile else []
+    cache: dict[float, FloatArray] = {}
+
+    def step(h: float) -> FloatArray:
+        key = round(h, 12)
+        if key not in cache:
+            cache[key] = sla.expm(aug * h)
+        return cache[key]
+
+    for idx, t in enumerate(times):
+        while breaks and breaks[0] <= t:
+            tb = breaks.pop(0)
+            if tb > t_now:
+                state = step(tb - t_now) @ state
+                t_now = tb
+            state[-1] = profile.value(tb) if profile else 0.0
+        if t > t_now:
+            state = step(float(t - t_now)) @ state
+            t_now = float(t)
+        out[idx] = state[:dim]
+    return out
+
+
+def propagate_ivp(
+    loop: ClosedLoop,
+    q0: FloatArray,
+    times: FloatArray,
+    profile: RallyProfile | None = None,
+    *,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    method: str = "DOP853",
+) -> FloatArray:
+    """The same closed loop by scipy ``solve_ivp``, restarted at every rally-point step."""
+    t_end = float(times[-1])
+    cuts = [t for t, _ in profile.steps[1:]] if profile else []
+    edges = [0.0, *[c for c in cuts if 0.0 < c < t_end], t_end]
+    out = np.empty((len(times), q0.size))
+    state = q0.copy()
+    for a, b in itertools.pairwise(edges):
+        x0 = profile.value(a) if profile else 0.0
+        sel = (times >= a) & (times <= b)
+        t_eval = np.union1d(times[sel], [b])
+        sol = solve_ivp(
+            lambda _t, q, x0=x0: loop.M @ q + loop.m * x0,
+            (a, b),
+            state,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            t_eval=t_eval,
+        )
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed: {sol.message}")
+        out[sel] = sol.y.T[np.searchsorted(t_eval, times[sel])]
+        state = sol.y[:, -1]
+    return out

@@ -1,0 +1,107 @@
+"""Reference simulator: the whole fleet in one process, sampled exactly as ALGORITHM.md §6.
+
+Vectorised over vehicles (no Python loop over vehicles): per step the plant is propagated
+exactly, each observer by ZOH, and every vehicle uses its neighbours' estimates from the
+same step, which is what the runtime's vehicles do when no message is late.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rallypoint.model.fleet import FleetMatrices
+from rallypoint.model.profile import RallyProfile
+from rallypoint.model.sampled import SampledLaw
+from rallypoint.model.topology import Topology
+from rallypoint.model.trajectory import Trajectory
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """True and estimated initial conditions (the physics knows x, v, z; vehicles know ê).
+
+    ``x``, ``v`` (N,); ``z`` (N, nz) exosystem states; ``observer`` (N, 2+nz) = (x̂, v̂, ẑ).
+    """
+
+    x: FloatArray
+    v: FloatArray
+    z: FloatArray
+    observer: FloatArray
+
+    @property
+    def plant(self) -> FloatArray:
+        """Stacked (x, v, z) per vehicle, shape (N, 2+nz)."""
+        return np.column_stack([self.x, self.v, self.z])
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A recorded trajectory plus the exact final state at the end of the run."""
+
+    trajectory: Trajectory
+    final_plant: FloatArray
+    final_observer: FloatArray
+    steps: int
+
+
+def simulate_sampled(
+    law: SampledLaw,
+    topology: Topology,
+    initial: InitialState,
+    duration: float,
+    *,
+    profile: RallyProfile | None = None,
+    record_every: int = 1,
+) -> SimResult:
+    """Run the sampled fleet for ``round(duration / T_s)`` steps (ALGORITHM.md §6 steps 1–4).
+
+    Samples k = 0, m, 2m, … (m = ``record_every``) and the final step are recorded.
+    """
+    ts = law.sample_period
+    steps = round(duration / ts)
+    fm = FleetMatrices.build(law.design, topology)
+    c_d = law.design.shape.C_d
+    plant = initial.plant.astype(np.float64, copy=True)
+    est = np.asarray(initial.observer, dtype=np.float64).copy()
+    rec_idx = [*list(range(0, steps, record_every)), steps]
+    n_rec = len(rec_idx)
+    n = topology.n
+    out = {name: np.empty((n_rec, n)) for name in ("x", "v", "xh", "vh", "d", "dh", "u")}
+    t_rec = np.empty(n_rec)
+    x0_rec = np.empty(n_rec)
+    r = 0
+    u = np.zeros(n)
+    for k in range(steps + 1):
+        t = k * ts
+        x0 = profile.value(t) if profile is not None else 0.0
+        yr = fm.sensor_readings(plant[:, 0], plant[:, 1], x0)
+        sx, sv, sy = fm.relative_terms(est[:, 0], est[:, 1], x0)
+        u = law.control(est[:, 1], est[:, 2:], sx, sv)
+        if r < n_rec and rec_idx[r] == k:
+            t_rec[r], x0_rec[r] = t, x0
+            out["x"][r], out["v"][r] = plant[:, 0], plant[:, 1]
+            out["xh"][r], out["vh"][r] = est[:, 0], est[:, 1]
+            out["d"][r], out["dh"][r] = plant[:, 2:] @ c_d, est[:, 2:] @ c_d
+            out["u"][r] = u
+            r += 1
+        if k == steps:
+            break
+        est = law.observer_step(est, u, sy - yr)
+        plant = law.plant_step(plant, u)
+    traj = Trajectory(
+        t=t_rec,
+        x=out["x"],
+        v=out["v"],
+        x_hat=out["xh"],
+        v_hat=out["vh"],
+        d=out["d"],
+        d_hat=out["dh"],
+        u=out["u"],
+        x0=x0_rec if profile is not None else None,
+    )
+    return SimResult(traj, plant, est, steps)

@@ -1,0 +1,130 @@
+"""What `rallypoint design` reports: gains, spectra, certified margins, T_s limits, stop point."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rallypoint.model.agreement import observer_free_agreement
+from rallypoint.model.design import Controller
+from rallypoint.model.margins import (
+    delay_margin_periods,
+    max_stable_sample_period,
+    sampled_stability,
+)
+from rallypoint.scenario.resolve import Resolved
+
+#: Above this many vehicles the JSON carries only the spectra's extremes.
+FULL_SPECTRA_LIMIT = 1000
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str, Any]:
+    """A JSON-able description of the design (the `rallypoint design --json` document)."""
+    d, spec, cert = res.design, res.design.spectra, res.design.certification
+    ts = res.law.sample_period
+    stab = sampled_stability(d, ts)
+    n = res.topology.n
+    full = spec.full and n <= FULL_SPECTRA_LIMIT
+    report: dict[str, Any] = {
+        "scenario": res.scenario.name,
+        "controller": d.controller.value,
+        "vehicles": n,
+        "edges": len(res.topology.edges),
+        "absolute": [i + 1 for i, b in enumerate(res.topology.b) if b > 0],
+        "disturbance": {"shape": d.shape.name, "nz": d.nz},
+        "gains": {
+            "alpha_v": d.alpha_v,
+            "k_cx": d.k_cx,
+            "k_cv": d.k_cv,
+            "K_cd": [float(a) for a in d.K_cd],
+            "K_cd_sampled": [float(a) for a in res.law.K_cd],
+            "cancellation": res.law.cancellation.value,
+            "k_ox": float(d.K_o[0]),
+            "k_ov": float(d.K_o[1]),
+            "K_od": [float(a) for a in d.K_o[2:]],
+        },
+        "spectra": {
+            "lambda": [float(a) for a in spec.lam] if full else None,
+            "mu": [float(a) for a in spec.mu] if full else None,
+            "lambda2": spec.lambda2,
+            "lambdaN": spec.lambdaN,
+            "mu1": spec.mu1,
+            "muN": spec.muN,
+            "exhaustive": spec.full,
+        },
+        "certification": {
+            "controller_max_real": cert.controller_max_real,
+            "observer_max_real": cert.observer_max_real,
+            "controller_factor_range": list(cert.controller_factor_range),
+            "observer_factor_range": list(cert.observer_factor_range),
+            "lqr_guaranteed_factor_range": [0.5, None],
+            "modes_checked": cert.modes_checked,
+            "exhaustive": cert.exhaustive,
+            "closed_form_vs_care": cert.closed_form_check,
+        },
+        "sample_period": ts,
+        "sampled_spectral_radius": stab.radius,
+        "max_stable_sample_period": max_stable_sample_period(d),
+        "delay_margin_periods": (
+            delay_margin_periods(d, res.topology, ts) if with_delay_margin else None
+        ),
+        "predicted_agreement": _finite(res.predicted_stop),
+        "predicted_agreement_continuous": _finite(res.predicted_stop_continuous),
+        "observer_free_agreement": (
+            observer_free_agreement(res.initial, d.alpha_v)
+            if d.controller is Controller.LEADERLESS
+            else None
+        ),
+    }
+    return report
+
+
+def render_design(rep: dict[str, Any]) -> str:
+    """The human-readable table of a design report."""
+    g, s, c = rep["gains"], rep["spectra"], rep["certification"]
+    lines = [
+        f"scenario {rep['scenario']}: {rep['controller']}, N = {rep['vehicles']}, "
+        f"{rep['edges']} edges, disturbance {rep['disturbance']['shape']}",
+        f"  gains       k_cx = {g['k_cx']:.6g}   k_cv = {g['k_cv']:.6g}   "
+        f"alpha_v = {g['alpha_v']:.6g}",
+        f"              k_ox = {g['k_ox']:.6g}   k_ov = {g['k_ov']:.6g}   K_od = "
+        + ", ".join(f"{a:.6g}" for a in g["K_od"]),
+        f"              K_cd = {g['K_cd']} (sampled, {g['cancellation']}: "
+        + ", ".join(f"{a:.6g}" for a in g["K_cd_sampled"])
+        + ")",
+        f"  spectra     lambda2 = {s['lambda2']:.6g}   lambdaN = {s['lambdaN']:.6g}   "
+        f"mu1 = {s['mu1']:.6g}   muN = {s['muN']:.6g}"
+        + ("" if s["exhaustive"] else "  (sparse extremes)"),
+        f"  certified   max Re: consensus {c['controller_max_real']:.4g}, observer "
+        f"{c['observer_max_real']:.4g}; gain factors needed "
+        f"[1, {c['controller_factor_range'][1]:.4g}] / [1, {c['observer_factor_range'][1]:.4g}]"
+        " within the LQR's [0.5, inf)"
+        + ("" if c["exhaustive"] else f" ({c['modes_checked']} probes)"),
+        f"  sampling    T_s = {rep['sample_period'] * 1e3:g} ms, spectral radius "
+        f"{rep['sampled_spectral_radius']:.6f}, largest stable T_s = "
+        f"{rep['max_stable_sample_period'] * 1e3:.3f} ms",
+    ]
+    dm = rep["delay_margin_periods"]
+    if dm is None:
+        lines.append("  delay       margin not computed (N > 200 or conventional)")
+    else:
+        ms = dm * rep["sample_period"] * 1e3
+        lines.append(
+            f"  delay       margin {dm} periods ({ms:g} ms) of neighbour-estimate age (hold-last)"
+        )
+    pa = rep["predicted_agreement"]
+    if rep["controller"] == "leaderless":
+        lines.append(
+            f"  stop point  {pa:.6f} sampled, {rep['predicted_agreement_continuous']:.6f} "
+            f"continuous (Lemma 1); observer-free {rep['observer_free_agreement']:.6f} "
+            "(Corollary 1)"
+        )
+    elif rep["controller"] == "leader_follower":
+        lines.append(f"  stop point  the rally point: {pa:.6g} at the end of the run")
+    else:
+        lines.append("  stop point  none: the conventional baseline drifts (paper §5.2)")
+    return "\n".join(lines)

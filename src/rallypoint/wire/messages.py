@@ -1,0 +1,465 @@
+"""The messages processes exchange, and the one error type for an invalid one.
+
+Every message is a frozen, slotted dataclass that validates itself on construction, so a
+message object in hand is always valid: constructors normalise numbers (ints become floats
+where a float is meant, numpy scalars and arrays become plain Python values) and raise
+:class:`DecodeError` naming the field and what was expected. The codec builds messages
+through the same constructors, so decoding and local construction share one set of rules.
+The wire format itself lives in :mod:`rallypoint.wire.codec`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+SCHEMA_VERSION = 1
+"""The value of every payload's ``"v"`` field; any change to a schema bumps it."""
+
+MAX_VECTOR = 1_000_000
+"""Most vehicles a :class:`TruthMsg` may carry."""
+MAX_SMALL_ARRAY = 1024
+"""Most entries in ``EstimateMsg.z``, ``HealthMsg.links`` and ``HealthMsg.extra``."""
+MAX_TEXT = 4096
+"""Longest string field, in characters."""
+MAX_EXTRA_KEY = 64
+"""Longest ``HealthMsg.extra`` key, in characters."""
+MAX_DESIGN_DEPTH = 16
+"""Deepest nesting of maps/lists in ``DesignMsg.design`` (the design map itself is 1)."""
+
+_INT64_MIN = -(2**63)
+_INT64_MAX = 2**63 - 1  # ints stay within int64 so clients in typed languages can hold them
+
+
+class DecodeError(ValueError):
+    """A payload or field value is invalid; the message is one line naming what was wrong.
+
+    ``reason`` is a short, stable category (``"size"``, ``"msgpack"``, ``"envelope"``,
+    ``"version"``, ``"type"``, ``"fields"``, ``"value"``, ``"key"``) for counting rejects.
+    """
+
+    def __init__(self, message: str, reason: str = "value") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def describe(value: object) -> str:
+    """A short, single-line, recursion-safe description of a received value."""
+    if isinstance(value, bool | int | float) or value is None:
+        return repr(value)[:40]
+    if isinstance(value, str):
+        return f"str {value[:40]!r}"
+    if isinstance(value, bytes | bytearray | memoryview):
+        return f"bin of {len(value)} bytes"
+    if isinstance(value, list | tuple):
+        return f"array of {len(value)}"
+    if isinstance(value, dict):
+        return f"map of {len(value)}"
+    return type(value).__name__
+
+
+# --- field checkers: (value, where) -> normalised value, or raise DecodeError -------------
+
+Checker = Callable[[Any, str], Any]
+
+
+def _bad(where: str, expected: str, value: object) -> DecodeError:
+    return DecodeError(f"{where}: expected {expected}, got {describe(value)}")
+
+
+def _integer(value: Any, where: str, low: int, expected: str) -> int:
+    if type(value) is int:
+        if low <= value <= _INT64_MAX:
+            return value
+        raise _bad(where, expected, value)
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise _bad(where, expected, value)
+    return _integer(int(value), where, low, expected)
+
+
+def _count(value: Any, where: str) -> int:
+    return _integer(value, where, 0, "an int >= 0")
+
+
+def _vehicle(value: Any, where: str) -> int:
+    return _integer(value, where, 1, "a vehicle id (int >= 1)")
+
+
+def _finite(value: Any, where: str) -> float:
+    if type(value) is float:
+        if value - value == 0.0:  # false for nan and +-inf, cheaper than math.isfinite
+            return value
+        raise _bad(where, "a finite float", value)
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise _bad(where, "a finite float", value)
+    try:
+        return _finite(float(value), where)
+    except OverflowError:
+        raise _bad(where, "a finite float", value) from None
+
+
+def _nonneg(value: Any, where: str) -> float:
+    out = _finite(value, where)
+    if out < 0.0:
+        raise _bad(where, "a finite float >= 0", value)
+    return out
+
+
+def _positive(value: Any, where: str) -> float:
+    out = _finite(value, where)
+    if out <= 0.0:
+        raise _bad(where, "a finite float > 0", value)
+    return out
+
+
+def _text(value: Any, where: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_TEXT:
+        raise _bad(where, f"a str of at most {MAX_TEXT} characters", value)
+    return str(value)
+
+
+def _small_floats(value: Any, where: str) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple | np.ndarray) or len(value) > MAX_SMALL_ARRAY:
+        raise _bad(where, f"an array of at most {MAX_SMALL_ARRAY} finite floats", value)
+    if type(value) is tuple and all(type(x) is float and x - x == 0.0 for x in value):
+        return value
+    return tuple(_finite(x, f"{where}[{j}]") for j, x in enumerate(value))
+
+
+def _vector(value: Any, where: str) -> tuple[float, ...]:
+    expected = f"a 1-D array of at most {MAX_VECTOR} finite floats"
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError):
+        raise _bad(where, expected, value) from None
+    if arr.ndim != 1 or arr.dtype.kind not in "fiu" or arr.shape[0] > MAX_VECTOR:
+        raise _bad(where, expected, value)
+    arr = arr.astype(np.float64, copy=False)
+    finite = np.isfinite(arr)
+    if not finite.all():
+        j = int(np.argmin(finite))
+        raise _bad(f"{where}[{j}]", "a finite float", float(arr[j]))
+    return tuple(arr.tolist())
+
+
+def _links(value: Any, where: str) -> tuple[LinkHealth, ...]:
+    ok = isinstance(value, list | tuple) and len(value) <= MAX_SMALL_ARRAY
+    if not ok or not all(type(x) is LinkHealth for x in value):
+        raise _bad(where, f"an array of at most {MAX_SMALL_ARRAY} LinkHealth", value)
+    return tuple(value)
+
+
+def _extra(value: Any, where: str) -> dict[str, float | int]:
+    if not isinstance(value, Mapping) or len(value) > MAX_SMALL_ARRAY:
+        raise _bad(where, f"a map of at most {MAX_SMALL_ARRAY} counters", value)
+    out: dict[str, float | int] = {}
+    for key, item in value.items():
+        if not isinstance(key, str) or not 0 < len(key) <= MAX_EXTRA_KEY:
+            raise _bad(f"{where} key", f"a str of 1-{MAX_EXTRA_KEY} characters", key)
+        at = f"{where}[{key!r}]"
+        if isinstance(item, int | np.integer) and not isinstance(item, bool):
+            out[str(key)] = _integer(item, at, _INT64_MIN, "an int64 or a finite float")
+        else:
+            out[str(key)] = _finite(item, at)
+    return out
+
+
+def _json_like(value: Any, where: str, depth: int) -> Any:
+    """Normalise and check one node of a design map (JSON-like, finite, bounded depth)."""
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, int | np.integer):
+        return _integer(value, where, _INT64_MIN, "an int64")
+    if isinstance(value, float | np.floating):
+        return _finite(value, where)
+    if isinstance(value, str):
+        return _text(value, where)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, list | tuple | np.ndarray | Mapping):
+        if depth >= MAX_DESIGN_DEPTH:
+            raise DecodeError(f"{where}: nesting deeper than {MAX_DESIGN_DEPTH}")
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if not isinstance(value, Mapping):
+            return [_json_like(x, f"{where}[{j}]", depth + 1) for j, x in enumerate(value)]
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise _bad(f"{where} key", "a str", key)
+            out[str(key)] = _json_like(item, f"{where}.{key}", depth + 1)
+        return out
+    raise _bad(where, "null, bool, number, str, array or map", value)
+
+
+def _design(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise _bad(where, "a map", value)
+    out: dict[str, Any] = _json_like(value, where, 0)
+    return out
+
+
+# --- messages ----------------------------------------------------------------------------
+
+
+class Message:
+    """Base of every wire message: runs the class's field checkers after ``__init__``."""
+
+    __slots__ = ()
+    TYPE: ClassVar[str]
+    """The payload's ``"type"`` tag."""
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]]
+
+    def __post_init__(self) -> None:
+        _run_checks(self, self._CHECKS)
+
+
+def _run_checks(obj: object, checks: tuple[tuple[str, Checker], ...]) -> None:
+    owner = type(obj).__name__
+    for attr, check in checks:
+        value = getattr(obj, attr)
+        clean = check(value, f"{owner}.{attr}")
+        if clean is not value:
+            # frozen dataclass: normalising in __post_init__ is the one sanctioned write
+            object.__setattr__(obj, attr, clean)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorMsg(Message):
+    """Physics -> vehicle i: its relative-output reading ``yr`` at step ``k`` (t = k·T_s)."""
+
+    TYPE: ClassVar[str] = "sensor"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("k", _count),
+        ("t", _finite),
+        ("yr", _finite),
+    )
+    k: int
+    t: float
+    yr: float
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateMsg(Message):
+    """Vehicle i -> neighbours: (x̂, v̂, ẑ) stamped ``k`` and the control ``u`` of step k-1."""
+
+    TYPE: ClassVar[str] = "estimate"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("vehicle", _vehicle),
+        ("k", _count),
+        ("t", _finite),
+        ("x", _finite),
+        ("v", _finite),
+        ("z", _small_floats),
+        ("u", _finite),
+    )
+    vehicle: int
+    k: int
+    t: float
+    x: float
+    v: float
+    z: tuple[float, ...]
+    u: float
+
+
+@dataclass(frozen=True, slots=True)
+class ControlMsg(Message):
+    """Vehicle i -> physics: the control ``u`` it applies from step ``k``."""
+
+    TYPE: ClassVar[str] = "control"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("vehicle", _vehicle),
+        ("k", _count),
+        ("t", _finite),
+        ("u", _finite),
+    )
+    vehicle: int
+    k: int
+    t: float
+    u: float
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceMsg(Message):
+    """Leader -> vehicles with b_i = 1 and physics: the rally point ``x0`` at step ``k``."""
+
+    TYPE: ClassVar[str] = "reference"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("k", _count),
+        ("t", _finite),
+        ("x0", _finite),
+    )
+    k: int
+    t: float
+    x0: float
+
+
+@dataclass(frozen=True, slots=True)
+class CommandMsg(Message):
+    """Anyone -> leader: move the rally point to ``x0``."""
+
+    TYPE: ClassVar[str] = "command"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (("x0", _finite),)
+    x0: float
+
+
+@dataclass(frozen=True, slots=True)
+class TruthMsg(Message):
+    """Physics -> dashboard: true position, speed and disturbance of all N vehicles.
+
+    Index j holds vehicle j + 1. Construct from numpy arrays with :meth:`from_arrays`.
+    """
+
+    TYPE: ClassVar[str] = "truth"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("k", _count),
+        ("t", _finite),
+        ("x", _vector),
+        ("v", _vector),
+        ("d", _vector),
+    )
+    k: int
+    t: float
+    x: tuple[float, ...]
+    v: tuple[float, ...]
+    d: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        _run_checks(self, self._CHECKS)
+        if not len(self.x) == len(self.v) == len(self.d):
+            raise DecodeError(
+                "TruthMsg: x, v, d must have equal lengths, got "
+                f"{len(self.x)}, {len(self.v)}, {len(self.d)}"
+            )
+
+    @classmethod
+    def from_arrays(cls, k: int, t: float, x: ArrayLike, v: ArrayLike, d: ArrayLike) -> TruthMsg:
+        """Build from array-likes (numpy arrays of shape (N,)), checked like any field."""
+        w = cls.__name__
+        return cls(k, t, _vector(x, f"{w}.x"), _vector(v, f"{w}.v"), _vector(d, f"{w}.d"))
+
+    def as_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(x, v, d)`` as float64 numpy arrays of shape (N,)."""
+        return (
+            np.asarray(self.x, dtype=np.float64),
+            np.asarray(self.v, dtype=np.float64),
+            np.asarray(self.d, dtype=np.float64),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LinkHealth:
+    """One input link's counters as seen by the receiving vehicle.
+
+    ``peer`` is the sending vehicle's id, or 0 for the leader reference. Ages (seconds)
+    are receive time minus the sample time the message is stamped with.
+    """
+
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("peer", _count),
+        ("received", _count),
+        ("lost", _count),
+        ("late", _count),
+        ("age_p50", _finite),
+        ("age_p99", _finite),
+    )
+    peer: int
+    received: int
+    lost: int
+    late: int
+    age_p50: float
+    age_p99: float
+
+    def __post_init__(self) -> None:
+        _run_checks(self, self._CHECKS)
+
+
+@dataclass(frozen=True, slots=True)
+class HealthMsg(Message):
+    """A process's loop timing and link counters; ``vehicle`` is 0 for the physics.
+
+    Periods are wall-clock seconds between step starts; ``extra`` holds later counters
+    (e.g. injected impairments) under free-form string keys.
+    """
+
+    TYPE: ClassVar[str] = "health"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("vehicle", _count),
+        ("t", _finite),
+        ("k", _count),
+        ("period_p50", _nonneg),
+        ("period_p99", _nonneg),
+        ("period_max", _nonneg),
+        ("late_steps", _count),
+        ("missed_inputs", _count),
+        ("links", _links),
+        ("rejects", _count),
+        ("extra", _extra),
+    )
+    vehicle: int
+    t: float
+    k: int
+    period_p50: float
+    period_p99: float
+    period_max: float
+    late_steps: int
+    missed_inputs: int
+    links: tuple[LinkHealth, ...]
+    rejects: int
+    extra: dict[str, float | int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class StartMsg(Message):
+    """Launcher -> all: step 0 is due at wall-clock ``epoch_ns`` (``time.time_ns()``)."""
+
+    TYPE: ClassVar[str] = "start"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("epoch_ns", _count),
+        ("time_scale", _positive),
+        ("sample_period", _positive),
+    )
+    epoch_ns: int
+    time_scale: float
+    sample_period: float
+
+
+@dataclass(frozen=True, slots=True)
+class StopMsg(Message):
+    """Launcher -> all: stop now, for ``reason``."""
+
+    TYPE: ClassVar[str] = "stop"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (("reason", _text),)
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class DesignMsg(Message):
+    """The resolved design (gains, graph, ...) as a JSON-like map, for late joiners.
+
+    Values: None, bool, int64, finite float, str, lists and str-keyed maps, nested at most
+    :data:`MAX_DESIGN_DEPTH` deep. Tuples and numpy values are normalised to lists/scalars.
+    """
+
+    TYPE: ClassVar[str] = "design"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (("design", _design),)
+    design: dict[str, Any]
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    SensorMsg,
+    EstimateMsg,
+    ControlMsg,
+    ReferenceMsg,
+    CommandMsg,
+    TruthMsg,
+    HealthMsg,
+    StartMsg,
+    StopMsg,
+    DesignMsg,
+)
+"""Every message class, one per ``"type"`` tag."""
