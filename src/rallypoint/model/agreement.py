@@ -7,7 +7,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from rallypoint.model.design import Controller, Design
+from rallypoint.model.design import Controller, Design, Gains
 from rallypoint.model.reference import InitialState
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
@@ -20,7 +20,7 @@ def _initial_error(initial: InitialState) -> FloatArray:
     return np.asarray((initial.plant - initial.observer).ravel(), dtype=np.float64)
 
 
-def _avg_weights(design: Design, k_cd: FloatArray) -> FloatArray:
+def _avg_weights(design: Gains, k_cd: FloatArray) -> FloatArray:
     """The row c with ū-forcing = c·ē: α_v·ē_v − K_cd·ē_z (= α_v ē_v + C_d ē_z for K_cd = −C_d)."""
     c = np.zeros(design.n_obs)
     c[1] = design.alpha_v

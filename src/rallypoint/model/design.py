@@ -62,8 +62,8 @@ class Certification:
 
 
 @dataclass(frozen=True)
-class Design:
-    """Everything a vehicle needs to run, plus how it was certified.
+class Gains:
+    """What every vehicle runs: the shape it knows and the six-odd numbers of the design.
 
     Control law (ALGORITHM.md §3 (4), §4): u = −α_v v̂ + k_cx·Σa(x̂_i−x̂_j) + k_cv·Σa(v̂_i−v̂_j)
     + K_cd ẑ (with the leader terms for leader-follower). Observer (5): gains K_o on the
@@ -79,8 +79,6 @@ class Design:
     k_cv: float
     K_cd: FloatArray
     K_o: FloatArray
-    spectra: Spectra
-    certification: Certification
 
     @property
     def nz(self) -> int:
@@ -118,6 +116,29 @@ class Design:
     def uses_absolute(self) -> bool:
         """Whether b enters the sensor and innovation (not for the conventional baseline)."""
         return self.controller is not Controller.CONVENTIONAL
+
+
+@dataclass(frozen=True)
+class Design(Gains):
+    """Gains plus the evidence they work on this graph: spectra and per-mode certification."""
+
+    spectra: Spectra
+    certification: Certification
+
+    @property
+    def gains(self) -> Gains:
+        """Only what a vehicle needs (no graph-wide facts)."""
+        return Gains(
+            self.controller,
+            self.shape,
+            self.g1,
+            self.g2,
+            self.alpha_v,
+            self.k_cx,
+            self.k_cv,
+            self.K_cd,
+            self.K_o,
+        )
 
 
 def observer_matrices(

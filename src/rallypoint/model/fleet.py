@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from rallypoint.model.design import Controller, Design
+from rallypoint.model.design import Controller, Gains
 from rallypoint.model.topology import Topology
 
 FloatArray = NDArray[np.float64]
@@ -36,7 +36,7 @@ class FleetMatrices:
     consensus: sp.csr_matrix
 
     @staticmethod
-    def build(design: Design, topology: Topology) -> FleetMatrices:
+    def build(design: Gains, topology: Topology) -> FleetMatrices:
         """Pick L or H per term for this controller."""
         lap, red = topology.laplacian, topology.reduced_laplacian
         ctrl = design.controller

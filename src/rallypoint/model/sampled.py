@@ -13,7 +13,7 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from rallypoint.model.design import Controller, Design
+from rallypoint.model.design import Controller, Gains
 
 FloatArray = NDArray[np.float64]
 
@@ -32,7 +32,7 @@ class Cancellation(StrEnum):
     INTERVAL_MEAN = "interval_mean"
 
 
-def _zoh_blocks(a: FloatArray, t: float) -> tuple[FloatArray, FloatArray]:
+def zoh_blocks(a: FloatArray, t: float) -> tuple[FloatArray, FloatArray]:
     """(e^{A t}, ∫₀ᵗ e^{A s} ds) from one expm of [[A, I], [0, 0]]·t."""
     n = a.shape[0]
     big = np.zeros((2 * n, 2 * n))
@@ -51,7 +51,7 @@ class SampledLaw:
     ``plant_step`` with the same Φ, Γ_u is exact for any T_s.
     """
 
-    design: Design
+    design: Gains
     sample_period: float
     cancellation: Cancellation
     Phi: FloatArray
@@ -61,7 +61,7 @@ class SampledLaw:
 
     @staticmethod
     def build(
-        design: Design,
+        design: Gains,
         sample_period: float,
         cancellation: Cancellation | str = Cancellation.INTERVAL_MEAN,
     ) -> SampledLaw:
@@ -69,10 +69,10 @@ class SampledLaw:
         if not sample_period > 0:
             raise ValueError("sample_period must be > 0")
         canc = Cancellation(cancellation)
-        phi, integral = _zoh_blocks(design.A_o, sample_period)
+        phi, integral = zoh_blocks(design.A_o, sample_period)
         k_cd = design.K_cd.copy()
         if canc is Cancellation.INTERVAL_MEAN:
-            _, zint = _zoh_blocks(design.shape.S_d, sample_period)
+            _, zint = zoh_blocks(design.shape.S_d, sample_period)
             k_cd = -(design.shape.C_d @ zint) / sample_period
         return SampledLaw(
             design=design,
@@ -122,7 +122,7 @@ class SampledLaw:
 
 
 def relative_terms(
-    design: Design,
+    design: Gains,
     x_hat: float,
     v_hat: float,
     neighbours: list[tuple[float, float, float]],

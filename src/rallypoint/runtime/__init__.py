@@ -1,1 +1,51 @@
-"""rallypoint.runtime."""
+"""rallypoint.runtime: Zenoh sessions, thread->asyncio bridge, mailboxes, liveliness,
+realtime clock, child-process supervision and loopback ports.
+
+Imports ``wire`` and ``model`` at most; never ``scenario``, ``report`` or ``cli``.
+"""
+
+from rallypoint.runtime.bridge import (
+    BridgeSubscriber,
+    Publisher,
+    call_in_loop,
+    declare_publisher,
+    subscribe,
+)
+from rallypoint.runtime.clock import LoopStats, RealtimeClock
+from rallypoint.runtime.liveliness import AliveWatcher, declare_token
+from rallypoint.runtime.mailbox import LinkCounters, NewestMailbox, Stamped
+from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
+from rallypoint.runtime.procs import ChildProcesses, alive_pids, spawn, stop_all
+from rallypoint.runtime.session import (
+    SessionError,
+    ZenohNode,
+    ZenohSettings,
+    build_config,
+    open_session,
+)
+
+__all__ = [
+    "AliveWatcher",
+    "BridgeSubscriber",
+    "ChildProcesses",
+    "LinkCounters",
+    "LoopStats",
+    "NewestMailbox",
+    "Publisher",
+    "RealtimeClock",
+    "SessionError",
+    "Stamped",
+    "ZenohNode",
+    "ZenohSettings",
+    "alive_pids",
+    "build_config",
+    "call_in_loop",
+    "declare_publisher",
+    "declare_token",
+    "free_tcp_port",
+    "loopback_endpoint",
+    "open_session",
+    "spawn",
+    "stop_all",
+    "subscribe",
+]

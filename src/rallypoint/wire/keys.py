@@ -143,6 +143,11 @@ class Keys:
         low = 1 if role == Role.VEHICLE else 0
         return f"{self.prefix}/alive/{role}/{_index(i, low, 'alive index')}"
 
+    def ready(self, role: str, i: int = 0) -> str:
+        """Readiness token: declared once the process has seen every peer it talks to."""
+        alive = self.alive(role, i)
+        return alive.replace(f"{self.prefix}/alive/", f"{self.prefix}/ready/", 1)
+
     # --- singleton keys -----------------------------------------------------------------
 
     @property
@@ -206,6 +211,11 @@ class Keys:
     def alive_all(self) -> str:
         """Every liveliness token of the fleet."""
         return f"{self.prefix}/alive/**"
+
+    @property
+    def ready_all(self) -> str:
+        """Every readiness token of the fleet."""
+        return f"{self.prefix}/ready/**"
 
     @property
     def everything(self) -> str:

@@ -1,0 +1,102 @@
+"""`rallypoint up CONFIG`: the fleet as real processes over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.runtime.launcher import ROLES, Launcher, LaunchOptions, LaunchResult
+
+
+def add_parser(sub: Any) -> None:
+    """Register the sub-command."""
+    p = sub.add_parser(
+        "up",
+        help="run the fleet: physics, leader and N vehicle processes over Zenoh",
+        description="Validate and design once, write runs/<run-id>/, spawn the physics, the "
+        "leader (leader-follower) and N vehicle processes, run them on a shared clock and "
+        "write summary.json. Exit 0 if the fleet reached stationary consensus, 1 if not or "
+        "a process died (or Ctrl-C), 2 for bad input.",
+    )
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("--vehicles", type=int, help="fleet size N (generator graphs only)")
+    p.add_argument("--duration", type=positive_float, help="simulated seconds")
+    p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
+    p.add_argument("--time-scale", type=positive_float, help="simulated s per wall s (realtime)")
+    p.add_argument("--fleet", help="fleet name (key prefix rallypoint/<fleet>); default: run id")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="where run dirs go")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        help="the launcher's Zenoh endpoint (default a free port on 127.0.0.1)",
+    )
+    p.add_argument(
+        "--spawn",
+        default=",".join(ROLES),
+        help="roles to start locally (comma list of physics,leader,vehicle, or 'none'); the "
+        "others are started by hand, e.g. on other hosts",
+    )
+    p.add_argument("--ready-timeout", type=positive_float, default=60.0)
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    p.set_defaults(run=run)
+
+
+def _spawn_set(text: str) -> frozenset[str]:
+    if text.strip() == "none":
+        return frozenset()
+    roles = frozenset(r.strip() for r in text.split(",") if r.strip())
+    bad = roles - set(ROLES)
+    if bad:
+        raise SystemExit(f"rallypoint up: error: --spawn: unknown roles {sorted(bad)}")
+    return roles
+
+
+async def _launch(launcher: Launcher) -> LaunchResult:
+    loop = asyncio.get_running_loop()
+    loop.add_signal_handler(signal.SIGINT, launcher.interrupted.set)
+    loop.add_signal_handler(signal.SIGTERM, launcher.interrupted.set)
+    return await launcher.run()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the fleet; print the final table."""
+    overrides = {
+        "vehicles": args.vehicles,
+        "timing.duration": args.duration,
+        "timing.clock": args.clock,
+        "timing.time_scale": args.time_scale,
+    }
+    res = load_resolved(args.config, overrides)
+    opts = LaunchOptions(
+        runs_root=args.runs,
+        fleet=args.fleet,
+        spawn=_spawn_set(args.spawn),
+        listen=tuple(args.listen),
+        progress=not args.quiet,
+        ready_timeout=args.ready_timeout,
+    )
+    launcher = Launcher(res, opts)
+    print(
+        f"rallypoint up: run {launcher.run_id}, fleet {launcher.fleet}, N = {res.topology.n}, "
+        f"{res.scenario.timing.clock}",
+        file=sys.stderr,
+    )
+    result = asyncio.run(_launch(launcher))
+    from rallypoint.report.fleet_table import render_fleet_summary
+
+    if args.json:
+        import json
+
+        from rallypoint.report.summary import json_safe
+
+        print(json.dumps(json_safe(result.summary), indent=2))
+    else:
+        print(render_fleet_summary(result.summary, result.run_dir))
+    return result.exit_code

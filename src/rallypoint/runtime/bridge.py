@@ -1,0 +1,136 @@
+"""Hand Zenoh samples from zenoh threads to an asyncio loop; reliable publishers.
+
+Zenoh runs subscriber callbacks on its own threads. Everything rallypoint does with a
+sample (decode, mailbox, control step) happens on the asyncio loop thread, so the
+callback only copies the key and payload out of the sample and schedules the user's
+handler with ``loop.call_soon_threadsafe`` (~7 µs). Once the loop is closed that call
+raises ``RuntimeError``; the callback swallows it, because an exception escaping into a
+zenoh thread would only be logged by Zenoh and the sample is unwanted anyway.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+__all__ = [
+    "BridgeSubscriber",
+    "Publisher",
+    "call_in_loop",
+    "declare_publisher",
+    "subscribe",
+    "zenoh_callback",
+]
+
+
+def zenoh_callback(fn: Callable[[zenoh.Sample], None]) -> Any:
+    """Wrap ``fn`` as a zenoh callback handler.
+
+    ``fn`` runs on a zenoh thread; it should only copy data out of the sample and hand it
+    on with :func:`call_in_loop`. ``indirect=False`` makes Zenoh call it directly from its
+    receive thread instead of through an extra Python-side dispatch thread.
+    """
+    try:
+        return zenoh.handlers.Callback(fn, indirect=False)
+    except TypeError:  # older zenoh-python without the keyword
+        return fn
+
+
+def call_in_loop(loop: asyncio.AbstractEventLoop, fn: Callable[..., Any], *args: Any) -> bool:
+    """Schedule ``fn(*args)`` on ``loop`` from any thread; ``False`` if the loop is gone."""
+    if loop.is_closed():
+        return False
+    try:
+        loop.call_soon_threadsafe(fn, *args)
+    except RuntimeError:  # closed between the check and the call
+        return False
+    return True
+
+
+class BridgeSubscriber:
+    """A Zenoh subscriber whose samples arrive as ``on_sample(key, payload)`` in a loop.
+
+    ``received`` counts samples seen on the zenoh side, ``dropped`` those that could not
+    be scheduled because the loop was closed.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        loop: asyncio.AbstractEventLoop,
+        on_sample: Callable[[str, bytes], None],
+    ) -> None:
+        self.key_expr = key_expr
+        self.received = 0
+        self.dropped = 0
+        self._loop = loop
+        self._on_sample = on_sample
+        # Any: zenoh's stubs leave undeclare() untyped, which mypy strict rejects.
+        self._sub: Any = session.declare_subscriber(key_expr, zenoh_callback(self._on_zenoh_thread))
+
+    def _on_zenoh_thread(self, sample: zenoh.Sample) -> None:
+        # Copy out of the sample here: it must not be touched after the callback returns.
+        self.received += 1
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        if not call_in_loop(self._loop, self._on_sample, key, payload):
+            self.dropped += 1
+
+    def undeclare(self) -> None:
+        """Stop receiving. Safe to call twice or after the session closed."""
+        self._sub.undeclare()
+
+
+def subscribe(
+    session: zenoh.Session,
+    key_expr: str,
+    loop: asyncio.AbstractEventLoop,
+    on_sample: Callable[[str, bytes], None],
+) -> BridgeSubscriber:
+    """Subscribe to ``key_expr``; each sample calls ``on_sample(key, payload)`` on ``loop``.
+
+    Samples from one publisher are handed over in the order Zenoh delivers them.
+    """
+    return BridgeSubscriber(session, key_expr, loop, on_sample)
+
+
+class Publisher:
+    """A declared Zenoh publisher for one key; ``sent`` counts successful puts."""
+
+    def __init__(self, publisher: zenoh.Publisher, key: str, reliable: bool) -> None:
+        self.key = key
+        self.reliable = reliable
+        self.sent = 0
+        self._pub: Any = publisher
+
+    def put(self, payload: bytes) -> None:
+        """Publish ``payload``.
+
+        With ``reliable=True`` this may block the calling thread while Zenoh's transmit
+        queue is full (congestion control BLOCK) instead of dropping the message.
+        """
+        self._pub.put(payload)
+        self.sent += 1
+
+    def undeclare(self) -> None:
+        """Undeclare the publisher. Safe to call twice or after the session closed."""
+        self._pub.undeclare()
+
+
+def declare_publisher(
+    session: zenoh.Session, key: str, *, reliable: bool = True, express: bool = False
+) -> Publisher:
+    """Declare a publisher on ``key``.
+
+    ``reliable=True`` (estimates, controls, sensors) uses ``CongestionControl.BLOCK``: at
+    2 kHz ``DROP`` was measured to lose messages. ``reliable=False`` (truth for the
+    dashboard, health) uses ``DROP`` so a slow consumer never stalls a control loop.
+    ``express`` skips Zenoh's batching (lower latency, more packets).
+    """
+    congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+    zpub = session.declare_publisher(key, congestion_control=congestion, express=express)
+    return Publisher(zpub, key, reliable)

@@ -1,0 +1,217 @@
+"""What each process is told at start: its own part of the scenario, nothing more.
+
+A vehicle gets its id, neighbours, b_i, the gains and the disturbance *shape*; only the
+physics gets the truth (initial states, disturbance amplitudes). Specs are JSON files in
+the run directory, so a process can be started by hand or on another host.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rallypoint.model.design import Controller, Gains
+from rallypoint.model.disturbance import DisturbanceShape
+from rallypoint.model.profile import RallyProfile
+from rallypoint.model.sampled import Cancellation, SampledLaw
+from rallypoint.model.topology import Topology
+from rallypoint.runtime.session import ZenohSettings
+from rallypoint.scenario.resolve import Resolved
+
+
+class SpecError(ValueError):
+    """A spec file that cannot be read (names the file and the problem)."""
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """Facts every process of one run shares."""
+
+    fleet: str
+    n: int
+    sample_period: float
+    steps: int
+    clock: str  # "realtime" | "lockstep"
+    time_scale: float
+    zenoh: dict[str, Any]
+    has_leader: bool
+    dashboard: bool = False
+    #: realtime: how long past its deadline a step waits for missing inputs (fraction of T_s)
+    input_wait: float = 0.5
+    #: lockstep: give up (and fail the run) if a step's inputs take longer than this
+    lockstep_timeout_s: float = 20.0
+
+    def zenoh_settings(self) -> ZenohSettings:
+        """The Zenoh settings for this process."""
+        z = dict(self.zenoh)
+        return ZenohSettings(
+            mode=z.get("mode", "peer"),
+            listen=tuple(z.get("listen", ())),
+            connect=tuple(z.get("connect", ())),
+            multicast_scouting=bool(z.get("multicast_scouting", False)),
+            gossip=bool(z.get("gossip", True)),
+            lease_s=float(z.get("lease_s", 1.0)),
+            config_file=z.get("config_file") or None,
+            extra=dict(z.get("extra", {})),
+        )
+
+
+@dataclass(frozen=True)
+class GainsSpec:
+    """Serialisable form of :class:`rallypoint.model.design.Gains` plus the sampling choice."""
+
+    controller: str
+    shape: str
+    S_d: list[list[float]]
+    C_d: list[float]
+    g1: float
+    g2: float
+    alpha_v: float
+    k_cx: float
+    k_cv: float
+    K_cd: list[float]
+    K_o: list[float]
+    cancellation: str
+
+    @staticmethod
+    def of(law: SampledLaw) -> GainsSpec:
+        """From a sampled law."""
+        g = law.design
+        return GainsSpec(
+            controller=g.controller.value,
+            shape=g.shape.name,
+            S_d=g.shape.S_d.tolist(),
+            C_d=g.shape.C_d.tolist(),
+            g1=g.g1,
+            g2=g.g2,
+            alpha_v=g.alpha_v,
+            k_cx=g.k_cx,
+            k_cv=g.k_cv,
+            K_cd=g.K_cd.tolist(),
+            K_o=g.K_o.tolist(),
+            cancellation=law.cancellation.value,
+        )
+
+    def law(self, sample_period: float) -> SampledLaw:
+        """Rebuild the sampled law (same arithmetic as the reference simulator)."""
+        shape = DisturbanceShape(self.shape, np.array(self.S_d), np.array(self.C_d))
+        gains = Gains(
+            Controller(self.controller),
+            shape,
+            self.g1,
+            self.g2,
+            self.alpha_v,
+            self.k_cx,
+            self.k_cv,
+            np.array(self.K_cd),
+            np.array(self.K_o),
+        )
+        return SampledLaw.build(gains, sample_period, Cancellation(self.cancellation))
+
+
+@dataclass(frozen=True)
+class VehicleBrief:
+    """Vehicle i's whole knowledge."""
+
+    run: RunInfo
+    id: int  # 1-based
+    neighbours: list[tuple[int, float]]  # (1-based id, a_ij)
+    b: float
+    gains: GainsSpec
+    observer0: list[float]
+
+
+@dataclass(frozen=True)
+class PhysicsBrief:
+    """The truth: the graph (for the sensor model), the plant and its initial state."""
+
+    run: RunInfo
+    edges: list[tuple[int, int, float]]  # 1-based
+    b: list[float]
+    gains: GainsSpec
+    plant0: list[list[float]]  # (N, 2+nz): x, v, z
+
+
+@dataclass(frozen=True)
+class LeaderBrief:
+    """The rally-point profile."""
+
+    run: RunInfo
+    steps: list[tuple[float, float]]
+    absolute: list[int] = field(default_factory=list)  # who hears the leader (for docs/dash)
+
+    def profile(self) -> RallyProfile:
+        """The profile object."""
+        return RallyProfile(tuple((float(t), float(x)) for t, x in self.steps))
+
+
+def topology_of(spec: PhysicsBrief) -> Topology:
+    """Rebuild the graph the physics senses with."""
+    absolute = [i + 1 for i, b in enumerate(spec.b) if b > 0]
+    return Topology.from_edges(spec.run.n, spec.edges, absolute)
+
+
+def build_briefs(
+    res: Resolved, run: RunInfo
+) -> tuple[PhysicsBrief, list[VehicleBrief], LeaderBrief | None]:
+    """Split a resolved scenario into what each process may know."""
+    gains = GainsSpec.of(res.law)
+    topo = res.topology
+    vehicles = [
+        VehicleBrief(
+            run=run,
+            id=i + 1,
+            neighbours=[(j + 1, w) for j, w in sorted(topo.neighbours(i).items())],
+            b=float(topo.b[i]) if res.design.uses_absolute else 0.0,
+            gains=gains,
+            observer0=res.initial.observer[i].tolist(),
+        )
+        for i in range(topo.n)
+    ]
+    physics = PhysicsBrief(
+        run=run,
+        edges=[(i + 1, j + 1, w) for i, j, w in topo.edges],
+        b=[float(b) if res.design.uses_absolute else 0.0 for b in topo.b],
+        gains=gains,
+        plant0=res.initial.plant.tolist(),
+    )
+    leader = None
+    if res.profile is not None:
+        leader = LeaderBrief(
+            run=run,
+            steps=[list(s) for s in res.profile.steps],  # type: ignore[misc]
+            absolute=[i + 1 for i, b in enumerate(topo.b) if b > 0],
+        )
+    return physics, vehicles, leader
+
+
+def write_brief(path: Path, spec: VehicleBrief | PhysicsBrief | LeaderBrief) -> Path:
+    """Write a spec as JSON."""
+    path.write_text(json.dumps({"kind": type(spec).__name__, **asdict(spec)}, indent=1))
+    return path
+
+
+def read_brief(path: str | Path) -> VehicleBrief | PhysicsBrief | LeaderBrief:
+    """Read a spec file written by :func:`write_brief`; SpecError names the file on failure."""
+    try:
+        raw = json.loads(Path(path).read_text())
+        kind = raw.pop("kind")
+        run = RunInfo(**raw.pop("run"))
+        gains = GainsSpec(**raw.pop("gains")) if "gains" in raw else None
+        if kind == "VehicleBrief":
+            raw["neighbours"] = [(int(j), float(w)) for j, w in raw["neighbours"]]
+            return VehicleBrief(run=run, gains=gains, **raw)  # type: ignore[arg-type]
+        if kind == "PhysicsBrief":
+            raw["edges"] = [(int(i), int(j), float(w)) for i, j, w in raw["edges"]]
+            return PhysicsBrief(run=run, gains=gains, **raw)  # type: ignore[arg-type]
+        if kind == "LeaderBrief":
+            return LeaderBrief(run=run, **raw)
+        raise SpecError(f"{path}: kind: expected VehicleBrief, PhysicsBrief or LeaderBrief")
+    except SpecError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SpecError(f"{path}: not a valid rallypoint spec file ({exc})") from exc

@@ -1,0 +1,160 @@
+"""What the launcher hears during a run (truth, references, health) and what it reports."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rallypoint.model.trajectory import Trajectory
+from rallypoint.wire.messages import HealthMsg, ReferenceMsg, TruthMsg
+
+
+def _pcts(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    a = np.asarray(values)
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+class FleetReport:
+    """Collects the run as the launcher sees it, over Zenoh (so it works across hosts)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.references: dict[int, float] = {}
+        self.health: dict[int, HealthMsg] = {}
+        self.physics_health: HealthMsg | None = None
+        self.rejects = 0
+        self._final = asyncio.Event()
+
+    def add_truth(self, msg: TruthMsg) -> None:
+        """Record truth[k] (first copy wins)."""
+        if msg.k not in self.truth and len(msg.x) == self.n:
+            x, v, d = msg.as_arrays()
+            self.truth[msg.k] = (x, v, d)
+
+    def add_reference(self, msg: ReferenceMsg) -> None:
+        """Record the rally point of step k."""
+        self.references[msg.k] = msg.x0
+
+    def add_health(self, msg: HealthMsg, *, physics: bool) -> None:
+        """Keep each process's newest health; note when every vehicle sent its final one."""
+        if physics:
+            self.physics_health = msg
+            return
+        if 1 <= msg.vehicle <= self.n:
+            self.health[msg.vehicle] = msg
+        if len(self.health) == self.n and all(h.extra.get("final") for h in self.health.values()):
+            self._final.set()
+
+    async def wait_final(self, n: int, timeout: float) -> bool:
+        """Wait (up to ``timeout``) until every vehicle's final health arrived."""
+        del n
+        try:
+            await asyncio.wait_for(self._final.wait(), timeout)
+        except TimeoutError:
+            return False
+        return True
+
+    def trajectory(self, sample_period: float) -> Trajectory | None:
+        """The true motion at every step seen, as a Trajectory (estimates unknown: NaN)."""
+        if not self.truth:
+            return None
+        ks = sorted(self.truth)
+        x = np.stack([self.truth[k][0] for k in ks])
+        v = np.stack([self.truth[k][1] for k in ks])
+        d = np.stack([self.truth[k][2] for k in ks])
+        nan = np.full_like(x, np.nan)
+        x0 = None
+        if self.references:
+            rk = sorted(self.references)
+            idx = np.searchsorted(rk, ks, side="right") - 1
+            vals = np.array([self.references[r] for r in rk])
+            x0 = vals[np.clip(idx, 0, len(rk) - 1)]
+        return Trajectory(
+            t=np.asarray(ks, dtype=np.float64) * sample_period,
+            x=x,
+            v=v,
+            x_hat=nan,
+            v_hat=nan,
+            d=d,
+            d_hat=nan,
+            u=nan,
+            x0=x0,
+        )
+
+    def final_reference(self) -> float | None:
+        """The last rally point published, if any."""
+        return self.references[max(self.references)] if self.references else None
+
+    def save_truth(self, path: Path) -> None:
+        """truth.npz: k, x, v, d (and x0 for leader-follower)."""
+        if not self.truth:
+            return
+        ks = np.array(sorted(self.truth))
+        arrays: dict[str, Any] = {
+            "k": ks,
+            "x": np.stack([self.truth[k][0] for k in ks]),
+            "v": np.stack([self.truth[k][1] for k in ks]),
+            "d": np.stack([self.truth[k][2] for k in ks]),
+        }
+        np.savez_compressed(path, **arrays)
+
+    def process_stats(self) -> dict[str, Any]:
+        """Per-process loop timing and per-link counts for summary.json."""
+        vehicles: dict[str, Any] = {}
+        links: dict[str, Any] = {}
+        periods: list[float] = []
+        misses = steps_total = 0
+        for i, h in sorted(self.health.items()):
+            e = h.extra
+            vehicles[str(i)] = {
+                "final": bool(e.get("final")),
+                "period_p50_ms": h.period_p50 * 1e3,
+                "period_p99_ms": h.period_p99 * 1e3,
+                "period_max_ms": h.period_max * 1e3,
+                "work_p50_ms": e.get("work_p50_ms"),
+                "work_p99_ms": e.get("work_p99_ms"),
+                "work_max_ms": e.get("work_max_ms"),
+                "lateness_p50_ms": e.get("lateness_p50_ms"),
+                "lateness_p99_ms": e.get("lateness_p99_ms"),
+                "deadline_misses": h.late_steps,
+                "steps_with_stale_inputs": e.get("stale_steps"),
+                "steps_with_missing_inputs": h.missed_inputs,
+                "rejects": h.rejects,
+                "sensor_missing": e.get("sensor_missing"),
+            }
+            periods.append(h.period_p99 * 1e3)
+            misses += h.late_steps
+            steps_total += h.k
+            for link in h.links:
+                links[f"{link.peer}->{i}"] = {
+                    "received": link.received,
+                    "lost": link.lost,
+                    "late": link.late,
+                    "age_p50_ms": link.age_p50 * 1e3,
+                    "age_p99_ms": link.age_p99 * 1e3,
+                }
+        ph = self.physics_health
+        rejects = sum(h.rejects for h in self.health.values()) + (ph.rejects if ph else 0)
+        return {
+            "processes": {
+                "vehicles": vehicles,
+                "physics": dict(ph.extra) | {"deadline_misses": ph.late_steps} if ph else None,
+            },
+            "links": links,
+            "deadline_misses": misses,
+            "deadline_miss_rate": misses / steps_total if steps_total else None,
+            "vehicle_period_p99_ms": _pcts(periods),
+            "rejects_total": rejects + self.rejects,
+            "launcher_rejects": self.rejects,
+        }

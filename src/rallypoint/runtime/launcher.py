@@ -1,0 +1,360 @@
+"""`rallypoint up`: spawn the fleet, hand out the epoch, watch it, stop it, judge it.
+
+The launcher writes ``runs/<run-id>/`` (resolved config, design, one brief per process,
+logs), spawns the physics, the leader and N vehicles as OS processes with the current
+interpreter, waits until every one is ready (liveliness), publishes the shared epoch,
+follows the truth for the progress line and the summary, and stops everything by pid.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from rallypoint.model.design import Controller
+from rallypoint.model.metrics import assess
+from rallypoint.model.reference import simulate_sampled
+from rallypoint.model.trajectory import Trajectory
+from rallypoint.report.design_report import design_report
+from rallypoint.report.summary import outcome_fields, write_json
+from rallypoint.runtime.briefs import RunInfo, build_briefs, write_brief
+from rallypoint.runtime.fleet_report import FleetReport
+from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
+from rallypoint.runtime.procs import ChildProcesses
+from rallypoint.runtime.session import ZenohNode, ZenohSettings
+from rallypoint.scenario.load import scenario_to_toml
+from rallypoint.scenario.resolve import Resolved
+from rallypoint.wire.codec import decode, encode
+from rallypoint.wire.keys import Keys
+from rallypoint.wire.messages import (
+    DecodeError,
+    HealthMsg,
+    ReferenceMsg,
+    StartMsg,
+    StopMsg,
+    TruthMsg,
+)
+
+AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
+ROLES = ("physics", "leader", "vehicle")
+
+
+@dataclass
+class LaunchOptions:
+    """How `up` runs (CLI flags)."""
+
+    runs_root: Path = Path("runs")
+    fleet: str | None = None
+    spawn: frozenset[str] = frozenset(ROLES)
+    listen: tuple[str, ...] = ()
+    progress: bool = True
+    ready_timeout: float = 60.0
+    run_id: str | None = None
+    out: TextIO = field(default_factory=lambda: sys.stderr)
+
+
+@dataclass
+class LaunchResult:
+    """What `up` ends with."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    exit_code: int
+
+
+def program_argv(role: str, brief: Path) -> list[str]:
+    """How to start one process: ``agents/<role>.py`` from a checkout, else the CLI."""
+    script = AGENTS_DIR / f"{role}.py"
+    if script.exists():
+        return [sys.executable, str(script), "--spec", str(brief)]
+    return [sys.executable, "-m", "rallypoint.cli.main", role, "--spec", str(brief)]
+
+
+def _new_run_id(name: str) -> str:
+    return f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
+
+
+class Launcher:
+    """One `up` run."""
+
+    def __init__(self, res: Resolved, opts: LaunchOptions) -> None:
+        self.res = res
+        self.opts = opts
+        self.scn = res.scenario
+        self.run_id = opts.run_id or _new_run_id(self.scn.name)
+        self.run_dir = opts.runs_root / self.run_id
+        fleet = opts.fleet or self.scn.zenoh.fleet or self.run_id
+        self.fleet = "".join(c if c.isalnum() or c in "-_" else "-" for c in fleet)[:64]
+        self.keys = Keys(self.fleet)
+        self.report = FleetReport(res.topology.n)
+        self.interrupted = asyncio.Event()
+        self.done = asyncio.Event()
+        self.died: list[str] = []
+        self.names: dict[int, str] = {}
+        self._last_progress = 0.0
+
+    # --- set-up -------------------------------------------------------------------------
+
+    def _zenoh(self) -> tuple[ZenohSettings, dict[str, Any]]:
+        z = self.scn.zenoh
+        listen = self.opts.listen or z.listen or (loopback_endpoint(free_tcp_port()),)
+        mine = ZenohSettings(
+            mode="peer",
+            listen=tuple(listen),
+            connect=tuple(z.connect),
+            multicast_scouting=z.multicast_scouting,
+            gossip=z.gossip,
+            lease_s=z.lease,
+            config_file=z.config_file or None,
+        )
+        # Local children reach us on loopback; they listen on an ephemeral loopback port
+        # so gossip can mesh them directly with each other.
+        seeds = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen]
+        child = {
+            "mode": "peer",
+            "listen": ["tcp/127.0.0.1:0"],
+            "connect": seeds,
+            "multicast_scouting": z.multicast_scouting,
+            "gossip": z.gossip,
+            "lease_s": z.lease,
+            "config_file": z.config_file or None,
+        }
+        return mine, child
+
+    def _prepare(self, child_zenoh: dict[str, Any]) -> dict[str, Path]:
+        t = self.scn.timing
+        run = RunInfo(
+            fleet=self.fleet,
+            n=self.res.topology.n,
+            sample_period=t.sample_period,
+            steps=t.steps,
+            clock=t.clock,
+            time_scale=t.time_scale,
+            zenoh=child_zenoh,
+            has_leader=self.res.profile is not None,
+        )
+        self.run_info = run
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
+        write_json(
+            self.run_dir / "design.json",
+            design_report(self.res, with_delay_margin=self.res.topology.n <= 20),
+        )
+        physics, vehicles, leader = build_briefs(self.res, run)
+        briefs = {"physics": write_brief(self.run_dir / "physics.json", physics)}
+        if leader is not None:
+            briefs["leader"] = write_brief(self.run_dir / "leader.json", leader)
+        for v in vehicles:
+            briefs[f"vehicle-{v.id}"] = write_brief(self.run_dir / f"vehicle-{v.id}.json", v)
+        return briefs
+
+    def _expected_ready(self) -> list[str]:
+        keys = [self.keys.ready("physics")]
+        if self.res.profile is not None:
+            keys.append(self.keys.ready("leader"))
+        keys += [self.keys.ready("vehicle", i + 1) for i in range(self.res.topology.n)]
+        return keys
+
+    # --- live ---------------------------------------------------------------------------
+
+    def _on_truth(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload, TruthMsg)
+        except DecodeError:
+            self.report.rejects += 1
+            return
+        self.report.add_truth(msg)
+        if msg.k >= self.run_info.steps:
+            self.done.set()
+        self._progress(msg)
+
+    def _on_health(self, key: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload, HealthMsg)
+        except DecodeError:
+            self.report.rejects += 1
+            return
+        self.report.add_health(msg, physics=key == self.keys.physics_health)
+
+    def _on_reference(self, _key: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload, ReferenceMsg)
+        except DecodeError:
+            self.report.rejects += 1
+            return
+        self.report.add_reference(msg)
+
+    def _progress(self, msg: TruthMsg) -> None:
+        now = time.monotonic()
+        if not self.opts.progress or now - self._last_progress < 0.5:
+            return
+        self._last_progress = now
+        x, v = np.asarray(msg.x), np.asarray(msg.v)
+        total = self.run_info.steps * self.run_info.sample_period
+        line = (
+            f"t = {msg.t:7.2f} / {total:.1f} s   spread {x.max() - x.min():10.4g}   "
+            f"max|v| {np.abs(v).max():10.4g}"
+        )
+        out = self.opts.out
+        if out.isatty():
+            out.write("\r" + line)
+        else:
+            out.write(line + "\n")
+        out.flush()
+
+    async def _watch_children(self, children: ChildProcesses) -> None:
+        """A child that fails ends the run; all children gone ends it too."""
+        while not self.done.is_set():
+            codes = [(p, p.poll()) for p in children.procs]
+            failed = [(p, c) for p, c in codes if c not in (None, 0)]
+            if failed:
+                for p, c in failed:
+                    self.died.append(f"{self.names[p.pid]} (pid {p.pid}) exited with code {c}")
+                self.done.set()
+                return
+            if codes and all(c is not None for _, c in codes):
+                await asyncio.sleep(1.0)  # the last truth may still be in flight
+                self.done.set()
+                return
+            await asyncio.sleep(0.1)
+
+    async def run(self) -> LaunchResult:
+        """The whole run; never raises for a fleet failure (that is in the summary)."""
+        mine, child_zenoh = self._zenoh()
+        briefs = self._prepare(child_zenoh)
+        (self.run_dir / "run.json").write_text(
+            json.dumps({"fleet": self.fleet, "connect": list(mine.listen), "pid": None})
+        )
+        reference = simulate_sampled(
+            self.res.law,
+            self.res.topology,
+            self.res.initial,
+            self.scn.timing.duration,
+            profile=self.res.profile,
+            record_every=max(1, self.run_info.steps // 2000),
+        )
+        t_start = time.monotonic()
+        children = ChildProcesses(grace_s=3.0)
+        async with ZenohNode(mine) as node:
+            node.subscribe(self.keys.truth, self._on_truth)
+            node.subscribe(self.keys.all_health, self._on_health)
+            node.subscribe(self.keys.physics_health, self._on_health)
+            node.subscribe(self.keys.reference, self._on_reference)
+            ready = node.alive_watcher(self.keys.ready_all)
+            node.token(self.keys.alive("launcher"))
+            put_start = node.publisher(self.keys.start)
+            put_stop = node.publisher(self.keys.stop)
+            with children:
+                for name, path in briefs.items():
+                    role = name.split("-")[0]
+                    if role in self.opts.spawn:
+                        proc = children.spawn(
+                            program_argv(role, path), self.run_dir / "logs" / f"{name}.log"
+                        )
+                        self.names[proc.pid] = name
+                watch = asyncio.ensure_future(self._watch_children(children))
+                expected = self._expected_ready()
+                ok = await _first(
+                    ready.wait_for(expected, self.opts.ready_timeout), self.done, self.interrupted
+                )
+                ready_s = time.monotonic() - t_start
+                started = False
+                if ok is True and not self.done.is_set():
+                    lead_s = 0.3 + 0.01 * self.res.topology.n
+                    epoch = time.time_ns() + int(lead_s * 1e9)
+                    msg = encode(
+                        StartMsg(epoch, self.run_info.time_scale, self.run_info.sample_period)
+                    )
+                    for _ in range(3):
+                        put_start.put(msg)
+                        await asyncio.sleep(0.02)
+                    started = True
+                    await _first(self.done.wait(), self.interrupted)
+                elif ok is False:
+                    missing = sorted(set(expected) - ready.alive)
+                    names = ", ".join("/".join(m.rsplit("/", 2)[-2:]) for m in missing[:10])
+                    self.died.append(f"not ready within {self.opts.ready_timeout:g} s: {names}")
+                if self.interrupted.is_set():
+                    put_stop.put(encode(StopMsg("interrupted")))
+                # Give processes a moment to publish their final health and exit on their own.
+                await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
+                watch.cancel()
+                children.stop_all()
+            wall = time.monotonic() - t_start
+        summary = self._summary(reference.trajectory, children, ready_s, wall, started)
+        write_json(self.run_dir / "summary.json", summary)
+        self.report.save_truth(self.run_dir / "truth.npz")
+        code = 0 if summary["converged"] and not self.died and not summary["interrupted"] else 1
+        return LaunchResult(self.run_dir, summary, code)
+
+    def _summary(
+        self,
+        ref: Trajectory,
+        children: ChildProcesses,
+        ready_s: float,
+        wall: float,
+        started: bool,
+    ) -> dict[str, Any]:
+        res, run = self.res, self.run_info
+        traj = self.report.trajectory(run.sample_period)
+        final_x0 = self.report.final_reference()
+        predicted: float | None = None
+        if res.profile is not None:
+            # The rally point in force at the end (a live command may have moved it).
+            predicted = (
+                final_x0 if final_x0 is not None else res.profile.final(self.scn.timing.duration)
+            )
+        elif res.design.controller is Controller.LEADERLESS:
+            predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
+        body: dict[str, Any] = {
+            "scenario": self.scn.name,
+            "controller": res.design.controller.value,
+            "mode": "fleet",
+            "clock": run.clock,
+            "time_scale": run.time_scale,
+            "run_id": self.run_id,
+            "fleet": self.fleet,
+            "vehicles": res.topology.n,
+            "sample_period": run.sample_period,
+            "duration": self.scn.timing.duration,
+            "steps_expected": run.steps,
+            "steps_seen": int(traj.t.size) if traj is not None else 0,
+            "interrupted": self.interrupted.is_set(),
+            "started": started,
+            "died": self.died,
+            "exit_codes": {self.names.get(k, str(k)): v for k, v in children.exit_codes.items()},
+            "ready_after_s": ready_s,
+            "wall_time_s": wall,
+        }
+        if traj is not None and traj.t.size:
+            out = assess(traj, res.tolerances, predicted)
+            body.update(outcome_fields(out, predicted))
+            body["reference_final_x"] = [float(a) for a in ref.x[-1]]
+        else:
+            body.update({"converged": False, "predicted_agreement": predicted})
+        body.update(self.report.process_stats())
+        return body
+
+
+async def _first(*waits: Any) -> bool | None:
+    """Await the first of several coroutines/events; True/False from a wait_for, None if an
+    event fired first."""
+    tasks = []
+    for w in waits:
+        tasks.append(asyncio.ensure_future(w.wait() if isinstance(w, asyncio.Event) else w))
+    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for p in pending:
+        p.cancel()
+    first = tasks[0]
+    if first in done and not first.cancelled():
+        result = first.result()
+        return bool(result) if isinstance(result, bool) else None
+    return None

@@ -1,0 +1,231 @@
+"""Newest-value-per-source mailbox with step stamps, waits and link counters.
+
+A vehicle's step k needs its sensor[k] and each neighbour's estimate stamped k. Messages
+arrive whenever the network delivers them (maybe late, duplicated, reordered or never),
+so the mailbox keeps, per source, a small ring of the last few stamped values: the value
+stamped exactly k can still be taken after k+1 arrived. ``wait_for`` lets the step wait
+for its inputs up to a deadline; the counters record what the network did so a test or
+the health message can say how often a step ran on stale data.
+
+Pure asyncio logic, no Zenoh: call ``put`` and everything else from the loop thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import deque
+from collections.abc import Hashable, Iterable
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+__all__ = ["LinkCounters", "NewestMailbox", "Stamped"]
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Stamped(Generic[T]):
+    """One received value: its step stamp ``k``, the value, ``time.monotonic_ns()`` on arrival."""
+
+    k: int
+    value: T
+    received_ns: int
+
+
+@dataclass
+class LinkCounters:
+    """What happened on one source's link.
+
+    received: every arrival, duplicates included.
+    duplicates: arrivals whose stamp was already held (ignored, first copy kept).
+    out_of_order: arrivals stamped older than the newest already held.
+    late: arrivals of a stamp that a ``wait_for`` had already given up on.
+    missing: ``wait_for`` calls that timed out with this source not yet at the stamp.
+    used / used_stale: values taken with ``take``; stale = an older stamp than asked.
+    age_*: age of information (receive -> use) over ``take`` calls, in ns.
+    """
+
+    received: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    late: int = 0
+    missing: int = 0
+    used: int = 0
+    used_stale: int = 0
+    age_sum_ns: int = 0
+    age_max_ns: int = 0
+    age_last_ns: int = 0
+    _missed: deque[int] = field(default_factory=lambda: deque(maxlen=64), repr=False)
+
+    @property
+    def age_mean_ns(self) -> float:
+        """Mean age of information at use, ns (0 if nothing used yet)."""
+        return self.age_sum_ns / self.used if self.used else 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        """Plain numbers for a health message or summary."""
+        return {
+            "received": self.received,
+            "duplicates": self.duplicates,
+            "out_of_order": self.out_of_order,
+            "late": self.late,
+            "missing": self.missing,
+            "used": self.used,
+            "used_stale": self.used_stale,
+            "age_mean_ms": self.age_mean_ns / 1e6,
+            "age_max_ms": self.age_max_ns / 1e6,
+            "age_last_ms": self.age_last_ns / 1e6,
+        }
+
+
+class _Waiter:
+    __slots__ = ("future", "k", "sources")
+
+    def __init__(self, sources: frozenset[Hashable], k: int, future: asyncio.Future[None]) -> None:
+        self.sources = sources
+        self.k = k
+        self.future = future
+
+
+class NewestMailbox(Generic[T]):
+    """Per-source ring of the last ``depth`` stamped values, plus counters.
+
+    Sources are any hashable ids (vehicle ints, ``"sensor"``...). A source need not be
+    declared before its first ``put``; ``counters(source)`` creates it on demand.
+    """
+
+    def __init__(self, depth: int = 4) -> None:
+        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+            raise ValueError(f"NewestMailbox: depth must be an int >= 1, got {depth!r}")
+        self.depth = depth
+        self._rings: dict[Hashable, deque[Stamped[T]]] = {}
+        self._newest_k: dict[Hashable, int] = {}
+        self._counters: dict[Hashable, LinkCounters] = {}
+        self._waiters: list[_Waiter] = []
+
+    def counters(self, source: Hashable) -> LinkCounters:
+        """The counters of ``source`` (zeros if nothing was heard from it)."""
+        counters = self._counters.get(source)
+        if counters is None:
+            counters = self._counters[source] = LinkCounters()
+        return counters
+
+    def sources(self) -> list[Hashable]:
+        """Every source heard from or asked about."""
+        return list(self._counters)
+
+    def put(self, source: Hashable, k: int, value: T, received_ns: int | None = None) -> bool:
+        """Store ``value`` stamped ``k`` from ``source``; ``False`` if it was a duplicate."""
+        now = time.monotonic_ns() if received_ns is None else received_ns
+        counters = self.counters(source)
+        counters.received += 1
+        ring = self._rings.get(source)
+        if ring is None:
+            ring = self._rings[source] = deque(maxlen=self.depth)
+        if any(item.k == k for item in ring):
+            counters.duplicates += 1
+            return False
+        if k in counters._missed:
+            counters.late += 1
+            counters._missed.remove(k)
+        item = Stamped(k, value, now)
+        newest = self._newest_k.get(source)
+        if newest is not None and k < newest:
+            counters.out_of_order += 1
+            # Keep the ring sorted by stamp so the oldest stamp is the one evicted.
+            items = sorted([*ring, item], key=lambda s: s.k)[-self.depth :]
+            ring.clear()
+            ring.extend(items)
+        else:
+            ring.append(item)
+            self._newest_k[source] = k
+        if self._waiters:
+            self._wake(source)
+        return True
+
+    def get(self, source: Hashable, k: int) -> T | None:
+        """The value from ``source`` stamped exactly ``k``, or ``None``."""
+        for item in self._rings.get(source, ()):
+            if item.k == k:
+                return item.value
+        return None
+
+    def newest(self, source: Hashable) -> Stamped[T] | None:
+        """The highest-stamped value held from ``source``, or ``None``."""
+        ring = self._rings.get(source)
+        return ring[-1] if ring else None
+
+    def newest_k(self, source: Hashable) -> int | None:
+        """The highest stamp ever received from ``source``, or ``None``."""
+        return self._newest_k.get(source)
+
+    def take(self, source: Hashable, k: int, now_ns: int | None = None) -> Stamped[T] | None:
+        """The value to use at step ``k``: stamped exactly ``k``, else the newest older one.
+
+        Never returns a value stamped after ``k`` (hold-last, ALGORITHM.md §6). Updates the
+        ``used`` / ``used_stale`` / age-of-information counters. ``None`` if nothing usable.
+        """
+        best: Stamped[T] | None = None
+        for item in self._rings.get(source, ()):
+            if item.k <= k and (best is None or item.k > best.k):
+                best = item
+        if best is None:
+            return None
+        counters = self.counters(source)
+        counters.used += 1
+        if best.k < k:
+            counters.used_stale += 1
+        age = (time.monotonic_ns() if now_ns is None else now_ns) - best.received_ns
+        counters.age_sum_ns += age
+        counters.age_max_ns = max(counters.age_max_ns, age)
+        counters.age_last_ns = age
+        return best
+
+    def _ready(self, source: Hashable, k: int) -> bool:
+        newest = self._newest_k.get(source)
+        return newest is not None and newest >= k
+
+    def _wake(self, source: Hashable) -> None:
+        remaining: list[_Waiter] = []
+        for waiter in self._waiters:
+            if waiter.future.done():
+                continue
+            if source in waiter.sources and all(self._ready(s, waiter.k) for s in waiter.sources):
+                waiter.future.set_result(None)
+            else:
+                remaining.append(waiter)
+        self._waiters = remaining
+
+    async def wait_for(self, sources: Iterable[Hashable], k: int, timeout: float | None) -> bool:
+        """Wait until every source has a value stamped ``>= k``; ``False`` on timeout.
+
+        On timeout each source still short of ``k`` gets ``missing += 1``, and if its
+        value stamped ``k`` arrives later it is counted as ``late``. ``timeout`` is in
+        seconds (``<= 0`` just checks; ``None`` waits forever).
+        """
+        wanted = frozenset(sources)
+        for source in wanted:
+            self.counters(source)
+        if all(self._ready(s, k) for s in wanted):
+            return True
+        if timeout is None or timeout > 0:
+            future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+            waiter = _Waiter(wanted, k, future)
+            self._waiters.append(waiter)
+            try:
+                await asyncio.wait_for(future, timeout)
+                return True
+            except TimeoutError:
+                pass
+            finally:
+                if waiter in self._waiters:
+                    self._waiters.remove(waiter)
+        if all(self._ready(s, k) for s in wanted):
+            return True
+        for source in wanted:
+            if not self._ready(source, k):
+                counters = self.counters(source)
+                counters.missing += 1
+                counters._missed.append(k)
+        return False

@@ -1,0 +1,204 @@
+"""The physics process: the only holder of the truth (states, disturbances).
+
+Each step it publishes every vehicle's relative output y_ri[k] (ALGORITHM.md §1) and the
+truth (for the dashboard and the launcher), then advances the plant exactly
+(ALGORITHM.md §6: the augmented plant is linear, so e^{A_o τ} with u held is exact).
+
+Lockstep: after sensor[k] it waits for all controls[k] (and the leader's reference for
+k+1), then steps by T_s — the sampled reference, bit for bit. Realtime: at every sample
+instant it advances each vehicle through the period with the control that was in force,
+switching at the moment a new control arrived (quantised to T_s/64), so a late actuation
+is applied late rather than lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from rallypoint.model.design import Controller
+from rallypoint.model.fleet import FleetMatrices
+from rallypoint.model.sampled import zoh_blocks
+from rallypoint.runtime.briefs import PhysicsBrief, topology_of
+from rallypoint.runtime.clock import LoopStats, RealtimeClock
+from rallypoint.runtime.mailbox import NewestMailbox
+from rallypoint.runtime.participant import Participant
+from rallypoint.wire.messages import ControlMsg, HealthMsg, ReferenceMsg, SensorMsg, TruthMsg
+
+QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
+LEADER = -1
+
+
+class PhysicsNode:
+    """The plant of all N vehicles."""
+
+    def __init__(self, spec: PhysicsBrief, on_stop: Callable[[str], None] | None = None) -> None:
+        self.spec = spec
+        self.on_stop = on_stop
+        self.run = spec.run
+        self.law = spec.gains.law(spec.run.sample_period)
+        self.topology = topology_of(spec)
+        self.fleet = FleetMatrices.build(self.law.design, self.topology)
+        self.state = np.array(spec.plant0, dtype=np.float64)
+        self.n = self.run.n
+        self.u = np.zeros(self.n)
+        self.box: NewestMailbox[float] = NewestMailbox(depth=8)
+        self.x0 = 0.0
+        self.leader_follower = self.law.design.controller is Controller.LEADER_FOLLOWER
+        # realtime: per vehicle, (offset quanta within the current period, u) switches
+        self.switches: list[list[tuple[int, float]]] = [[] for _ in range(self.n)]
+        self.applied_k = np.full(self.n, -1)
+        self.late_controls = 0
+        self._clock: RealtimeClock | None = None
+        self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
+        i = int(key.rsplit("/", 2)[-2])
+        if msg.vehicle != i or not 1 <= i <= self.n:
+            return
+        if self._clock is None:
+            self.box.put(i, msg.k, msg.u, now)
+            return
+        # Realtime: switch to this control at its arrival time within the current period.
+        if msg.k <= self.applied_k[i - 1]:
+            return  # older than what is in force
+        self.applied_k[i - 1] = msg.k
+        due = self._clock.deadline_mono_ns(self._period_k)
+        q = int((now - due) * QUANTA / self._clock.period_ns)
+        if msg.k < self._period_k:
+            self.late_controls += 1
+        self.switches[i - 1].append((min(max(q, 0), QUANTA), msg.u))
+
+    def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
+        self.box.put(LEADER, msg.k, msg.x0, now)
+
+    def _zoh(self, quanta: int) -> tuple[np.ndarray, np.ndarray]:
+        if quanta not in self._zoh_cache:
+            tau = self.run.sample_period * quanta / QUANTA
+            phi, integ = zoh_blocks(self.law.design.A_o, tau)
+            self._zoh_cache[quanta] = (phi, integ @ self.law.design.B_u)
+        return self._zoh_cache[quanta]
+
+    def _advance_realtime(self) -> None:
+        """Integrate every vehicle through the period just ended, control switches included."""
+        held = [i for i in range(self.n) if not self.switches[i]]
+        if held:  # no new control this period: one exact step with u held, all at once
+            self.state[held] = self.law.plant_step(self.state[held], self.u[held])
+        for i in range(self.n):
+            sw = self.switches[i]
+            if not sw:
+                continue
+            pos = 0
+            s = self.state[i]
+            for q, u in sorted(sw, key=lambda e: e[0]):
+                if q > pos:
+                    phi, gam = self._zoh(q - pos)
+                    s = phi @ s + gam * self.u[i]
+                    pos = q
+                self.u[i] = u
+            if pos < QUANTA:
+                phi, gam = self._zoh(QUANTA - pos)
+                s = phi @ s + gam * self.u[i]
+            self.state[i] = s
+            sw.clear()
+
+    def _publish(self, k: int, put_sensor: list, put_truth: object) -> None:  # type: ignore[type-arg]
+        t = k * self.run.sample_period
+        x, v = self.state[:, 0], self.state[:, 1]
+        yr = self.fleet.sensor_readings(x, v, self.x0)
+        for i in range(self.n):
+            put_sensor[i](SensorMsg(k=k, t=t, yr=float(yr[i])))
+        d = self.state[:, 2:] @ self.law.design.shape.C_d
+        put_truth(TruthMsg.from_arrays(k, t, x, v, d))  # type: ignore[operator]
+
+    async def run_async(self) -> int:
+        """Run the whole mission; returns a process exit code."""
+        run = self.run
+        async with Participant(run, "physics", 0, self.on_stop) as part:
+            keys = part.keys
+            part.on(keys.all_controls, ControlMsg, self._on_control)
+            if run.has_leader:
+                part.on(keys.reference, ReferenceMsg, self._on_reference)
+            put_sensor = [part.publisher(keys.sensor(i + 1)) for i in range(self.n)]
+            put_truth = part.publisher(keys.truth)
+            put_health = part.publisher(keys.physics_health)
+            peers = [part.peer_alive("vehicle", i + 1) for i in range(self.n)]
+            if run.has_leader:
+                peers.append(part.peer_alive("leader"))
+            if run.dashboard:
+                peers.append(part.peer_alive("dashboard"))
+            await part.ready(peers, timeout=60.0)
+            start = await part.wait_start(timeout=120.0)
+            vehicles = list(range(1, self.n + 1))
+            ts = run.sample_period
+            if run.clock == "lockstep":
+                stats = LoopStats(None)
+                for k in range(run.steps + 1):
+                    t0 = time.monotonic_ns()
+                    if run.has_leader:
+                        if not await self.box.wait_for([LEADER], k, run.lockstep_timeout_s):
+                            print(f"physics: no reference for step {k}")
+                            return 1
+                        ref = self.box.take(LEADER, k)
+                        self.x0 = float(ref.value) if ref is not None else self.x0
+                    self._publish(k, put_sensor, put_truth)
+                    if k == run.steps or part.stopped.is_set():
+                        break
+                    if not await self.box.wait_for(vehicles, k, run.lockstep_timeout_s):
+                        print(f"physics: controls of step {k} missing")
+                        return 1
+                    for i in vehicles:
+                        got = self.box.take(i, k)
+                        self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
+                    self.state = self.law.plant_step(self.state, self.u)
+                    stats.record(k, t0, time.monotonic_ns())
+            else:
+                clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
+                self._clock = clock
+                stats = LoopStats(clock)
+                for k in range(run.steps + 1):
+                    self._period_k = k
+                    await clock.sleep_until(k)
+                    t0 = time.monotonic_ns()
+                    if k > 0:
+                        self._advance_realtime()
+                    if run.has_leader:
+                        ref = self.box.newest(LEADER)
+                        self.x0 = float(ref.value) if ref is not None else self.x0
+                    self._publish(k, put_sensor, put_truth)
+                    stats.record(k, t0, time.monotonic_ns())
+                    if part.stopped.is_set():
+                        break
+            s = stats.summary()
+            put_health(
+                HealthMsg(
+                    vehicle=0,
+                    t=run.steps * ts,
+                    k=run.steps,
+                    period_p50=0.0,
+                    period_p99=0.0,
+                    period_max=0.0,
+                    late_steps=stats.deadline_misses,
+                    missed_inputs=0,
+                    links=(),
+                    rejects=part.rejects.total,
+                    extra={
+                        "final": 1,
+                        "late_controls": self.late_controls,
+                        "work_p50_ms": _z(s["work"]["p50_ms"]),
+                        "work_p99_ms": _z(s["work"]["p99_ms"]),
+                        "work_max_ms": _z(s["work"]["max_ms"]),
+                    },
+                )
+            )
+            await asyncio.sleep(0.2)
+        return 0
+
+    _period_k: int = 0
+
+
+def _z(x: float) -> float:
+    return x if x == x and abs(x) != float("inf") else 0.0

@@ -1,0 +1,144 @@
+"""Entry point of the fleet's process programs (agents/*.py and `rallypoint vehicle|...`).
+
+A process is started either from a spec file the launcher wrote (``--spec``) or by hand
+from the scenario (``--config``, ``--fleet``, ``--id``, endpoints) — e.g. on another host.
+SIGINT/SIGTERM, a StopMsg or the launcher's disappearance end it gracefully: the task is
+cancelled, so every Zenoh session is closed on the way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from collections.abc import Callable, Coroutine, Sequence
+from typing import Any
+
+from rallypoint.runtime.briefs import (
+    LeaderBrief,
+    PhysicsBrief,
+    RunInfo,
+    SpecError,
+    VehicleBrief,
+    build_briefs,
+    read_brief,
+)
+from rallypoint.runtime.leader_node import LeaderNode
+from rallypoint.runtime.physics_node import PhysicsNode
+from rallypoint.runtime.vehicle_node import VehicleNode
+
+ROLES = ("vehicle", "physics", "leader")
+
+
+def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
+    """The arguments every process program takes."""
+    p.add_argument("--spec", help="spec file written by `rallypoint up` (runs/<id>/<role>.json)")
+    p.add_argument("--config", help="scenario TOML (when started by hand instead of --spec)")
+    p.add_argument("--fleet", help="fleet name (key prefix rallypoint/<fleet>), with --config")
+    if role == "vehicle":
+        p.add_argument("--id", type=int, help="vehicle id (1-based), with --config")
+    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
+    p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
+    p.add_argument("--dashboard", action="store_true", help="wait for the dashboard to be up")
+
+
+def spec_from_args(
+    role: str, args: argparse.Namespace
+) -> VehicleBrief | PhysicsBrief | LeaderBrief:
+    """Read ``--spec``, or derive this process's spec from the scenario by hand."""
+    if args.spec:
+        spec = read_brief(args.spec)
+        want = {"vehicle": VehicleBrief, "physics": PhysicsBrief, "leader": LeaderBrief}[role]
+        if not isinstance(spec, want):
+            raise SpecError(f"{args.spec}: kind: expected a {want.__name__}")
+        return spec
+    if not args.config or not args.fleet:
+        raise SpecError("expected --spec FILE, or --config SCENARIO with --fleet NAME")
+    from rallypoint.scenario.load import load_scenario
+    from rallypoint.scenario.resolve import resolve
+
+    overrides = {"timing.clock": args.clock} if args.clock else {}
+    res = resolve(load_scenario(args.config, overrides))
+    t = res.scenario.timing
+    zen = res.scenario.zenoh
+    run = RunInfo(
+        fleet=args.fleet,
+        n=res.topology.n,
+        sample_period=t.sample_period,
+        steps=t.steps,
+        clock=t.clock,
+        time_scale=t.time_scale,
+        zenoh={
+            "mode": zen.mode,
+            "listen": list(args.listen or zen.listen),
+            "connect": list(args.connect or zen.connect),
+            "multicast_scouting": zen.multicast_scouting,
+            "gossip": zen.gossip,
+            "lease_s": zen.lease,
+            "config_file": zen.config_file or None,
+        },
+        has_leader=res.profile is not None,
+        dashboard=bool(args.dashboard),
+    )
+    physics, vehicles, leader = build_briefs(res, run)
+    if role == "physics":
+        return physics
+    if role == "leader":
+        if leader is None:
+            raise SpecError(f"{args.config}: leader: this scenario has no leader")
+        return leader
+    vid: int | None = args.id
+    if vid is None or not 1 <= vid <= len(vehicles):
+        raise SpecError(f"--id: expected a vehicle id in 1..{len(vehicles)}, got {vid}")
+    return vehicles[vid - 1]
+
+
+def _node_coro(
+    spec: VehicleBrief | PhysicsBrief | LeaderBrief, on_stop: Callable[[str], None]
+) -> Coroutine[Any, Any, int]:
+    if isinstance(spec, VehicleBrief):
+        return VehicleNode(spec, on_stop).run_async()
+    if isinstance(spec, PhysicsBrief):
+        return PhysicsNode(spec, on_stop).run_async()
+    return LeaderNode(spec, on_stop).run_async()
+
+
+async def _supervise(spec: VehicleBrief | PhysicsBrief | LeaderBrief) -> int:
+    loop = asyncio.get_running_loop()
+    reason: list[str] = []
+
+    def stop(why: str) -> None:
+        reason.append(why)
+        task.cancel()
+
+    task = asyncio.ensure_future(_node_coro(spec, stop))
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop, sig.name)
+    try:
+        return await task
+    except asyncio.CancelledError:
+        print(f"stopped: {reason[0] if reason else 'cancelled'}", flush=True)
+        return 0 if reason and not reason[0].startswith("SIG") else 130
+
+
+def main(role: str, argv: Sequence[str] | None = None) -> int:
+    """Parse, build the spec, run the node; exit 2 with one line on bad input."""
+    p = argparse.ArgumentParser(prog=f"rallypoint {role}", description=f"Run one {role} process.")
+    add_arguments(p, role)
+    args = p.parse_args(argv)
+    return run_role(role, args)
+
+
+def run_role(role: str, args: argparse.Namespace) -> int:
+    """Run a process from parsed arguments."""
+    from rallypoint.scenario.errors import ConfigError
+
+    try:
+        spec = spec_from_args(role, args)
+    except (SpecError, ConfigError) as exc:
+        print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(_supervise(spec))

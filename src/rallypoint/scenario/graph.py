@@ -1,0 +1,230 @@
+"""The ``[graph]`` section: explicit edge lists, edge-list generators, absolute set.
+
+Generators are pure functions returning ``(i, j, 1.0)`` edges with 1-based ``i < j``.
+Connectivity is not checked here (the model's resolve step reports it as ``graph.absolute``
+or ``graph.edges``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from rallypoint.scenario.errors import ConfigError
+from rallypoint.scenario.schema import GRAPH_KINDS, Edge, GraphSpec
+from rallypoint.scenario.validate import Table, describe, to_list, to_number, vehicle_id
+
+_GRAPH_KEYS = ("kind", "n", "edges", "rows", "cols", "radius", "seed", "absolute")
+
+
+def path_edges(n: int) -> tuple[Edge, ...]:
+    """Path 1-2-...-n: n-1 edges."""
+    return tuple((i, i + 1, 1.0) for i in range(1, n))
+
+
+def ring_edges(n: int) -> tuple[Edge, ...]:
+    """Ring 1-2-...-n-1 (n >= 3): n edges."""
+    return (*path_edges(n), (1, n, 1.0))
+
+
+def star_edges(n: int) -> tuple[Edge, ...]:
+    """Star with hub 1: n-1 edges."""
+    return tuple((1, j, 1.0) for j in range(2, n + 1))
+
+
+def complete_edges(n: int) -> tuple[Edge, ...]:
+    """Every pair: n(n-1)/2 edges."""
+    return tuple((i, j, 1.0) for i in range(1, n + 1) for j in range(i + 1, n + 1))
+
+
+def grid_edges(rows: int, cols: int) -> tuple[Edge, ...]:
+    """4-neighbour grid, row-major ids (row r, col c is ``r*cols + c + 1``): 2rc-r-c edges."""
+    edges: list[Edge] = []
+    for r in range(rows):
+        for c in range(cols):
+            here = r * cols + c + 1
+            if c + 1 < cols:
+                edges.append((here, here + 1, 1.0))
+            if r + 1 < rows:
+                edges.append((here, here + cols, 1.0))
+    return tuple(edges)
+
+
+def random_geometric_edges(n: int, radius: float, seed: int) -> tuple[Edge, ...]:
+    """Nodes uniform in the unit square (``default_rng(seed)``), linked within ``radius``.
+
+    The result may be disconnected; the resolve step reports that.
+    """
+    points = np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 2))
+    dist = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    iu, ju = np.triu_indices(n, k=1)
+    near = dist[iu, ju] <= radius
+    return tuple((int(i) + 1, int(j) + 1, 1.0) for i, j in zip(iu[near], ju[near], strict=True))
+
+
+_GENERATORS = {
+    "path": path_edges,
+    "ring": ring_edges,
+    "star": star_edges,
+    "complete": complete_edges,
+}
+
+
+def parse_graph(top: Table, controller: str, seed: int, vehicles: int | None) -> GraphSpec:
+    """The ``[graph]`` section, generators expanded; ``vehicles`` is the CLI re-size override."""
+    t = top.sub("graph", _GRAPH_KEYS)
+    if not t.has("kind") and not t.has("edges"):
+        raise t.fail(
+            "kind",
+            "a graph: 'edges = [[i, j], ...]' or 'kind' = one of "
+            + ", ".join(repr(k) for k in GRAPH_KINDS),
+            "nothing",
+        )
+    kind = t.choice("kind", GRAPH_KINDS, "edges")
+    for k in ("rows", "cols"):
+        if kind != "grid":
+            t.forbid(k, "applies to kind = 'grid' only")
+    for k in ("radius", "seed"):
+        if kind != "random_geometric":
+            t.forbid(k, "applies to kind = 'random_geometric' only")
+    if kind != "edges":
+        t.forbid("edges", f"kind = {kind!r} generates the edges")
+    rows = cols = graph_seed = None
+    radius = None
+    if kind == "edges":
+        n, edges = _explicit_edges(t, vehicles)
+    elif kind == "grid":
+        if vehicles is not None:
+            raise ConfigError(
+                t.source,
+                "vehicles",
+                "no vehicle count for graph.kind = 'grid' (set graph.rows/graph.cols instead)",
+                str(vehicles),
+            )
+        rows, cols = t.integer("rows", ge=1), t.integer("cols", ge=1)
+        n = rows * cols
+        if n < 2:
+            raise t.fail("cols", "rows*cols >= 2 vehicles", f"{rows}x{cols}")
+        if t.has("n") and t.raw("n") != n:
+            raise t.fail("n", f"rows*cols = {n} (or leave n out)", describe(t.raw("n")))
+        t.raw("n")
+        edges = grid_edges(rows, cols)
+    else:
+        least = 3 if kind == "ring" else 2
+        if vehicles is not None:
+            t.raw("n")
+            if vehicles < least:
+                raise ConfigError(
+                    t.source,
+                    "vehicles",
+                    f"an integer >= {least} for graph.kind = {kind!r}",
+                    str(vehicles),
+                )
+            n = vehicles
+        elif not t.has("n"):
+            raise t.fail(
+                "n", f"the vehicle count (an integer >= {least}) for kind = {kind!r}", "nothing"
+            )
+        else:
+            n = t.integer("n", ge=2)
+            if n < least:
+                raise t.fail("n", f"an integer >= {least} for kind = {kind!r}", str(n))
+        if kind == "random_geometric":
+            radius = t.number("radius", gt=0, le=2)
+            graph_seed = t.integer("seed", seed, ge=0)
+            edges = random_geometric_edges(n, radius, graph_seed)
+        else:
+            edges = _GENERATORS[kind](n)
+    absolute = _absolute(t, controller, n)
+    t.done()
+    return GraphSpec(
+        kind=kind,
+        n=n,
+        edges=edges,
+        absolute=absolute,
+        rows=rows,
+        cols=cols,
+        radius=radius,
+        seed=graph_seed,
+    )
+
+
+def _explicit_edges(t: Table, vehicles: int | None) -> tuple[int, tuple[Edge, ...]]:
+    key = t.key("edges")
+    items = to_list(
+        t.require("edges", " for kind = 'edges'"),
+        t.source,
+        key,
+        "an array of [i, j] or [i, j, weight] edges",
+    )
+    if not items:
+        raise t.fail("edges", "at least one edge [i, j]", "an empty array")
+    n_given = t.integer("n", ge=2) if t.has("n") else None
+    edges: list[Edge] = []
+    seen: dict[tuple[int, int], int] = {}
+    for idx, item in enumerate(items):
+        ekey = f"{key}[{idx}]"
+        if not isinstance(item, list) or len(item) not in (2, 3):
+            raise ConfigError(
+                t.source, ekey, "[i, j] or [i, j, weight] with 1-based vehicle ids", describe(item)
+            )
+        i = vehicle_id(item[0], t.source, f"{ekey}[0]", n_given)
+        j = vehicle_id(item[1], t.source, f"{ekey}[1]", n_given)
+        weight = 1.0
+        if len(item) == 3:
+            weight = to_number(item[2], t.source, f"{ekey}[2]", gt=0)
+        if i == j:
+            raise ConfigError(
+                t.source,
+                ekey,
+                "an edge between two different vehicles (no self-loops)",
+                f"[{i}, {j}]",
+            )
+        pair = (min(i, j), max(i, j))
+        if pair in seen:
+            raise ConfigError(
+                t.source,
+                ekey,
+                f"each edge once in either orientation (same as {key}[{seen[pair]}])",
+                f"[{i}, {j}]",
+            )
+        seen[pair] = idx
+        edges.append((*pair, weight))
+    n = n_given if n_given is not None else max(max(e[0], e[1]) for e in edges)
+    if vehicles is not None and vehicles != n:
+        raise ConfigError(
+            t.source,
+            "vehicles",
+            f"{n}: graph.kind = 'edges' fixes the vehicle count (edit graph.edges to change it)",
+            str(vehicles),
+        )
+    return n, tuple(edges)
+
+
+def _absolute(t: Table, controller: str, n: int) -> tuple[int, ...]:
+    key = t.key("absolute")
+    if controller == "conventional":
+        value = t.raw("absolute", [])
+        if value != []:
+            raise t.fail(
+                "absolute",
+                "no absolute measurements for controller = 'conventional' (leave out or [])",
+                describe(value),
+            )
+        return ()
+    value = t.raw("absolute", [1])
+    if value == "all":
+        return tuple(range(1, n + 1))
+    if isinstance(value, Mapping):
+        every = Table(value, t.source, key, ("every",))
+        step = every.integer("every", ge=1)
+        return tuple(range(1, n + 1, step))
+    items = to_list(value, t.source, key, "an array of vehicle ids, 'all', or {every = k}")
+    ids: list[int] = []
+    for idx, item in enumerate(items):
+        vid = vehicle_id(item, t.source, f"{key}[{idx}]", n)
+        if vid in ids:
+            raise ConfigError(t.source, f"{key}[{idx}]", "each vehicle id once", str(vid))
+        ids.append(vid)
+    return tuple(sorted(ids))

@@ -1,0 +1,277 @@
+"""The resolved scenario: frozen dataclasses with every default filled in.
+
+Everything random (generated graphs, initial states, disturbance amplitudes) is already
+drawn, so downstream code never re-derives it. Vehicle ids are 1-based everywhere.
+Vectors and matrices are tuples (hashable); convert with ``numpy.asarray``.
+A field that does not apply to the chosen options is ``None`` (e.g. ``omega`` for a
+constant disturbance, ``alpha_v`` for leader-follower).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+Vector = tuple[float, ...]
+Matrix = tuple[tuple[float, ...], ...]
+Edge = tuple[int, int, float]
+
+CONTROLLERS = ("leaderless", "leader_follower", "conventional")
+GRAPH_KINDS = ("edges", "path", "ring", "star", "complete", "grid", "random_geometric")
+DISTURBANCE_SHAPES = ("constant", "ramp", "sinusoid", "constant_sinusoid", "custom")
+CANCELLATIONS = ("interval_mean", "held")
+LEADER_PROFILES = ("constant", "square", "steps")
+CLOCKS = ("realtime", "lockstep")
+JITTER_DISTRIBUTIONS = ("uniform", "normal", "exponential")
+STALENESS = ("hold", "predict")
+ZENOH_MODES = ("peer", "client", "router")
+RERUN_SINKS = ("save", "spawn", "serve", "connect", "none")
+
+
+def disturbance_matrices(shape: str, omega: float | None) -> tuple[Matrix, Vector]:
+    """``(S_d, C_d)`` of a preset exosystem (ALGORITHM.md §2); not for ``custom``."""
+    w = 0.0 if omega is None else omega
+    if shape == "constant":
+        return ((0.0,),), (1.0,)
+    if shape == "ramp":
+        return ((0.0, 1.0), (0.0, 0.0)), (1.0, 0.0)
+    if shape == "sinusoid":
+        return ((0.0, w), (-w, 0.0)), (1.0, 0.0)
+    if shape == "constant_sinusoid":
+        return ((0.0, 0.0, 0.0), (0.0, 0.0, w), (0.0, -w, 0.0)), (1.0, 1.0, 0.0)
+    raise ValueError(f"no preset exosystem for disturbance shape {shape!r}")
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Double integrator with absolute output ``y = g1 x + g2 v`` (``g1 != 0``)."""
+
+    g1: float = 1.0
+    g2: float = 0.0
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """Undirected communication graph and the vehicles with an absolute measurement.
+
+    ``edges`` holds ``(i, j, w)`` with ``i < j`` (1-based) and weight ``w > 0``, generators
+    already expanded. ``absolute`` is the sorted ids with ``b_i = 1`` (leader-follower: the
+    vehicles that hear the leader; conventional: always empty). ``rows``/``cols`` (grid),
+    ``radius``/``seed`` (random_geometric) record the generator's parameters.
+    """
+
+    kind: str
+    n: int
+    edges: tuple[Edge, ...]
+    absolute: tuple[int, ...]
+    rows: int | None = None
+    cols: int | None = None
+    radius: float | None = None
+    seed: int | None = None
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """Exosystem ``ż_i = S_d z_i, d_i = C_d z_i`` and every vehicle's true ``z_i(0)``.
+
+    ``initial`` is N rows of ``nz`` numbers; ``omega`` is set for the sinusoidal shapes only.
+    """
+
+    shape: str
+    nz: int
+    S_d: Matrix
+    C_d: Vector
+    initial: Matrix
+    omega: float | None = None
+
+
+@dataclass(frozen=True)
+class InitialSpec:
+    """True initial positions/velocities (N each) and observer states (N x (2+nz))."""
+
+    x: Vector
+    v: Vector
+    observer: Matrix
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Gain-design weights (ALGORITHM.md §3-§4); ``alpha_v`` is ``None`` unless leaderless."""
+
+    Q_c: Matrix
+    r_c: float
+    Q_o: Matrix
+    r_o: float
+    cancellation: str = "interval_mean"
+    alpha_v: float | None = None
+
+
+@dataclass(frozen=True)
+class LeaderSpec:
+    """The leader's rally-point profile ``x0(t)`` (leader-follower only).
+
+    ``constant`` uses ``x0``; ``square`` uses ``low``/``high``/``half_period``/``start``;
+    ``steps`` uses ``steps`` = ``((t, x0), ...)`` with strictly increasing ``t`` from 0.
+    """
+
+    profile: str
+    x0: float | None = None
+    low: float | None = None
+    high: float | None = None
+    half_period: float | None = None
+    start: float | None = None
+    steps: tuple[tuple[float, float], ...] = ()
+
+    def reference(self, t: float) -> float:
+        """The commanded rally point at time ``t`` (seconds)."""
+        if self.profile == "constant":
+            return self.x0 if self.x0 is not None else 0.0
+        if self.profile == "square":
+            low, high = self.low or 0.0, self.high or 0.0
+            start, half = self.start or 0.0, self.half_period or 1.0
+            if t < start:
+                return low
+            return high if int((t - start) // half) % 2 == 0 else low
+        value = self.steps[0][1] if self.steps else 0.0
+        for t_step, x0 in self.steps:
+            if t >= t_step:
+                value = x0
+        return value
+
+
+@dataclass(frozen=True)
+class TimingSpec:
+    """Sample period ``T_s``, simulated duration, clock and recording decimation."""
+
+    sample_period: float = 0.01
+    duration: float = 30.0
+    clock: str = "realtime"
+    time_scale: float = 1.0
+    record_every: int = 1
+
+    @property
+    def steps(self) -> int:
+        """Number of sample periods in the run, ``round(duration / sample_period)``."""
+        return round(self.duration / self.sample_period)
+
+
+@dataclass(frozen=True)
+class CriteriaSpec:
+    """What counts as stationary consensus at the end of a run."""
+
+    spread: float = 0.05
+    speed: float = 1e-3
+    stop_error: float = 0.05
+    settle_window: float = 1.0
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    """Impairment of one directed link ``src -> dst`` (applied at the receiver ``dst``)."""
+
+    src: int
+    dst: int
+    loss: float = 0.0
+    burst_length: float = 1.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    jitter_distribution: str = "uniform"
+    duplicate: float = 0.0
+    reorder: float = 0.0
+
+
+@dataclass(frozen=True)
+class Outage:
+    """A scripted outage ``[start, end)``: a whole vehicle or one directed link ``(src, dst)``."""
+
+    start: float
+    end: float
+    vehicle: int | None = None
+    link: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """Default impairment for every directed link, per-link overrides and outages.
+
+    ``links`` holds fully resolved overrides (defaults filled in); use :meth:`impairment`.
+    """
+
+    loss: float = 0.0
+    burst_length: float = 1.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    jitter_distribution: str = "uniform"
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    staleness: str = "hold"
+    impair_sensor: bool = False
+    impair_control: bool = False
+    links: tuple[LinkImpairment, ...] = ()
+    outages: tuple[Outage, ...] = ()
+
+    def impairment(self, src: int, dst: int) -> LinkImpairment:
+        """The impairment of directed link ``src -> dst``: its override or the defaults."""
+        for link in self.links:
+            if (link.src, link.dst) == (src, dst):
+                return link
+        return LinkImpairment(
+            src,
+            dst,
+            self.loss,
+            self.burst_length,
+            self.delay,
+            self.jitter,
+            self.jitter_distribution,
+            self.duplicate,
+            self.reorder,
+        )
+
+
+@dataclass(frozen=True)
+class ZenohSpec:
+    """Zenoh session settings.
+
+    ``config_file`` is an absolute path (or ``""``); ``fleet = ""`` means "generated per run".
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip: bool = True
+    lease: float = 1.0
+    config_file: str = ""
+    fleet: str = ""
+
+
+@dataclass(frozen=True)
+class RerunSpec:
+    """Where the dashboard sends its Rerun stream."""
+
+    sink: str = "save"
+    url: str = ""
+    web_port: int = 9090
+    grpc_port: int = 9876
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fully resolved scenario; ``n`` is the vehicle count, ``source`` the file read."""
+
+    source: str
+    name: str
+    description: str
+    controller: str
+    seed: int
+    n: int
+    vehicle: VehicleSpec
+    graph: GraphSpec
+    disturbance: DisturbanceSpec
+    initial: InitialSpec
+    design: DesignSpec
+    timing: TimingSpec
+    criteria: CriteriaSpec
+    network: NetworkSpec
+    zenoh: ZenohSpec
+    rerun: RerunSpec
+    leader: LeaderSpec | None = None
