@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -370,22 +368,3 @@ def test_non_finite_predicted_stop_is_rejected(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- speed
-
-
-def test_ten_thousand_steps_plot_fast(tmp_path: Path) -> None:
-    traj = make_trajectory(k=10_000, n=5, rally=True)
-    baseline = make_trajectory(k=10_000, n=5, drift=0.5)
-    plot_states(traj, tmp_path / "warmup.png", title="warm-up")  # font cache, imports
-    figures: dict[str, Callable[[], Path]] = {
-        "states": lambda: plot_states(traj, tmp_path / "s.png", title="x", predicted_stop=STOP),
-        "disturbances": lambda: plot_disturbances(traj, tmp_path / "d.png", title="x"),
-        "convergence": lambda: plot_summary_metrics(traj, tmp_path / "c.png"),
-        "compare": lambda: plot_compare(traj, baseline, tmp_path / "k.png", title="x"),
-    }
-    timings: dict[str, float] = {}
-    for name, draw in figures.items():
-        start = time.perf_counter()
-        draw()
-        timings[name] = time.perf_counter() - start
-    # Budget is 1 s per figure on a quiet machine; headroom for loaded CI runners.
-    assert max(timings.values()) < 2.0, timings

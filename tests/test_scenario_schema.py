@@ -20,6 +20,7 @@ from rallypoint.scenario import (
     scenario_to_dict,
     scenario_to_toml,
 )
+from rallypoint.scenario.resolve import profile_of
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 SHIPPED = sorted(CONFIGS.glob("*.toml"))
@@ -113,8 +114,8 @@ def test_paper_leader_follower_and_conventional_resolve_as_documented() -> None:
     # values are amplitudes of a_i sin(wt): z_i(0) = [0, a_i].
     assert lf.disturbance.initial == ((0.0, 7.0), (0.0, 5.5), (0.0, 6.0), (0.0, 2.0), (0.0, 4.0))
     assert lf.leader is not None and lf.leader.profile == "square"
-    assert lf.leader.reference(0.0) == 10.0
-    assert lf.leader.reference(lf.leader.half_period or 0.0) == -10.0
+    assert profile_of(lf).value(0.0) == 10.0
+    assert profile_of(lf).value(lf.leader.half_period or 0.0) == -10.0
     conv = load_scenario(CONFIGS / "paper-conventional.toml")
     assert conv.controller == "conventional"
     assert conv.graph.absolute == ()
@@ -674,7 +675,7 @@ def test_round_trip_keeps_links_outages_leader_steps_and_custom_shape(tmp_path: 
         + '[zenoh]\nlisten = ["tcp/127.0.0.1:7447"]\nfleet = "demo-1"\n'
     )
     scn = load_scenario(write(tmp_path, text))
-    assert scn.leader is not None and scn.leader.reference(5.0) == -2.0
+    assert scn.leader is not None and profile_of(scn).value(5.0) == -2.0
     assert scenario_from_dict(scenario_to_dict(scn), scn.source) == scn
     assert load_scenario(write(tmp_path, scenario_to_toml(scn), "again.toml")).network == (
         scn.network

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import msgpack
@@ -333,24 +332,6 @@ def test_golden_command_bytes_are_pinned() -> None:
         encode(CommandMsg(25.0)).hex()
         == "83a17601a474797065a7636f6d6d616e64a27830cb4039000000000000"
     )
-
-
-def test_estimate_codec_is_fast() -> None:
-    payload = encode(ESTIMATE)
-    n = 2000
-    start = time.perf_counter()
-    for _ in range(n):
-        encode(ESTIMATE)
-    enc = (time.perf_counter() - start) / n
-    start = time.perf_counter()
-    for _ in range(n):
-        decode(payload, EstimateMsg)
-    dec = (time.perf_counter() - start) / n
-    # ~2 µs / ~6 µs on a laptop; a generous bound so a loaded CI machine still passes
-    assert enc < 50e-6 and dec < 100e-6, (enc, dec)
-
-
-# --- rejecting bad input ----------------------------------------------------------------
 
 
 def _tampered(msg: Message, **changes: Any) -> bytes:

@@ -206,3 +206,17 @@ def grid_edges(rows: int, cols: int) -> list[tuple[int, int]]:
             if r + 1 < rows:
                 out.append((k, k + cols))
     return out
+
+
+def random_geometric_edges(n: int, radius: float, seed: int) -> list[tuple[int, int]]:
+    """Nodes uniform in the unit square (``default_rng(seed)``), linked within ``radius``.
+
+    A k-d tree keeps this O(n log n); the graph may come out disconnected, which the
+    design reports.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 2))
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    return [(int(i), int(j)) for i, j in pairs]

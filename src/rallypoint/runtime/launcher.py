@@ -331,6 +331,7 @@ class Launcher:
             "started": started,
             "died": self.died,
             "exit_codes": {self.names.get(k, str(k)): v for k, v in children.exit_codes.items()},
+            "pids": {name: pid for pid, name in self.names.items()},
             "ready_after_s": ready_s,
             "wall_time_s": wall,
         }

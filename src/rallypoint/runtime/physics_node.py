@@ -26,7 +26,14 @@ from rallypoint.runtime.briefs import PhysicsBrief, topology_of
 from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
-from rallypoint.wire.messages import ControlMsg, HealthMsg, ReferenceMsg, SensorMsg, TruthMsg
+from rallypoint.wire.messages import (
+    ControlMsg,
+    DecodeError,
+    HealthMsg,
+    ReferenceMsg,
+    SensorMsg,
+    TruthMsg,
+)
 
 QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
 LEADER = -1
@@ -58,7 +65,9 @@ class PhysicsNode:
     def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
         i = int(key.rsplit("/", 2)[-2])
         if msg.vehicle != i or not 1 <= i <= self.n:
-            return
+            raise DecodeError(
+                f"ControlMsg.vehicle: expected {i} (the key's id), got {msg.vehicle}", "key"
+            )
         if self._clock is None:
             self.box.put(i, msg.k, msg.u, now)
             return
@@ -131,6 +140,10 @@ class PhysicsNode:
             if run.dashboard:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
+            # Warm the numeric paths so step 0 is not late.
+            self.fleet.sensor_readings(self.state[:, 0], self.state[:, 1], 0.0)
+            TruthMsg.from_arrays(0, 0.0, self.state[:, 0], self.state[:, 1], self.state[:, 0])
+            self.law.plant_step(self.state[:1], self.u[:1])
             start = await part.wait_start(timeout=120.0)
             vehicles = list(range(1, self.n + 1))
             ts = run.sample_period

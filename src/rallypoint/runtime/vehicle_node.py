@@ -28,6 +28,7 @@ from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
     ControlMsg,
+    DecodeError,
     EstimateMsg,
     HealthMsg,
     LinkHealth,
@@ -73,8 +74,11 @@ class VehicleNode:
 
     def _on_estimate(self, msg: EstimateMsg, key: str, now: int) -> None:
         j = int(key.rsplit("/", 2)[-2])
-        if msg.vehicle == j:
-            self.box.put(j, msg.k, msg, now)
+        if msg.vehicle != j:
+            raise DecodeError(
+                f"EstimateMsg.vehicle: expected {j} (the key's id), got {msg.vehicle}", "key"
+            )
+        self.box.put(j, msg.k, msg, now)
 
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
         self.box.put(LEADER, msg.k, msg.x0, now)
@@ -102,6 +106,7 @@ class VehicleNode:
             if run.dashboard:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
+            self._step(-1, np.array(spec.observer0, dtype=np.float64))  # warm the code paths
             start = await part.wait_start(timeout=120.0)
             clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
             stats = LoopStats(clock if run.clock == "realtime" else None)
@@ -146,10 +151,11 @@ class VehicleNode:
         now = time.monotonic_ns()
         stale = False
         sensor = self.box.take(SENSOR, k, now)
-        if sensor is None:  # nothing ever received: the controller cannot act safely
-            raise RuntimeError(f"vehicle {self.spec.id}: no sensor reading at step {k}")
-        stale |= sensor.k != k
-        self.ages[SENSOR].append((now - sensor.received_ns) / 1e9)
+        if sensor is not None:
+            stale |= sensor.k != k
+            self.ages[SENSOR].append((now - sensor.received_ns) / 1e9)
+        else:
+            stale = True
         nbrs: list[tuple[float, float, float]] = []
         for j, w in self.neighbours:
             got = self.box.take(j, k, now)
@@ -166,7 +172,8 @@ class VehicleNode:
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
         sx, sv, sy = relative_terms(self.law.design, est[0], est[1], nbrs, self.spec.b, x0)
         u = float(self.law.control(est[1], est[2:], sx, sv))
-        eps = sy - float(sensor.value)  # type: ignore[arg-type]
+        # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
+        eps = sy - float(sensor.value) if sensor is not None else 0.0  # type: ignore[arg-type]
         nxt = self.law.observer_step(est, u, eps)
         return u, nxt, stale
 

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import numpy as np
-
+from rallypoint.model import topology
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.schema import GRAPH_KINDS, Edge, GraphSpec
 from rallypoint.scenario.validate import Table, describe, to_list, to_number, vehicle_id
@@ -18,49 +17,39 @@ from rallypoint.scenario.validate import Table, describe, to_list, to_number, ve
 _GRAPH_KEYS = ("kind", "n", "edges", "rows", "cols", "radius", "seed", "absolute")
 
 
+def _one_based(edges: list[tuple[int, int]]) -> tuple[Edge, ...]:
+    # Schema convention: i < j.
+    return tuple((min(i, j) + 1, max(i, j) + 1, 1.0) for i, j in edges)
+
+
 def path_edges(n: int) -> tuple[Edge, ...]:
     """Path 1-2-...-n: n-1 edges."""
-    return tuple((i, i + 1, 1.0) for i in range(1, n))
+    return _one_based(topology.path_edges(n))
 
 
 def ring_edges(n: int) -> tuple[Edge, ...]:
     """Ring 1-2-...-n-1 (n >= 3): n edges."""
-    return (*path_edges(n), (1, n, 1.0))
+    return _one_based(topology.ring_edges(n))
 
 
 def star_edges(n: int) -> tuple[Edge, ...]:
     """Star with hub 1: n-1 edges."""
-    return tuple((1, j, 1.0) for j in range(2, n + 1))
+    return _one_based(topology.star_edges(n))
 
 
 def complete_edges(n: int) -> tuple[Edge, ...]:
     """Every pair: n(n-1)/2 edges."""
-    return tuple((i, j, 1.0) for i in range(1, n + 1) for j in range(i + 1, n + 1))
+    return _one_based(topology.complete_edges(n))
 
 
 def grid_edges(rows: int, cols: int) -> tuple[Edge, ...]:
     """4-neighbour grid, row-major ids (row r, col c is ``r*cols + c + 1``): 2rc-r-c edges."""
-    edges: list[Edge] = []
-    for r in range(rows):
-        for c in range(cols):
-            here = r * cols + c + 1
-            if c + 1 < cols:
-                edges.append((here, here + 1, 1.0))
-            if r + 1 < rows:
-                edges.append((here, here + cols, 1.0))
-    return tuple(edges)
+    return _one_based(topology.grid_edges(rows, cols))
 
 
 def random_geometric_edges(n: int, radius: float, seed: int) -> tuple[Edge, ...]:
-    """Nodes uniform in the unit square (``default_rng(seed)``), linked within ``radius``.
-
-    The result may be disconnected; the resolve step reports that.
-    """
-    points = np.random.default_rng(seed).uniform(0.0, 1.0, size=(n, 2))
-    dist = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    iu, ju = np.triu_indices(n, k=1)
-    near = dist[iu, ju] <= radius
-    return tuple((int(i) + 1, int(j) + 1, 1.0) for i, j in zip(iu[near], ju[near], strict=True))
+    """Nodes uniform in the unit square, linked within ``radius`` (may be disconnected)."""
+    return _one_based(topology.random_geometric_edges(n, radius, seed))
 
 
 _GENERATORS = {

@@ -7,6 +7,7 @@ ConfigError naming the key to change.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -104,6 +105,11 @@ def resolve(scn: Scenario, *, check_sampled: bool = True) -> Resolved:
         raise ConfigError(src, key, "a graph the controller can run on", str(exc)) from exc
     except DesignError as exc:
         raise ConfigError(src, "design", "a design that passes certification", str(exc)) from exc
+    except np.linalg.LinAlgError as exc:
+        # Extreme weights (e.g. r_c = 1e-300) make the Riccati solvers fail numerically.
+        raise ConfigError(
+            src, "design", "weights the Riccati solvers can handle", f"{exc} (LinAlgError)"
+        ) from exc
     ts = scn.timing.sample_period
     if check_sampled and not sampled_stability(des, ts).stable:
         limit = max_stable_sample_period(des)
@@ -122,7 +128,16 @@ def resolve(scn: Scenario, *, check_sampled: bool = True) -> Resolved:
     )
     crit = scn.criteria
     tol = Tolerances(spread=crit.spread, speed=crit.speed, stop_error=crit.stop_error)
-    return Resolved(scn, topo, shape, des, law, ini, profile_of(scn), tol)
+    res = Resolved(scn, topo, shape, des, law, ini, profile_of(scn), tol)
+    stops = (res.predicted_stop, res.predicted_stop_continuous)
+    if not all(p is None or math.isfinite(p) for p in stops):
+        raise ConfigError(
+            src,
+            "initial",
+            "initial states and disturbances small enough for a finite stop point",
+            "a predicted stop point that overflows",
+        )
+    return res
 
 
 def conventional_variant(scn: Scenario) -> Scenario:

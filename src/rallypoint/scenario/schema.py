@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rallypoint.model.disturbance import DisturbanceShape
+
 Vector = tuple[float, ...]
 Matrix = tuple[tuple[float, ...], ...]
 Edge = tuple[int, int, float]
@@ -31,14 +33,16 @@ def disturbance_matrices(shape: str, omega: float | None) -> tuple[Matrix, Vecto
     """``(S_d, C_d)`` of a preset exosystem (ALGORITHM.md §2); not for ``custom``."""
     w = 0.0 if omega is None else omega
     if shape == "constant":
-        return ((0.0,),), (1.0,)
-    if shape == "ramp":
-        return ((0.0, 1.0), (0.0, 0.0)), (1.0, 0.0)
-    if shape == "sinusoid":
-        return ((0.0, w), (-w, 0.0)), (1.0, 0.0)
-    if shape == "constant_sinusoid":
-        return ((0.0, 0.0, 0.0), (0.0, 0.0, w), (0.0, -w, 0.0)), (1.0, 1.0, 0.0)
-    raise ValueError(f"no preset exosystem for disturbance shape {shape!r}")
+        ds = DisturbanceShape.constant()
+    elif shape == "ramp":
+        ds = DisturbanceShape.ramp()
+    elif shape == "sinusoid":
+        ds = DisturbanceShape.sinusoid(w)
+    elif shape == "constant_sinusoid":
+        ds = DisturbanceShape.constant_sinusoid(w)
+    else:
+        raise ValueError(f"no preset exosystem for disturbance shape {shape!r}")
+    return tuple(tuple(float(a) for a in row) for row in ds.S_d), tuple(float(a) for a in ds.C_d)
 
 
 @dataclass(frozen=True)
@@ -120,22 +124,6 @@ class LeaderSpec:
     half_period: float | None = None
     start: float | None = None
     steps: tuple[tuple[float, float], ...] = ()
-
-    def reference(self, t: float) -> float:
-        """The commanded rally point at time ``t`` (seconds)."""
-        if self.profile == "constant":
-            return self.x0 if self.x0 is not None else 0.0
-        if self.profile == "square":
-            low, high = self.low or 0.0, self.high or 0.0
-            start, half = self.start or 0.0, self.half_period or 1.0
-            if t < start:
-                return low
-            return high if int((t - start) // half) % 2 == 0 else low
-        value = self.steps[0][1] if self.steps else 0.0
-        for t_step, x0 in self.steps:
-            if t >= t_step:
-                value = x0
-        return value
 
 
 @dataclass(frozen=True)

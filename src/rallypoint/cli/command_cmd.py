@@ -1,0 +1,76 @@
+"""`rallypoint command --fleet NAME --rally-point X`: move the leader's rally point live."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rallypoint.runtime.session import ZenohNode, ZenohSettings
+from rallypoint.wire.codec import encode
+from rallypoint.wire.keys import Keys
+from rallypoint.wire.messages import CommandMsg
+
+
+def add_parser(sub: Any) -> None:
+    """Register the sub-command."""
+    p = sub.add_parser(
+        "command",
+        help="send a live command to a running fleet (move the rally point)",
+        description="Publish a rally-point command on <prefix>/leader/command. The fleet's "
+        "Zenoh endpoint is found from runs/*/run.json unless --connect is given.",
+    )
+    p.add_argument("--fleet", required=True, help="fleet name of the running fleet")
+    p.add_argument("--rally-point", type=float, required=True, help="new rally point x0")
+    p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint of the fleet")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="where to look for run.json")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the leader")
+    p.set_defaults(run=run)
+
+
+def _endpoints(fleet: str, runs: Path) -> list[str]:
+    for info in sorted(runs.glob("*/run.json"), key=lambda p: p.stat().st_mtime, reverse=True):
+        try:
+            data = json.loads(info.read_text())
+        except (OSError, ValueError):
+            continue
+        if data.get("fleet") == fleet:
+            return [str(e) for e in data.get("connect", [])]
+    return []
+
+
+async def _send(keys: Keys, settings: ZenohSettings, x0: float, timeout: float) -> bool:
+    async with ZenohNode(settings) as node:
+        watcher = node.alive_watcher(keys.alive("leader"))
+        if not await watcher.wait_for([keys.alive("leader")], timeout):
+            return False
+        pub = node.publisher(keys.command)
+        pub.put(encode(CommandMsg(x0=x0)))
+        await asyncio.sleep(0.2)  # let it leave before the session closes
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    """Send the command; exit 0 if the leader was there to hear it, 1 if not, 2 bad input."""
+    try:
+        keys = Keys(args.fleet)
+    except ValueError as exc:
+        print(f"rallypoint command: error: --fleet: {exc}", file=sys.stderr)
+        return 2
+    connect = args.connect or _endpoints(args.fleet, args.runs)
+    if not connect:
+        print(
+            f"rallypoint command: error: --connect: no endpoint given and no run of fleet "
+            f"{args.fleet!r} found under {args.runs}/",
+            file=sys.stderr,
+        )
+        return 2
+    settings = ZenohSettings(mode="peer", connect=tuple(connect), listen=("tcp/127.0.0.1:0",))
+    if not asyncio.run(_send(keys, settings, args.rally_point, args.timeout)):
+        print(f"rallypoint command: fleet {args.fleet!r} has no leader alive", file=sys.stderr)
+        return 1
+    print(f"rally point of fleet {args.fleet} set to {args.rally_point:g}")
+    return 0

@@ -1,0 +1,119 @@
+"""Run `rallypoint up` as a real subprocess and read back what it wrote (test helper)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class FleetRun:
+    """One finished `up` run."""
+
+    code: int
+    stdout: str
+    stderr: str
+    run_dir: Path
+    summary: dict[str, Any]
+
+    def truth(self) -> dict[str, np.ndarray]:
+        """truth.npz as arrays (k, x, v, d)."""
+        with np.load(self.run_dir / "truth.npz") as data:
+            return {k: data[k] for k in data.files}
+
+
+def config(name: str) -> str:
+    """Path of a shipped scenario."""
+    return str(REPO / "configs" / f"{name}.toml")
+
+
+def _run_dir(runs: Path) -> Path:
+    dirs = [d for d in runs.iterdir() if d.is_dir()]
+    assert len(dirs) == 1, f"expected one run dir in {runs}, found {dirs}"
+    return dirs[0]
+
+
+def up(tmp: Path, scenario: str, *args: str, timeout: float = 240.0) -> FleetRun:
+    """`rallypoint up SCENARIO --runs tmp/runs --quiet ARGS...` to completion."""
+    runs = tmp / "runs"
+    cmd = [
+        sys.executable,
+        "-m",
+        "rallypoint.cli.main",
+        "up",
+        config(scenario),
+        "--runs",
+        str(runs),
+        "--quiet",
+        *args,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=tmp)
+    run_dir = _run_dir(runs)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    return FleetRun(proc.returncode, proc.stdout, proc.stderr, run_dir, summary)
+
+
+def start_up(tmp: Path, scenario: str, *args: str) -> tuple[subprocess.Popen[str], Path]:
+    """Start `up` in the background; returns the process and the runs folder."""
+    runs = tmp / "runs"
+    cmd = [
+        sys.executable,
+        "-m",
+        "rallypoint.cli.main",
+        "up",
+        config(scenario),
+        "--runs",
+        str(runs),
+        "--quiet",
+        *args,
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp)
+    return proc, runs
+
+
+def wait_for_file(path_glob: Path, pattern: str, timeout: float) -> Path:
+    """Wait until a file matching pattern exists under path_glob."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = list(path_glob.glob(pattern)) if path_glob.exists() else []
+        if found:
+            return found[0]
+        time.sleep(0.1)
+    raise TimeoutError(f"{pattern} did not appear under {path_glob} within {timeout} s")
+
+
+def pid_alive(pid: int) -> bool:
+    """True if pid is a live (non-zombie) process."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def assert_no_children_left(summary: dict[str, Any]) -> None:
+    """Every process the launcher started is gone (checked by pid)."""
+    pids = summary["pids"]
+    assert pids, "the launcher recorded no child pids"
+    alive = {name: pid for name, pid in pids.items() if pid_alive(int(pid))}
+    assert not alive, f"processes left behind: {alive}"
+
+
+def interrupt(proc: subprocess.Popen[str]) -> None:
+    """Ctrl-C the launcher (SIGINT to its pid only)."""
+    proc.send_signal(signal.SIGINT)

@@ -1,0 +1,80 @@
+"""Garbage on every fleet key during a run: nobody crashes, rejects are counted, the fleet
+still reaches stationary consensus."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
+from rallypoint.runtime.session import ZenohSettings, open_session
+from rallypoint.wire.codec import encode
+from rallypoint.wire.keys import Keys
+from rallypoint.wire.messages import EstimateMsg
+from tests.fleet_run import assert_no_children_left, up
+
+pytestmark = pytest.mark.slow
+
+
+def _garbage_keys(keys: Keys, n: int) -> list[str]:
+    out = [keys.reference, keys.command, keys.truth, keys.physics_health, keys.start, keys.stop]
+    for i in range(1, n + 1):
+        out += [keys.sensor(i), keys.estimate(i), keys.control(i), keys.health(i)]
+    return out
+
+
+def _spray(port: int, fleet: str, stop: threading.Event, sent: list[int]) -> None:
+    keys = Keys(fleet)
+    session = open_session(
+        ZenohSettings(listen=("tcp/127.0.0.1:0",), connect=(loopback_endpoint(port),))
+    )
+    try:
+        targets = _garbage_keys(keys, 5)
+        # A well-formed message on the wrong key: vehicle 3's estimate claiming to be vehicle 9.
+        impostor = encode(EstimateMsg(vehicle=9, k=1, t=0.0, x=1e6, v=0.0, z=(0.0,), u=0.0))
+        blobs = [b"", b"\xc1", b"\x92\x01", os.urandom(40), b"\x80", impostor]
+        while not stop.is_set():
+            for key in targets:
+                for blob in blobs:
+                    if blob is impostor and not key.endswith("/estimate"):
+                        continue
+                    session.put(key, blob)
+                    sent[0] += 1
+            time.sleep(0.01)
+    finally:
+        session.close()
+
+
+def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
+    port = free_tcp_port()
+    fleet = f"garbage-{time.time_ns() % 10**9}"
+    stop = threading.Event()
+    sent = [0]
+    sprayer = threading.Thread(target=_spray, args=(port, fleet, stop, sent), daemon=True)
+    sprayer.start()
+    try:
+        run = up(
+            tmp_path,
+            "paper-leaderless",
+            "--clock",
+            "lockstep",
+            "--fleet",
+            fleet,
+            "--listen",
+            loopback_endpoint(port),
+        )
+    finally:
+        stop.set()
+        sprayer.join(timeout=10)
+    s = run.summary
+    assert sent[0] > 1000
+    assert s["died"] == [], run.stderr
+    assert s["converged"] and run.code == 0
+    assert s["rejects_total"] > 100
+    for vid, v in s["processes"]["vehicles"].items():
+        assert v["rejects"] > 0, f"vehicle {vid} saw no garbage"
+    assert_no_children_left(s)

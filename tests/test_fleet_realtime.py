@@ -1,0 +1,117 @@
+"""The fleet as real processes over Zenoh on the realtime clock (wall-clock deadlines).
+
+Reported numbers (stop-point error, deadline-miss rate) are printed for the record; the
+assertions are on where the fleet stops, never on wall-clock timings.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.fleet_run import (
+    assert_no_children_left,
+    interrupt,
+    start_up,
+    up,
+    wait_for_file,
+)
+
+pytestmark = pytest.mark.slow
+
+
+def test_realtime_paper_leaderless_stops_at_the_reference_point(tmp_path: Path) -> None:
+    run = up(tmp_path, "paper-leaderless")
+    s = run.summary
+    print(f"stop error {s['stop_error']:.3e}, deadline miss rate {s['deadline_miss_rate']:.4f}")
+    assert s["clock"] == "realtime" and s["sample_period"] == 0.01
+    assert s["died"] == []
+    assert s["stop_error"] < 0.05
+    assert max(abs(v) for v in s["final_v"]) < 1e-3
+    assert s["converged"] and run.code == 0
+    assert_no_children_left(s)
+
+
+def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
+    fleet = f"cmd-{time.time_ns() % 10**9}"
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leader-follower",
+        "--fleet",
+        fleet,
+        "--duration",
+        "45",
+        "--time-scale",
+        "2",
+    )
+    try:
+        wait_for_file(runs, "*/run.json", 60)
+        # Once the leader is up, move the rally point (the command waits for the leader).
+        cmd = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rallypoint.cli.main",
+                "command",
+                "--fleet",
+                fleet,
+                "--rally-point",
+                "25",
+                "--runs",
+                str(runs),
+                "--timeout",
+                "60",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=90,
+            cwd=tmp_path,
+        )
+        assert cmd.returncode == 0, cmd.stderr
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    run_dir = next(p.parent for p in runs.glob("*/summary.json"))
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["predicted_agreement"] == 25.0
+    np.testing.assert_allclose(s["final_x"], 25.0, atol=0.05)
+    assert max(abs(v) for v in s["final_v"]) < 1e-2
+    assert proc.returncode == 0, err
+    assert_no_children_left(s)
+
+
+def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
+    run = up(tmp_path, "ring-20", "--time-scale", "2")
+    s = run.summary
+    print(f"ring-20: stop error {s['stop_error']}, miss rate {s['deadline_miss_rate']}")
+    assert s["vehicles"] == 20 and s["died"] == []
+    assert s["final_spread"] < 0.05
+    assert s["converged"] and run.code == 0
+    assert_no_children_left(s)
+
+
+def test_ctrl_c_stops_everything_and_still_writes_a_summary(tmp_path: Path) -> None:
+    proc, runs = start_up(tmp_path, "paper-leaderless")
+    try:
+        wait_for_file(runs, "*/run.json", 60)
+        wait_for_file(runs, "*/logs/vehicle-5.log", 60)
+        time.sleep(4.0)
+        interrupt(proc)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1
+    assert "Traceback" not in err
+    run_dir = next(p.parent for p in runs.glob("*/run.json"))
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["interrupted"] is True and s["converged"] is False
+    assert len(s["pids"]) == 6  # physics + 5 vehicles
+    assert_no_children_left(s)
