@@ -11,10 +11,17 @@ import sys
 from collections.abc import Sequence
 
 from rallypoint import __version__
-from rallypoint.cli import command_cmd, design_cmd, process_cmd, simulate_cmd, up_cmd
+from rallypoint.cli import (
+    command_cmd,
+    design_cmd,
+    process_cmd,
+    router_cmd,
+    simulate_cmd,
+    up_cmd,
+)
 from rallypoint.scenario.errors import ConfigError
 
-COMMANDS = (design_cmd, simulate_cmd, up_cmd, command_cmd, process_cmd)
+COMMANDS = (design_cmd, simulate_cmd, up_cmd, command_cmd, router_cmd, process_cmd)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -29,7 +29,7 @@ from rallypoint.runtime.briefs import RunInfo, build_briefs, write_brief
 from rallypoint.runtime.fleet_report import FleetReport
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.procs import ChildProcesses
-from rallypoint.runtime.session import ZenohNode, ZenohSettings
+from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import decode, encode
@@ -104,29 +104,42 @@ class Launcher:
     # --- set-up -------------------------------------------------------------------------
 
     def _zenoh(self) -> tuple[ZenohSettings, dict[str, Any]]:
+        """The launcher's own Zenoh settings and the ones its children get.
+
+        With no ``connect`` endpoint (scenario, or ``RALLYPOINT_CONNECT``) the launcher is the
+        seed: it listens on a free loopback port and every child connects to it, listening
+        itself on an ephemeral loopback port so gossip can mesh the children directly.
+        With ``connect`` (e.g. a router on another host) everyone connects there instead.
+        """
         z = self.scn.zenoh
-        listen = self.opts.listen or z.listen or (loopback_endpoint(free_tcp_port()),)
+        mode = env_mode() or z.mode
+        mode = "peer" if mode == "router" else mode
+        connect = env_connect() or tuple(z.connect)
+        listen = tuple(self.opts.listen) or tuple(z.listen)
+        if not listen and not connect:
+            listen = (loopback_endpoint(free_tcp_port()),)
         mine = ZenohSettings(
-            mode="peer",
-            listen=tuple(listen),
-            connect=tuple(z.connect),
+            mode=mode,
+            listen=listen,
+            connect=connect,
             multicast_scouting=z.multicast_scouting,
             gossip=z.gossip,
             lease_s=z.lease,
             config_file=z.config_file or None,
         )
-        # Local children reach us on loopback; they listen on an ephemeral loopback port
-        # so gossip can mesh them directly with each other.
-        seeds = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen]
+        seeds = list(connect) or [
+            e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen
+        ]
         child = {
-            "mode": "peer",
-            "listen": ["tcp/127.0.0.1:0"],
+            "mode": mode,
+            "listen": ["tcp/127.0.0.1:0"] if mode == "peer" else [],
             "connect": seeds,
             "multicast_scouting": z.multicast_scouting,
             "gossip": z.gossip,
             "lease_s": z.lease,
             "config_file": z.config_file or None,
         }
+        self.seeds = seeds
         return mine, child
 
     def _prepare(self, child_zenoh: dict[str, Any]) -> dict[str, Path]:
@@ -231,7 +244,7 @@ class Launcher:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
         (self.run_dir / "run.json").write_text(
-            json.dumps({"fleet": self.fleet, "connect": list(mine.listen), "pid": None})
+            json.dumps({"fleet": self.fleet, "connect": self.seeds})
         )
         reference = simulate_sampled(
             self.res.law,

@@ -26,6 +26,7 @@ from rallypoint.runtime.briefs import (
 )
 from rallypoint.runtime.leader_node import LeaderNode
 from rallypoint.runtime.physics_node import PhysicsNode
+from rallypoint.runtime.session import env_connect, env_mode
 from rallypoint.runtime.vehicle_node import VehicleNode
 
 ROLES = ("vehicle", "physics", "leader")
@@ -40,7 +41,13 @@ def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
         p.add_argument("--id", type=int, help="vehicle id (1-based), with --config")
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to")
     p.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on")
+    p.add_argument(
+        "--mode",
+        choices=["peer", "client"],
+        help="Zenoh mode (default: RALLYPOINT_MODE or the scenario's zenoh.mode)",
+    )
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
+    p.add_argument("--duration", type=float, help="override timing.duration [s]")
     p.add_argument("--dashboard", action="store_true", help="wait for the dashboard to be up")
 
 
@@ -59,10 +66,19 @@ def spec_from_args(
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
 
-    overrides = {"timing.clock": args.clock} if args.clock else {}
+    overrides: dict[str, object] = {}
+    if args.clock:
+        overrides["timing.clock"] = args.clock
+    if args.duration is not None:
+        overrides["timing.duration"] = args.duration
     res = resolve(load_scenario(args.config, overrides))
     t = res.scenario.timing
     zen = res.scenario.zenoh
+    mode = args.mode or env_mode() or zen.mode
+    connect = list(args.connect) or list(env_connect()) or list(zen.connect)
+    listen = list(args.listen) or list(zen.listen)
+    if not listen and mode == "peer":
+        listen = ["tcp/127.0.0.1:0"]  # reachable for gossip, never on every interface
     run = RunInfo(
         fleet=args.fleet,
         n=res.topology.n,
@@ -71,9 +87,9 @@ def spec_from_args(
         clock=t.clock,
         time_scale=t.time_scale,
         zenoh={
-            "mode": zen.mode,
-            "listen": list(args.listen or zen.listen),
-            "connect": list(args.connect or zen.connect),
+            "mode": mode,
+            "listen": listen,
+            "connect": connect,
             "multicast_scouting": zen.multicast_scouting,
             "gossip": zen.gossip,
             "lease_s": zen.lease,

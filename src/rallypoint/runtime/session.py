@@ -259,3 +259,19 @@ class ZenohNode:
         return self.own(
             AliveWatcher(self.session, selector, loop, on_alive=on_alive, on_lost=on_lost)
         )
+
+
+def env_connect() -> tuple[str, ...]:
+    """Endpoints from ``RALLYPOINT_CONNECT`` (comma-separated), for containers and hosts."""
+    import os
+
+    raw = os.environ.get("RALLYPOINT_CONNECT", "")
+    return tuple(e.strip() for e in raw.split(",") if e.strip())
+
+
+def env_mode() -> str | None:
+    """Zenoh mode from ``RALLYPOINT_MODE`` (peer | client), or None."""
+    import os
+
+    mode = os.environ.get("RALLYPOINT_MODE", "").strip()
+    return mode or None
