@@ -214,3 +214,11 @@ class LoopStats:
             "period": stats(self._period),
             "work": stats(self._work),
         }
+
+
+def process_usage() -> dict[str, float]:
+    """This process's CPU seconds so far and peak RSS in MB (for health and benchmarks)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": ru.ru_maxrss / 1024.0}

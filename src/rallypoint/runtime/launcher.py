@@ -99,6 +99,7 @@ class Launcher:
         self.done = asyncio.Event()
         self.died: list[str] = []
         self.names: dict[int, str] = {}
+        self.run_phase_s: float | None = None
         self._last_progress = 0.0
 
     # --- set-up -------------------------------------------------------------------------
@@ -290,7 +291,9 @@ class Launcher:
                         put_start.put(msg)
                         await asyncio.sleep(0.02)
                     started = True
+                    t_run = time.monotonic()
                     await _first(self.done.wait(), self.interrupted)
+                    self.run_phase_s = time.monotonic() - t_run
                 elif ok is False:
                     missing = sorted(set(expected) - ready.alive)
                     names = ", ".join("/".join(m.rsplit("/", 2)[-2:]) for m in missing[:10])
@@ -347,6 +350,10 @@ class Launcher:
             "pids": {name: pid for pid, name in self.names.items()},
             "ready_after_s": ready_s,
             "wall_time_s": wall,
+            "run_phase_s": self.run_phase_s,
+            "sim_speed": (
+                self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None
+            ),
         }
         if traj is not None and traj.t.size:
             out = assess(traj, res.tolerances, predicted)

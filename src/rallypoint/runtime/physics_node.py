@@ -23,7 +23,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
-from rallypoint.runtime.clock import LoopStats, RealtimeClock
+from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
@@ -60,9 +60,15 @@ class PhysicsNode:
         self.applied_k = np.full(self.n, -1)
         self.late_controls = 0
         self._clock: RealtimeClock | None = None
+        # control-loop latency: sensor[k] published -> control[k] back here, per arrival
+        self._sensor_sent_ns: dict[int, int] = {}
+        self.loop_latency_ns: list[int] = []
         self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
+        sent = self._sensor_sent_ns.get(msg.k)
+        if sent is not None and len(self.loop_latency_ns) < 1_000_000:
+            self.loop_latency_ns.append(now - sent)
         i = int(key.rsplit("/", 2)[-2])
         if msg.vehicle != i or not 1 <= i <= self.n:
             raise DecodeError(
@@ -118,6 +124,8 @@ class PhysicsNode:
         t = k * self.run.sample_period
         x, v = self.state[:, 0], self.state[:, 1]
         yr = self.fleet.sensor_readings(x, v, self.x0)
+        self._sensor_sent_ns[k] = time.monotonic_ns()
+        self._sensor_sent_ns.pop(k - 8, None)
         for i in range(self.n):
             put_sensor[i](SensorMsg(k=k, t=t, yr=float(yr[i])))
         d = self.state[:, 2:] @ self.law.design.shape.C_d
@@ -204,6 +212,8 @@ class PhysicsNode:
                         "work_p50_ms": _z(s["work"]["p50_ms"]),
                         "work_p99_ms": _z(s["work"]["p99_ms"]),
                         "work_max_ms": _z(s["work"]["max_ms"]),
+                        **self._latency_stats(),
+                        **process_usage(),
                     },
                 )
             )
@@ -211,6 +221,18 @@ class PhysicsNode:
         return 0
 
     _period_k: int = 0
+
+    def _latency_stats(self) -> dict[str, float]:
+        """p50/p99/max of sensor-out to control-in, µs (the control-loop latency)."""
+        if not self.loop_latency_ns:
+            return {}
+        a = np.asarray(self.loop_latency_ns, dtype=np.float64) / 1e3
+        return {
+            "loop_latency_p50_us": float(np.percentile(a, 50)),
+            "loop_latency_p99_us": float(np.percentile(a, 99)),
+            "loop_latency_max_us": float(a.max()),
+            "loop_latency_count": int(a.size),
+        }
 
 
 def _z(x: float) -> float:

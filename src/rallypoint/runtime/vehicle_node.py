@@ -23,7 +23,7 @@ import numpy as np
 from rallypoint.model.design import Controller
 from rallypoint.model.sampled import relative_terms
 from rallypoint.runtime.briefs import VehicleBrief
-from rallypoint.runtime.clock import LoopStats, RealtimeClock
+from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
@@ -218,6 +218,7 @@ class VehicleNode:
             "sensor_missing": sc.missing,
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99) * 1e3,
+            **process_usage(),
         }
         return HealthMsg(
             vehicle=self.spec.id,
