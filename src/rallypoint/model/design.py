@@ -10,12 +10,15 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from rallypoint.model.disturbance import DisturbanceShape
-from rallypoint.model.topology import Spectra, Topology
+
+if TYPE_CHECKING:  # keeps scipy.sparse out of vehicle processes, which only need Gains
+    from rallypoint.model.topology import Spectra, Topology
 
 FloatArray = NDArray[np.float64]
 
@@ -157,6 +160,8 @@ def observer_matrices(
 
 def _lqr_gain(a: FloatArray, b: FloatArray, q: FloatArray, r: float) -> FloatArray:
     """K = −B'P/r for the CARE A'P + PA − PBB'P/r + Q = 0."""
+    import scipy.linalg as sla
+
     p = sla.solve_continuous_are(a, b.reshape(-1, 1), q, np.array([[r]]))
     return np.asarray(-(b.reshape(1, -1) @ p).ravel() / r, dtype=np.float64)
 

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from rallypoint.model.design import Controller, Gains
@@ -34,6 +33,8 @@ class Cancellation(StrEnum):
 
 def zoh_blocks(a: FloatArray, t: float) -> tuple[FloatArray, FloatArray]:
     """(e^{A t}, ∫₀ᵗ e^{A s} ds) from one expm of [[A, I], [0, 0]]·t."""
+    import scipy.linalg as sla  # here, so processes given precomputed matrices skip scipy
+
     n = a.shape[0]
     big = np.zeros((2 * n, 2 * n))
     big[:n, :n] = a

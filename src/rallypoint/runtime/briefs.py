@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,9 +18,11 @@ from rallypoint.model.design import Controller, Gains
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.sampled import Cancellation, SampledLaw
-from rallypoint.model.topology import Topology
 from rallypoint.runtime.session import ZenohSettings
-from rallypoint.scenario.resolve import Resolved
+
+if TYPE_CHECKING:  # vehicle processes import this module; keep scipy out of them
+    from rallypoint.model.topology import Topology
+    from rallypoint.scenario.resolve import Resolved
 
 
 class SpecError(ValueError):
@@ -76,6 +78,13 @@ class GainsSpec:
     K_cd: list[float]
     K_o: list[float]
     cancellation: str
+    # The sampled matrices themselves, so every process runs the launcher's exact numbers
+    # (and a vehicle needs no expm, hence no scipy).
+    sample_period: float
+    Phi: list[list[float]]
+    Gamma_u: list[float]
+    Gamma_eps: list[float]
+    K_cd_sampled: list[float]
 
     @staticmethod
     def of(law: SampledLaw) -> GainsSpec:
@@ -94,10 +103,15 @@ class GainsSpec:
             K_cd=g.K_cd.tolist(),
             K_o=g.K_o.tolist(),
             cancellation=law.cancellation.value,
+            sample_period=law.sample_period,
+            Phi=law.Phi.tolist(),
+            Gamma_u=law.Gamma_u.tolist(),
+            Gamma_eps=law.Gamma_eps.tolist(),
+            K_cd_sampled=law.K_cd.tolist(),
         )
 
     def law(self, sample_period: float) -> SampledLaw:
-        """Rebuild the sampled law (same arithmetic as the reference simulator)."""
+        """The sampled law with the launcher's matrices (same arithmetic as the reference)."""
         shape = DisturbanceShape(self.shape, np.array(self.S_d), np.array(self.C_d))
         gains = Gains(
             Controller(self.controller),
@@ -110,7 +124,17 @@ class GainsSpec:
             np.array(self.K_cd),
             np.array(self.K_o),
         )
-        return SampledLaw.build(gains, sample_period, Cancellation(self.cancellation))
+        if sample_period != self.sample_period:
+            raise ValueError(f"brief was built for T_s = {self.sample_period}, not {sample_period}")
+        return SampledLaw(
+            design=gains,
+            sample_period=self.sample_period,
+            cancellation=Cancellation(self.cancellation),
+            Phi=np.array(self.Phi),
+            Gamma_u=np.array(self.Gamma_u),
+            Gamma_eps=np.array(self.Gamma_eps),
+            K_cd=np.array(self.K_cd_sampled),
+        )
 
 
 @dataclass(frozen=True)
@@ -137,6 +161,36 @@ class PhysicsBrief:
 
 
 @dataclass(frozen=True)
+class DashboardBrief:
+    """What the dashboard is told: where to send its recording and how to draw the fleet.
+
+    It holds no truth the vehicles lack (no initial states, no disturbance amplitudes):
+    the graph, who measures absolutely, the disturbance output map C_d (to turn ẑ into
+    d̂ = C_d ẑ), the predicted stop point, a frame for the road view and design facts.
+    """
+
+    run: RunInfo
+    run_id: str
+    title: str
+    sink: str  # save | spawn | serve | connect
+    url: str  # connect: the viewer's gRPC URL
+    web_port: int
+    grpc_port: int
+    recording: str  # the recording's name (and id): the run id
+    rrd_path: str  # the .rrd the recording is written (or teed) into; "" for none
+    report_path: str  # dashboard.json: the dashboard's own counters, written at exit
+    edges: list[tuple[int, int, float]]  # 1-based
+    absolute: list[int]
+    controller: str
+    C_d: list[float]
+    predicted_stop: float | None
+    x_range: list[float] | None
+    design: dict[str, Any] = field(default_factory=dict)
+    #: wall seconds a sample may wait before the dashboard downsamples (it says so)
+    max_lag_s: float = 1.0
+
+
+@dataclass(frozen=True)
 class LeaderBrief:
     """The rally-point profile."""
 
@@ -151,6 +205,8 @@ class LeaderBrief:
 
 def topology_of(spec: PhysicsBrief) -> Topology:
     """Rebuild the graph the physics senses with."""
+    from rallypoint.model.topology import Topology
+
     absolute = [i + 1 for i, b in enumerate(spec.b) if b > 0]
     return Topology.from_edges(spec.run.n, spec.edges, absolute)
 
@@ -189,13 +245,63 @@ def build_briefs(
     return physics, vehicles, leader
 
 
-def write_brief(path: Path, spec: VehicleBrief | PhysicsBrief | LeaderBrief) -> Path:
+Brief = VehicleBrief | PhysicsBrief | LeaderBrief | DashboardBrief
+
+
+def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The display facts of a scenario (the fields of :class:`DashboardBrief` after run info).
+
+    ``report`` is the launcher's design report, if computed; it adds the sampled stability
+    and delay margins to the design facts.
+    """
+    topo, des = res.topology, res.design
+    predicted = res.predicted_stop if des.controller is Controller.LEADERLESS else None
+    xs = [float(a) for a in res.initial.x]
+    if predicted is not None and np.isfinite(predicted):
+        xs.append(float(predicted))
+    else:
+        predicted = None
+    if res.profile is not None:
+        xs += [float(x) for _, x in res.profile.steps]
+    lo, hi = min(xs), max(xs)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 1.0, hi + 1.0
+    design: dict[str, Any] = {
+        "k_cx": float(des.k_cx),
+        "k_cv": float(des.k_cv),
+        "alpha_v": float(des.alpha_v),
+        "K_o": ", ".join(f"{a:.5g}" for a in des.K_o),
+        "lambda2": float(des.spectra.lambda2),
+        "mu1": float(des.spectra.mu1),
+        "disturbance shape": des.shape.name,
+    }
+    if report is not None:
+        for key in (
+            "max_stable_sample_period",
+            "delay_margin_periods",
+            "predicted_agreement_continuous",
+        ):
+            value = report.get(key)
+            if value is not None:
+                design[key.replace("_", " ")] = value
+    return {
+        "edges": [(i + 1, j + 1, float(w)) for i, j, w in topo.edges],
+        "absolute": [i + 1 for i, b in enumerate(topo.b) if b > 0],
+        "controller": des.controller.value,
+        "C_d": [float(a) for a in des.shape.C_d],
+        "predicted_stop": predicted,
+        "x_range": [lo, hi],
+        "design": design,
+    }
+
+
+def write_brief(path: Path, spec: Brief) -> Path:
     """Write a spec as JSON."""
     path.write_text(json.dumps({"kind": type(spec).__name__, **asdict(spec)}, indent=1))
     return path
 
 
-def read_brief(path: str | Path) -> VehicleBrief | PhysicsBrief | LeaderBrief:
+def read_brief(path: str | Path) -> Brief:
     """Read a spec file written by :func:`write_brief`; SpecError names the file on failure."""
     try:
         raw = json.loads(Path(path).read_text())
@@ -210,7 +316,12 @@ def read_brief(path: str | Path) -> VehicleBrief | PhysicsBrief | LeaderBrief:
             return PhysicsBrief(run=run, gains=gains, **raw)  # type: ignore[arg-type]
         if kind == "LeaderBrief":
             return LeaderBrief(run=run, **raw)
-        raise SpecError(f"{path}: kind: expected VehicleBrief, PhysicsBrief or LeaderBrief")
+        if kind == "DashboardBrief":
+            raw["edges"] = [(int(i), int(j), float(w)) for i, j, w in raw["edges"]]
+            return DashboardBrief(run=run, **raw)
+        raise SpecError(
+            f"{path}: kind: expected VehicleBrief, PhysicsBrief, LeaderBrief or DashboardBrief"
+        )
     except SpecError:
         raise
     except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -217,8 +217,19 @@ class LoopStats:
 
 
 def process_usage() -> dict[str, float]:
-    """This process's CPU seconds so far and peak RSS in MB (for health and benchmarks)."""
+    """CPU seconds so far, and memory in MB: current RSS, and PSS (shared library pages
+    divided among the processes mapping them — the fair per-process share in a fleet of
+    identical processes on one host). Linux /proc; RSS falls back to getrusage elsewhere."""
     import resource
 
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    return {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": ru.ru_maxrss / 1024.0}
+    out = {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": ru.ru_maxrss / 1024.0}
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            for line in f:
+                key, _, rest = line.partition(":")
+                if key in ("Rss", "Pss"):
+                    out[f"{key.lower()}_mb"] = int(rest.split()[0]) / 1024.0
+    except OSError:
+        pass
+    return out

@@ -50,10 +50,13 @@ class FleetReport:
         """Keep each process's newest health; note when every vehicle sent its final one."""
         if physics:
             self.physics_health = msg
-            return
-        if 1 <= msg.vehicle <= self.n:
+        elif 1 <= msg.vehicle <= self.n:
             self.health[msg.vehicle] = msg
-        if len(self.health) == self.n and all(h.extra.get("final") for h in self.health.values()):
+        vehicles_done = len(self.health) == self.n and all(
+            h.extra.get("final") for h in self.health.values()
+        )
+        physics_done = self.physics_health is not None and self.physics_health.extra.get("final")
+        if vehicles_done and physics_done:
             self._final.set()
 
     async def wait_final(self, n: int, timeout: float) -> bool:
@@ -132,6 +135,10 @@ class FleetReport:
                 "steps_with_missing_inputs": h.missed_inputs,
                 "rejects": h.rejects,
                 "sensor_missing": e.get("sensor_missing"),
+                "cpu_s": e.get("cpu_s"),
+                "maxrss_mb": e.get("maxrss_mb"),
+                "rss_mb": e.get("rss_mb"),
+                "pss_mb": e.get("pss_mb"),
             }
             periods.append(h.period_p99 * 1e3)
             misses += h.late_steps

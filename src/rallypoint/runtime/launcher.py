@@ -45,6 +45,13 @@ from rallypoint.wire.messages import (
 
 AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
 ROLES = ("physics", "leader", "vehicle")
+#: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
+CHILD_ENV = {
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "MALLOC_ARENA_MAX": "2",
+}
 
 
 @dataclass
@@ -271,7 +278,9 @@ class Launcher:
                     role = name.split("-")[0]
                     if role in self.opts.spawn:
                         proc = children.spawn(
-                            program_argv(role, path), self.run_dir / "logs" / f"{name}.log"
+                            program_argv(role, path),
+                            self.run_dir / "logs" / f"{name}.log",
+                            env=CHILD_ENV,
                         )
                         self.names[proc.pid] = name
                 watch = asyncio.ensure_future(self._watch_children(children))

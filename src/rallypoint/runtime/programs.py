@@ -24,10 +24,7 @@ from rallypoint.runtime.briefs import (
     build_briefs,
     read_brief,
 )
-from rallypoint.runtime.leader_node import LeaderNode
-from rallypoint.runtime.physics_node import PhysicsNode
 from rallypoint.runtime.session import env_connect, env_mode
-from rallypoint.runtime.vehicle_node import VehicleNode
 
 ROLES = ("vehicle", "physics", "leader")
 
@@ -114,10 +111,17 @@ def spec_from_args(
 def _node_coro(
     spec: VehicleBrief | PhysicsBrief | LeaderBrief, on_stop: Callable[[str], None]
 ) -> Coroutine[Any, Any, int]:
+    # Imported per role: a vehicle process never loads the physics' sparse-matrix code.
     if isinstance(spec, VehicleBrief):
+        from rallypoint.runtime.vehicle_node import VehicleNode
+
         return VehicleNode(spec, on_stop).run_async()
     if isinstance(spec, PhysicsBrief):
+        from rallypoint.runtime.physics_node import PhysicsNode
+
         return PhysicsNode(spec, on_stop).run_async()
+    from rallypoint.runtime.leader_node import LeaderNode
+
     return LeaderNode(spec, on_stop).run_async()
 
 

@@ -8,6 +8,7 @@ ConfigError naming the key to change.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -78,6 +79,34 @@ def profile_of(scn: Scenario) -> RallyProfile | None:
     return RallyProfile.from_steps(lead.steps)
 
 
+def _design(scn: Scenario, topo: Topology, shape: DisturbanceShape, weights: Weights) -> Design:
+    """The model's design, its failures as ConfigError naming the key at fault."""
+    src = scn.source
+    try:
+        return design(
+            topo,
+            shape,
+            controller=scn.controller,
+            g1=scn.vehicle.g1,
+            g2=scn.vehicle.g2,
+            weights=weights,
+        )
+    except TopologyError as exc:
+        key = "graph.edges" if "not connected" in str(exc) else "graph.absolute"
+        raise ConfigError(src, key, "a graph the controller can run on", str(exc)) from exc
+    except DesignError as exc:
+        raise ConfigError(src, "design", "a design that passes certification", str(exc)) from exc
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        # Extreme values (r_c = 1e-300, g1 = 1e-300, omega = 1e300) overflow the Riccati
+        # solvers: LinAlgError, or scipy's ValueError for infs/NaNs it computed itself.
+        raise ConfigError(
+            src,
+            "design",
+            "weights and vehicle gains the numerical solvers can handle",
+            f"{exc} ({type(exc).__name__})",
+        ) from exc
+
+
 def resolve(scn: Scenario, *, check_sampled: bool = True) -> Resolved:
     """Build and check the maths of a scenario; raise ConfigError naming the key at fault."""
     src = scn.source
@@ -91,25 +120,13 @@ def resolve(scn: Scenario, *, check_sampled: bool = True) -> Resolved:
         Q_o=np.array(ds.Q_o, dtype=np.float64),
         r_o=ds.r_o,
     )
-    try:
-        des = design(
-            topo,
-            shape,
-            controller=scn.controller,
-            g1=scn.vehicle.g1,
-            g2=scn.vehicle.g2,
-            weights=weights,
-        )
-    except TopologyError as exc:
-        key = "graph.edges" if "not connected" in str(exc) else "graph.absolute"
-        raise ConfigError(src, key, "a graph the controller can run on", str(exc)) from exc
-    except DesignError as exc:
-        raise ConfigError(src, "design", "a design that passes certification", str(exc)) from exc
-    except np.linalg.LinAlgError as exc:
-        # Extreme weights (e.g. r_c = 1e-300) make the Riccati solvers fail numerically.
-        raise ConfigError(
-            src, "design", "weights the Riccati solvers can handle", f"{exc} (LinAlgError)"
-        ) from exc
+    # Numerical warnings of a design that then fails would break the one-line error: keep
+    # them back, and re-issue them only if the design succeeds.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        des = _design(scn, topo, shape, weights)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     ts = scn.timing.sample_period
     if check_sampled and not sampled_stability(des, ts).stable:
         limit = max_stable_sample_period(des)

@@ -1,0 +1,484 @@
+"""End-to-end tests of `rallypoint design` and `rallypoint simulate`, run as real subprocesses.
+
+Every command runs as ``python -m rallypoint.cli.main ...`` with its working directory in a
+temporary directory (so nothing is written into the repository) and ``--out`` there too.
+All subprocesses are started up front, in parallel, by the module-scoped ``runs`` fixture;
+each test waits for the ones it asserts on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
+from rallypoint.cli.main import build_parser
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"
+LEADERLESS = CONFIGS / "paper-leaderless.toml"
+LEADER_FOLLOWER = CONFIGS / "paper-leader-follower.toml"
+CONVENTIONAL = CONFIGS / "paper-conventional.toml"
+
+# ALGORITHM.md §7, the worked example.
+LAMBDA = [0.0, 0.82991, 2.0, 2.68889, 4.48119]
+MU = [0.24996, 1.10023, 2.54035, 3.22045, 4.889]
+STOP_SAMPLED = 40.18578
+STOP_CONTINUOUS = 40.16282
+K_O = [-5.31946, -3.41159, -1.0]
+LF_K_CV = -3.00019
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+RUN_FIGURES = ("states.png", "disturbances.png", "convergence.png")
+TIMEOUT = 180.0
+
+
+def _subcommands() -> list[str]:
+    parser = build_parser()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return sorted(action.choices)
+    raise AssertionError("the rallypoint parser has no sub-commands")
+
+
+SUBCOMMANDS = _subcommands()
+
+
+# ---------------------------------------------------------------- bad scenario files
+
+BASE_TEXT = LEADERLESS.read_text(encoding="utf-8")
+
+
+def edit(old: str, new: str) -> str:
+    """paper-leaderless.toml with one exact piece of text replaced (it must be there)."""
+    assert BASE_TEXT.count(old) == 1, f"{old!r} is not in paper-leaderless.toml exactly once"
+    return BASE_TEXT.replace(old, new)
+
+
+EDGES = "edges = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 5]]"
+X0 = "x = [-10.0, 15.0, 10.0, -30.0, 20.0]"
+V0 = "v = [20.0, -15.0, 15.0, 20.0, -30.0]"
+Q_C = "Q_c = [[1.0, 0.0], [0.0, 1.0]]"
+R_C_LINE = BASE_TEXT.splitlines().index("r_c = 1.0") + 1
+
+
+@dataclass(frozen=True)
+class Bad:
+    """A broken scenario: its text (None: no file), the key the error must name, and
+    fragments the one-line message must contain."""
+
+    text: str | None
+    key: str
+    fragments: tuple[str, ...] = ()
+
+
+BAD: dict[str, Bad] = {
+    "toml_syntax": Bad(
+        edit("r_c = 1.0", "r_c = = 1.0"), "<toml>", ("valid TOML", f"line {R_C_LINE}")
+    ),
+    "unknown_nested_key": Bad(
+        edit(V0, "random = { x_scale = 1.0, x_scael = 2.0 }").replace(X0, ""),
+        "initial.random.x_scael",
+        ("did you mean 'initial.random.x_scale'?", "unknown key"),
+    ),
+    "unknown_link_key": Bad(
+        BASE_TEXT + "\n[[network.link]]\nfrom = 1\nto = 2\nlos = 0.1\n",
+        "network.link[0].los",
+        ("did you mean 'network.link[0].loss'?",),
+    ),
+    "string_for_number": Bad(edit("r_c = 1.0", 'r_c = "one"'), "design.r_c", ("'one'",)),
+    "bool_for_number": Bad(
+        edit("sample_period = 0.01", "sample_period = true"),
+        "timing.sample_period",
+        ("a boolean",),
+    ),
+    "nan": Bad(edit("alpha_v = 1.0", "alpha_v = nan"), "design.alpha_v", ("finite", "nan")),
+    "inf_in_array": Bad(
+        edit(V0, "v = [20.0, -15.0, inf, 20.0, -30.0]"), "initial.v[2]", ("finite", "inf")
+    ),
+    "wrong_size": Bad(
+        edit(X0, "x = [-10.0, 15.0, 10.0, -30.0]"), "initial.x", ("expected 5 numbers", "got 4")
+    ),
+    "disconnected_graph": Bad(
+        edit(EDGES, "edges = [[1, 2], [1, 3], [2, 3], [4, 5]]"),
+        "graph.edges",
+        ("not connected", "{4, 5}"),
+    ),
+    "H_not_positive_definite": Bad(
+        edit("absolute = [1, 2]", "absolute = []"),
+        "graph.absolute",
+        ("not positive definite", "no vehicle with an absolute measurement"),
+    ),
+    "unstable_sample_period": Bad(
+        edit("sample_period = 0.01", "sample_period = 0.2"),
+        "timing.sample_period",
+        ("largest stable", "200 ms", "unstable"),
+    ),
+    "negative_r_c": Bad(edit("r_c = 1.0", "r_c = -1.0"), "design.r_c", ("> 0", "-1.0")),
+    "bad_controller": Bad(
+        edit('controller = "leaderless"', 'controller = "foo"'),
+        "controller",
+        ("'leaderless', 'leader_follower', 'conventional'", "'foo'"),
+    ),
+    "missing_file": Bad(None, "<file>", ("no such file",)),
+    "Q_c_not_2x2": Bad(
+        edit(Q_C, "Q_c = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]"),
+        "design.Q_c",
+        ("2 rows", "got 3"),
+    ),
+    "edge_id_out_of_range": Bad(
+        edit(EDGES, "n = 5\nedges = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 6]]"),
+        "graph.edges[4][1]",
+        ("1..5", "got 6"),
+    ),
+    # Found while writing these tests: extreme (finite) values used to end in a traceback.
+    # (Q_c = 1e300 I also makes scipy warn first: the error must still be the only line.)
+    "riccati_failure": Bad(
+        edit(Q_C, "Q_c = [[1e300, 0.0], [0.0, 1e300]]"), "design", ("LinAlgError",)
+    ),
+    "solver_overflow": Bad(edit("g1 = 1.0", "g1 = 1e-300"), "design", ("ValueError",)),
+    "stop_point_overflow": Bad(
+        edit(X0, "x = [-1e308, 1e308, 10.0, -30.0, 20.0]"), "initial", ("overflows",)
+    ),
+}
+
+
+# Every bad file goes through `simulate` (which must not write its output directory); these
+# also through `design`. Both commands share the loader, so the rest would only add run time.
+ALSO_DESIGN = (
+    "toml_syntax",
+    "missing_file",
+    "unknown_nested_key",
+    "H_not_positive_definite",
+    "unstable_sample_period",
+)
+BAD_RUNS = [("simulate", name) for name in BAD] + [("design", name) for name in ALSO_DESIGN]
+
+
+# ---------------------------------------------------------------- running the CLI
+
+
+@dataclass(frozen=True)
+class Run:
+    args: tuple[str, ...]
+    code: int
+    stdout: str
+    stderr: str
+
+    def context(self) -> str:
+        return f"rallypoint {' '.join(self.args)} -> {self.code}\n{self.stdout}\n{self.stderr}"
+
+
+def run_cli(cwd: Path, *args: str | Path) -> Run:
+    env = dict(os.environ)
+    # Single-threaded BLAS: the subprocesses run in parallel on few cores.
+    env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env.update(MPLBACKEND="Agg", PYTHONWARNINGS="default")
+    argv = tuple(str(a) for a in args)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rallypoint.cli.main", *argv],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    return Run(argv, proc.returncode, proc.stdout, proc.stderr)
+
+
+@dataclass(frozen=True)
+class Runs:
+    cwd: Path
+    jobs: dict[str, Future[Run]]
+
+    def __getitem__(self, name: str) -> Run:
+        return self.jobs[name].result(timeout=TIMEOUT)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Runs]:
+    """Every subprocess of this module, started at once (the slow ones first)."""
+    cwd = tmp_path_factory.mktemp("cli")
+    bad_dir = cwd / "bad"
+    bad_dir.mkdir()
+    plan: dict[str, tuple[str | Path, ...]] = {
+        "simulate_compare": (
+            "simulate",
+            LEADERLESS,
+            "--out",
+            "compare",
+            "--compare",
+            "conventional",
+        ),
+        "design_json": ("design", LEADERLESS, "--json"),
+        "simulate": ("simulate", LEADERLESS, "--out", "leaderless"),
+        "simulate_conventional": ("simulate", CONVENTIONAL, "--out", "conventional", "--json"),
+        "design_table": ("design", LEADERLESS),
+        "design_lf_json": ("design", LEADER_FOLLOWER, "--json", "--no-delay-margin"),
+        "simulate_default_out": ("simulate", LEADERLESS, "--duration", "1", "--no-figures"),
+        "bad_flag": ("simulate", LEADERLESS, "--duration", "-1", "--out", "bad_flag"),
+        "bad_override": ("simulate", LEADERLESS, "--sample-period", "0.2", "--out", "bad_ovr"),
+        "help": ("--help",),
+    }
+    for name, bad in BAD.items():
+        path = Path("bad") / f"{name}.toml"
+        if bad.text is not None:
+            (cwd / path).write_text(bad.text, encoding="utf-8")
+    for command, name in BAD_RUNS:
+        path = Path("bad") / f"{name}.toml"
+        out = ("--out", f"out-{name}") if command == "simulate" else ()
+        plan[f"bad:{command}:{name}"] = (command, path, *out)
+    for cmd in SUBCOMMANDS:
+        plan[f"help:{cmd}"] = (cmd, "--help")
+    workers = max(2, min(8, os.cpu_count() or 2))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        jobs = {name: pool.submit(run_cli, cwd, *args) for name, args in plan.items()}
+        yield Runs(cwd, jobs)
+        for job in jobs.values():
+            job.cancel()
+
+
+def ok_json(run: Run, code: int = 0) -> Any:
+    assert run.code == code, run.context()
+    assert "Traceback" not in run.stderr, run.context()
+    return json.loads(run.stdout)
+
+
+def summary_of(runs: Runs, out: str) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((runs.cwd / out / "summary.json").read_text())
+    return data
+
+
+def assert_png(path: Path) -> None:
+    assert path.is_file(), f"{path} was not written"
+    assert path.read_bytes()[:8] == PNG_SIGNATURE, f"{path} is not a PNG"
+    img = np.asarray(mpimg.imread(path))
+    assert img.ndim == 3 and img.shape[2] in (3, 4), img.shape
+    assert img.shape[0] >= 200 and img.shape[1] >= 200, img.shape
+    ink = float((img[:, :, :3].min(axis=2) < 0.9).mean())
+    assert ink > 0.01, f"{path} is (almost) blank: {ink:.4f} of the pixels are not white"
+
+
+def leader_final(config: Path) -> float:
+    """The square-wave rally point at the end of the run, from the config itself."""
+    data = tomllib.loads(config.read_text(encoding="utf-8"))
+    lead, t_end = data["leader"], data["timing"]["duration"]
+    assert lead["profile"] == "square"
+    level = math.floor((t_end - lead.get("start", 0.0)) / lead["half_period"])
+    return float(lead["high"] if level % 2 == 0 else lead["low"])
+
+
+# ---------------------------------------------------------------- design
+
+
+def test_design_json_worked_example(runs: Runs) -> None:
+    rep = ok_json(runs["design_json"])
+    g = rep["gains"]
+    assert set(g) >= {"k_cx", "k_cv", "k_ox", "k_ov", "K_od"}
+    assert g["k_cx"] == pytest.approx(-1.0, abs=1e-9)
+    assert g["k_cv"] == pytest.approx(-1.0, abs=1e-9)
+    assert [g["k_ox"], g["k_ov"], *g["K_od"]] == pytest.approx(K_O, abs=1e-5)
+    assert rep["spectra"]["lambda"] == pytest.approx(LAMBDA, abs=1e-5)
+    assert rep["spectra"]["mu"] == pytest.approx(MU, abs=1e-5)
+    assert len(rep["spectra"]["lambda"]) == len(rep["spectra"]["mu"]) == 5
+    assert rep["predicted_agreement"] == pytest.approx(STOP_SAMPLED, abs=1e-5)
+    assert rep["predicted_agreement_continuous"] == pytest.approx(STOP_CONTINUOUS, abs=1e-5)
+    assert rep["observer_free_agreement"] == pytest.approx(3.0, abs=1e-12)
+    assert 0.05 < rep["max_stable_sample_period"] < 0.08
+    dm = rep["delay_margin_periods"]
+    assert isinstance(dm, int) and not isinstance(dm, bool)
+    assert 10 <= dm <= 100
+    assert rep["sample_period"] == 0.01
+    assert rep["vehicles"] == 5 and rep["absolute"] == [1, 2]
+
+
+def test_design_table_is_readable_and_matches_json(runs: Runs) -> None:
+    run = runs["design_table"]
+    assert run.code == 0, run.context()
+    assert run.stderr == ""
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(run.stdout)
+    text = run.stdout
+    assert "paper-leaderless" in text and "leaderless" in text
+    for gain in ("k_cx", "k_cv", "k_ox", "k_ov", "K_od", "alpha_v"):
+        assert re.search(rf"\b{gain} = ", text), f"{gain} missing from\n{text}"
+    got = {m[0]: float(m[1]) for m in re.findall(r"\b(k_\w\w) = (-?[\d.]+)", text)}
+    assert got == pytest.approx({"k_cx": -1.0, "k_cv": -1.0, "k_ox": -5.31946, "k_ov": -3.41159})
+    rep = ok_json(runs["design_json"])
+    assert f"{rep['predicted_agreement']:.6f}" in text
+    assert f"{rep['max_stable_sample_period'] * 1e3:.3f} ms" in text
+    assert f"margin {rep['delay_margin_periods']} periods" in text
+
+
+def test_design_leader_follower(runs: Runs) -> None:
+    rep = ok_json(runs["design_lf_json"])
+    assert rep["controller"] == "leader_follower"
+    assert rep["gains"]["k_cx"] == pytest.approx(-1.0, abs=1e-9)
+    assert rep["gains"]["k_cv"] == pytest.approx(LF_K_CV, abs=1e-5)
+    final = leader_final(LEADER_FOLLOWER)
+    assert final == 10.0  # high on [0, 30), low on [30, 60), high from 60; the run ends at 88
+    assert rep["predicted_agreement"] == final
+    assert rep["predicted_agreement_continuous"] is None
+    assert rep["delay_margin_periods"] is None  # --no-delay-margin
+
+
+# ---------------------------------------------------------------- simulate
+
+
+def test_simulate_leaderless_reaches_the_predicted_stop(runs: Runs) -> None:
+    run = runs["simulate"]
+    assert run.code == 0, run.context()
+    assert "Traceback" not in run.stderr
+    s = summary_of(runs, "leaderless")
+    assert s["scenario"] == "paper-leaderless" and s["controller"] == "leaderless"
+    assert len(s["final_x"]) == len(s["final_v"]) == 5
+    assert s["reached_agreement"] == pytest.approx(STOP_SAMPLED, abs=1e-4)
+    assert s["final_x"] == pytest.approx([STOP_SAMPLED] * 5, abs=0.05)
+    assert max(abs(v) for v in s["final_v"]) < 1e-3
+    assert s["predicted_agreement"] == pytest.approx(STOP_SAMPLED, abs=1e-5)
+    assert s["predicted_agreement"] == ok_json(runs["design_json"])["predicted_agreement"]
+    assert s["predicted_agreement_continuous"] == pytest.approx(STOP_CONTINUOUS, abs=1e-5)
+    assert isinstance(s["settling_time"], float) and 0.0 < s["settling_time"] <= 40.0
+    assert s["converged"] is True
+    assert s["steps"] == 4000 and s["duration"] == 40.0
+    assert s["figures"] == list(RUN_FIGURES)
+    assert "compare" not in s
+    assert "converged: yes" in run.stdout
+    assert "leaderless/summary.json" in run.stdout
+
+
+@pytest.mark.parametrize("figure", RUN_FIGURES)
+def test_simulate_writes_valid_pngs(runs: Runs, figure: str) -> None:
+    assert runs["simulate"].code == 0
+    assert_png(runs.cwd / "leaderless" / figure)
+
+
+def test_simulate_compare_conventional(runs: Runs) -> None:
+    run = runs["simulate_compare"]
+    assert run.code == 0, run.context()  # the leaderless run itself converges
+    out = runs.cwd / "compare"
+    for figure in (*RUN_FIGURES, "compare.png"):
+        assert_png(out / figure)
+    s = summary_of(runs, "compare")
+    assert s["converged"] is True
+    assert s["reached_agreement"] == pytest.approx(STOP_SAMPLED, abs=1e-4)
+    c = s["compare"]
+    assert c["controller"] == "conventional"
+    assert c["converged"] is False
+    assert c["final_max_speed"] > 10.0
+    assert max(abs(v) for v in c["final_v"]) > 10.0
+    assert c["predicted_agreement"] is None
+    assert "compare.png" in s["figures"]
+    assert "conventional: converged NO" in run.stdout
+
+
+def test_simulate_conventional_fails(runs: Runs) -> None:
+    run = runs["simulate_conventional"]
+    printed = ok_json(run, code=1)  # --json: the summary on stdout
+    s = summary_of(runs, "conventional")
+    assert printed == s
+    assert s["converged"] is False
+    assert s["settling_time"] is None and s["predicted_agreement"] is None
+    assert s["final_max_speed"] > 10.0
+    assert s["final_spread"] < 0.05  # the vehicles agree ... but keep moving
+    assert_png(runs.cwd / "conventional" / "states.png")
+
+
+def test_simulate_default_output_dir_is_under_cwd(runs: Runs) -> None:
+    run = runs["simulate_default_out"]
+    assert run.code == 1, run.context()  # one second is not enough to settle
+    s = summary_of(runs, "runs/paper-leaderless-simulate")
+    assert s["duration"] == 1.0 and s["steps"] == 100
+    assert s["figures"] == [] and s["converged"] is False
+
+
+# ---------------------------------------------------------------- --help
+
+
+def test_top_level_help_lists_every_subcommand(runs: Runs) -> None:
+    run = runs["help"]
+    assert run.code == 0, run.context()
+    assert {"design", "simulate", "up"} <= set(SUBCOMMANDS)
+    for cmd in SUBCOMMANDS:
+        assert cmd in run.stdout
+
+
+@pytest.mark.parametrize("cmd", SUBCOMMANDS)
+def test_subcommand_help(runs: Runs, cmd: str) -> None:
+    run = runs[f"help:{cmd}"]
+    assert run.code == 0, run.context()
+    assert f"rallypoint {cmd}" in run.stdout
+    assert "usage:" in run.stdout and "--help" in run.stdout
+    assert "Traceback" not in run.stderr
+
+
+# ---------------------------------------------------------------- bad input
+
+
+def assert_one_line_error(run: Run, prefix: str = "rallypoint: error: ") -> str:
+    assert run.code == 2, run.context()
+    assert "Traceback" not in run.stdout + run.stderr, run.context()
+    assert run.stdout == "", run.context()
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1, run.context()
+    assert run.stderr.endswith("\n")
+    assert lines[0].startswith(prefix), run.context()
+    return lines[0]
+
+
+def test_bad_cases_are_distinct() -> None:
+    texts = [b.text for b in BAD.values()]
+    assert len(set(texts)) == len(texts) >= 12
+    for bad in BAD.values():
+        assert bad.text != BASE_TEXT
+
+
+@pytest.mark.parametrize(("command", "name"), BAD_RUNS)
+def test_bad_config(runs: Runs, command: str, name: str) -> None:
+    bad = BAD[name]
+    line = assert_one_line_error(runs[f"bad:{command}:{name}"])
+    path = f"bad/{name}.toml"
+    assert line.startswith(f"rallypoint: error: {path}: {bad.key}: expected "), line
+    for fragment in bad.fragments:
+        assert fragment in line, f"{fragment!r} not in {line!r}"
+    if command == "simulate":
+        out = runs.cwd / f"out-{name}"
+        assert not out.exists() or not any(out.iterdir()), f"{out} was written"
+
+
+def test_unstable_sample_period_names_the_largest_stable_one(runs: Runs) -> None:
+    line = runs["bad:design:unstable_sample_period"].stderr
+    m = re.search(r"largest stable one \(([\d.]+) ms\)", line)
+    assert m, line
+    limit_ms = float(m[1])
+    assert 50.0 < limit_ms < 80.0
+    rep = ok_json(runs["design_json"])
+    assert limit_ms == pytest.approx(rep["max_stable_sample_period"] * 1e3, abs=5e-4)
+
+
+def test_bad_cli_flag(runs: Runs) -> None:
+    line = assert_one_line_error(runs["bad_flag"], prefix="rallypoint simulate: error: ")
+    assert "--duration" in line and "'-1'" in line
+    assert not (runs.cwd / "bad_flag").exists()
+
+
+def test_bad_override_names_the_key(runs: Runs) -> None:
+    line = assert_one_line_error(runs["bad_override"])
+    assert f"{LEADERLESS}: timing.sample_period: " in line
+    assert "200 ms" in line and "largest stable" in line
+    assert not (runs.cwd / "bad_ovr").exists()
