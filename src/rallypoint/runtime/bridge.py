@@ -11,6 +11,7 @@ zenoh thread would only be logged by Zenoh and the sample is unwanted anyway.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -18,10 +19,12 @@ import zenoh
 
 __all__ = [
     "BridgeSubscriber",
+    "DirectSubscriber",
     "Publisher",
     "call_in_loop",
     "declare_publisher",
     "subscribe",
+    "subscribe_direct",
     "zenoh_callback",
 ]
 
@@ -134,3 +137,43 @@ def declare_publisher(
     congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
     zpub = session.declare_publisher(key, congestion_control=congestion, express=express)
     return Publisher(zpub, key, reliable)
+
+
+class DirectSubscriber:
+    """A Zenoh subscriber whose ``on_sample(key, payload, received_ns)`` runs on the zenoh
+    receive thread itself — no hand-over to asyncio.
+
+    For the latency-bound control loop: the handler must be thread-safe (take a lock) and
+    quick. Exceptions never reach Zenoh: they are counted in ``errors`` and the last one is
+    kept in ``last_error``.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, key_expr: str, on_sample: Callable[[str, bytes, int], None]
+    ) -> None:
+        self.key_expr = key_expr
+        self.received = 0
+        self.errors = 0
+        self.last_error: BaseException | None = None
+        self._on_sample = on_sample
+        self._sub: Any = session.declare_subscriber(key_expr, zenoh_callback(self._on_zenoh_thread))
+
+    def _on_zenoh_thread(self, sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        self.received += 1
+        try:
+            self._on_sample(str(sample.key_expr), sample.payload.to_bytes(), now)
+        except Exception as exc:
+            self.errors += 1
+            self.last_error = exc
+
+    def undeclare(self) -> None:
+        """Stop receiving."""
+        self._sub.undeclare()
+
+
+def subscribe_direct(
+    session: zenoh.Session, key_expr: str, on_sample: Callable[[str, bytes, int], None]
+) -> DirectSubscriber:
+    """Subscribe with the handler on the zenoh thread (see :class:`DirectSubscriber`)."""
+    return DirectSubscriber(session, key_expr, on_sample)

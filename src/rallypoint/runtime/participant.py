@@ -9,6 +9,7 @@ arriving means that peer's declarations reached us, so our first puts are not lo
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, Self, TypeVar
@@ -38,6 +39,8 @@ class Participant:
         self.index = index
         self.keys = Keys(run.fleet)
         self.rejects = RejectCounter()
+        #: guards state touched from zenoh threads (direct handlers) and the loop
+        self.lock = threading.RLock()
         self.node = ZenohNode(run.zenoh_settings())
         self.start_msg: StartMsg | None = None
         self.stop_msg: StopMsg | None = None
@@ -71,19 +74,40 @@ class Participant:
             now = time.monotonic_ns()
             try:
                 msg = decode(payload, expect)
-            except DecodeError as err:
-                self.rejects.add(err)
-                return
-            try:
                 handler(msg, key, now)
-            except DecodeError as err:  # a handler's own consistency check
-                self.rejects.add(err)
+            except DecodeError as err:  # bad payload, or a handler's own consistency check
+                with self.lock:
+                    self.rejects.add(err)
 
         self.node.subscribe(key_expr, deliver)
 
-    def publisher(self, key: str) -> Callable[[Message], None]:
-        """A reliable (congestion BLOCK) publisher; returns ``put(msg)``."""
-        pub = self.node.publisher(key, reliable=True)
+    def on_direct(
+        self, key_expr: str, expect: type[M], handler: Callable[[M, str, int], None]
+    ) -> None:
+        """Like :meth:`on`, but decode and ``handler`` run on the zenoh receive thread.
+
+        For the control loop's inputs: no asyncio hand-over per message. The handler must
+        be thread-safe; rejects are counted under the participant's lock.
+        """
+
+        def deliver(key: str, payload: bytes, now: int) -> None:
+            try:
+                msg = decode(payload, expect)
+                handler(msg, key, now)
+            except DecodeError as err:
+                with self.lock:
+                    self.rejects.add(err)
+
+        self.node.subscribe_direct(key_expr, deliver)
+
+    def publisher(self, key: str, *, express: bool = True) -> Callable[[Message], None]:
+        """A reliable (congestion BLOCK) publisher; returns ``put(msg)``.
+
+        ``express`` (default) sends each message at once instead of batching: the control
+        loop is latency-bound, and with BLOCK nothing is dropped (only express + DROP lost
+        messages in our measurements).
+        """
+        pub = self.node.publisher(key, reliable=True, express=express)
 
         def put(msg: Message) -> None:
             pub.put(encode(msg))

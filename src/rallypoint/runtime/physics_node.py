@@ -30,6 +30,7 @@ from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
     HealthMsg,
+    Message,
     ReferenceMsg,
     SensorMsg,
     TruthMsg,
@@ -64,31 +65,48 @@ class PhysicsNode:
         self._sensor_sent_ns: dict[int, int] = {}
         self.loop_latency_ns: list[int] = []
         self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._vehicle_ids = list(range(1, self.n + 1))
+        self._part: Participant | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._finished: asyncio.Event | None = None
+        self._started = False
+        self.published = -1  # last step whose sensors went out (lockstep)
+        self._stats = LoopStats(None)
+        self._put_sensor: list[Callable[[Message], None]] = []
+        self._put_truth: Callable[[Message], None] = lambda _m: None
 
     def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
         sent = self._sensor_sent_ns.get(msg.k)
         if sent is not None and len(self.loop_latency_ns) < 1_000_000:
             self.loop_latency_ns.append(now - sent)
-        i = int(key.rsplit("/", 2)[-2])
+        part = key.rsplit("/", 2)[-2]
+        i = int(part) if part.isdigit() else -1
         if msg.vehicle != i or not 1 <= i <= self.n:
             raise DecodeError(
                 f"ControlMsg.vehicle: expected {i} (the key's id), got {msg.vehicle}", "key"
             )
         if self._clock is None:
-            self.box.put(i, msg.k, msg.u, now)
+            self._lockstep_input(i, msg.k, msg.u, now)
             return
         # Realtime: switch to this control at its arrival time within the current period.
-        if msg.k <= self.applied_k[i - 1]:
-            return  # older than what is in force
-        self.applied_k[i - 1] = msg.k
-        due = self._clock.deadline_mono_ns(self._period_k)
-        q = int((now - due) * QUANTA / self._clock.period_ns)
-        if msg.k < self._period_k:
-            self.late_controls += 1
-        self.switches[i - 1].append((min(max(q, 0), QUANTA), msg.u))
+        assert self._part is not None
+        with self._part.lock:
+            if msg.k <= self.applied_k[i - 1]:
+                return  # older than what is in force
+            self.applied_k[i - 1] = msg.k
+            due = self._clock.deadline_mono_ns(self._period_k)
+            q = int((now - due) * QUANTA / self._clock.period_ns)
+            if msg.k < self._period_k:
+                self.late_controls += 1
+            self.switches[i - 1].append((min(max(q, 0), QUANTA), msg.u))
 
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
-        self.box.put(LEADER, msg.k, msg.x0, now)
+        if self._clock is None:
+            self._lockstep_input(LEADER, msg.k, msg.x0, now)
+        else:
+            assert self._part is not None
+            with self._part.lock:
+                self.box.put(LEADER, msg.k, msg.x0, now)
 
     def _zoh(self, quanta: int) -> tuple[np.ndarray, np.ndarray]:
         if quanta not in self._zoh_cache:
@@ -120,7 +138,12 @@ class PhysicsNode:
             self.state[i] = s
             sw.clear()
 
-    def _publish(self, k: int, put_sensor: list, put_truth: object) -> None:  # type: ignore[type-arg]
+    def _publish(
+        self,
+        k: int,
+        put_sensor: list[Callable[[Message], None]],
+        put_truth: Callable[[Message], None],
+    ) -> None:
         t = k * self.run.sample_period
         x, v = self.state[:, 0], self.state[:, 1]
         yr = self.fleet.sensor_readings(x, v, self.x0)
@@ -129,19 +152,60 @@ class PhysicsNode:
         for i in range(self.n):
             put_sensor[i](SensorMsg(k=k, t=t, yr=float(yr[i])))
         d = self.state[:, 2:] @ self.law.design.shape.C_d
-        put_truth(TruthMsg.from_arrays(k, t, x, v, d))  # type: ignore[operator]
+        put_truth(TruthMsg.from_arrays(k, t, x, v, d))
+
+    # --- lockstep: driven from the zenoh threads ----------------------------------------
+
+    def _lockstep_input(self, source: int, k: int, value: float, now: int) -> None:
+        assert self._part is not None
+        with self._part.lock:
+            self.box.put(source, k, value, now)
+            self._lockstep_advance()
+
+    def _have(self, source: int, k: int) -> bool:
+        newest = self.box.newest_k(source)
+        return newest is not None and newest >= k
+
+    def _lockstep_advance(self) -> None:
+        """Publish step 0, then step the plant whenever every control[k] is in (lock held)."""
+        run = self.run
+        while self._started and self.published < run.steps:
+            k = self.published
+            if k >= 0:
+                if not all(self._have(i, k) for i in self._vehicle_ids):
+                    return
+                if run.has_leader and not self._have(LEADER, k + 1):
+                    return
+                t0 = time.monotonic_ns()
+                for i in self._vehicle_ids:
+                    got = self.box.take(i, k)
+                    self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
+                self.state = self.law.plant_step(self.state, self.u)
+                self._stats.record(k, t0, time.monotonic_ns())
+            elif run.has_leader and not self._have(LEADER, 0):
+                return
+            if run.has_leader:
+                ref = self.box.take(LEADER, k + 1)
+                self.x0 = float(ref.value) if ref is not None else self.x0
+            self._publish(k + 1, self._put_sensor, self._put_truth)
+            self.published = k + 1
+        if self.published >= run.steps and self._loop is not None and self._finished is not None:
+            self._loop.call_soon_threadsafe(self._finished.set)
 
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         run = self.run
         async with Participant(run, "physics", 0, self.on_stop) as part:
+            self._part = part
+            self._loop = asyncio.get_running_loop()
+            self._finished = asyncio.Event()
             keys = part.keys
-            part.on(keys.all_controls, ControlMsg, self._on_control)
+            self._put_sensor = [part.publisher(keys.sensor(i + 1)) for i in range(self.n)]
+            self._put_truth = part.publisher(keys.truth)
+            put_health = part.publisher(keys.physics_health, express=False)
+            part.on_direct(keys.all_controls, ControlMsg, self._on_control)
             if run.has_leader:
-                part.on(keys.reference, ReferenceMsg, self._on_reference)
-            put_sensor = [part.publisher(keys.sensor(i + 1)) for i in range(self.n)]
-            put_truth = part.publisher(keys.truth)
-            put_health = part.publisher(keys.physics_health)
+                part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
             peers = [part.peer_alive("vehicle", i + 1) for i in range(self.n)]
             if run.has_leader:
                 peers.append(part.peer_alive("leader"))
@@ -153,43 +217,46 @@ class PhysicsNode:
             TruthMsg.from_arrays(0, 0.0, self.state[:, 0], self.state[:, 1], self.state[:, 0])
             self.law.plant_step(self.state[:1], self.u[:1])
             start = await part.wait_start(timeout=120.0)
-            vehicles = list(range(1, self.n + 1))
             ts = run.sample_period
+            ok = True
             if run.clock == "lockstep":
-                stats = LoopStats(None)
-                for k in range(run.steps + 1):
-                    t0 = time.monotonic_ns()
-                    if run.has_leader:
-                        if not await self.box.wait_for([LEADER], k, run.lockstep_timeout_s):
-                            print(f"physics: no reference for step {k}")
-                            return 1
-                        ref = self.box.take(LEADER, k)
-                        self.x0 = float(ref.value) if ref is not None else self.x0
-                    self._publish(k, put_sensor, put_truth)
-                    if k == run.steps or part.stopped.is_set():
-                        break
-                    if not await self.box.wait_for(vehicles, k, run.lockstep_timeout_s):
-                        print(f"physics: controls of step {k} missing")
-                        return 1
-                    for i in vehicles:
-                        got = self.box.take(i, k)
-                        self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
-                    self.state = self.law.plant_step(self.state, self.u)
-                    stats.record(k, t0, time.monotonic_ns())
+                stats = self._stats = LoopStats(None)
+                with part.lock:
+                    self._started = True
+                    self._lockstep_advance()
+                last = -2
+                while not (self._finished.is_set() or part.stopped.is_set()):
+                    try:
+                        await asyncio.wait_for(self._finished.wait(), run.lockstep_timeout_s)
+                    except TimeoutError:
+                        with part.lock:
+                            k = self.published
+                        if k == last:
+                            print(
+                                f"physics: no progress at step {k} for "
+                                f"{run.lockstep_timeout_s:g} s",
+                                flush=True,
+                            )
+                            ok = False
+                            break
+                        last = k
             else:
                 clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
                 self._clock = clock
                 stats = LoopStats(clock)
                 for k in range(run.steps + 1):
-                    self._period_k = k
+                    with part.lock:
+                        self._period_k = k
                     await clock.sleep_until(k)
                     t0 = time.monotonic_ns()
-                    if k > 0:
-                        self._advance_realtime()
-                    if run.has_leader:
-                        ref = self.box.newest(LEADER)
-                        self.x0 = float(ref.value) if ref is not None else self.x0
-                    self._publish(k, put_sensor, put_truth)
+                    with part.lock:
+                        self._period_k = k
+                        if k > 0:
+                            self._advance_realtime()
+                        if run.has_leader:
+                            ref = self.box.newest(LEADER)
+                            self.x0 = float(ref.value) if ref is not None else self.x0
+                        self._publish(k, self._put_sensor, self._put_truth)
                     stats.record(k, t0, time.monotonic_ns())
                     if part.stopped.is_set():
                         break
@@ -218,7 +285,7 @@ class PhysicsNode:
                 )
             )
             await asyncio.sleep(0.2)
-        return 0
+        return 0 if ok else 1
 
     _period_k: int = 0
 

@@ -23,7 +23,14 @@ from typing import Any, Protocol, Self, TypeVar
 
 import zenoh
 
-from rallypoint.runtime.bridge import BridgeSubscriber, Publisher, declare_publisher, subscribe
+from rallypoint.runtime.bridge import (
+    BridgeSubscriber,
+    DirectSubscriber,
+    Publisher,
+    declare_publisher,
+    subscribe,
+    subscribe_direct,
+)
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
 
 __all__ = [
@@ -241,6 +248,12 @@ class ZenohNode:
         """Declare an owned subscriber delivering ``(key, payload)`` into the running loop."""
         loop = asyncio.get_running_loop()
         return self.own(subscribe(self.session, key_expr, loop, on_sample))
+
+    def subscribe_direct(
+        self, key_expr: str, on_sample: Callable[[str, bytes, int], None]
+    ) -> DirectSubscriber:
+        """Declare an owned subscriber whose handler runs on the zenoh thread."""
+        return self.own(subscribe_direct(self.session, key_expr, on_sample))
 
     def token(self, key: str) -> zenoh.LivelinessToken:
         """Declare an owned liveliness token at ``key``."""

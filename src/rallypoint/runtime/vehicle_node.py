@@ -5,9 +5,11 @@ leader's reference for step k if b_i = 1 in leader-follower), compute the innova
 u_i[k] with :class:`rallypoint.model.sampled.SampledLaw` (the same arithmetic the reference
 simulator runs), publish control[k], propagate the observer, publish estimate[k+1].
 
-Realtime: step k starts at its absolute deadline and waits for missing inputs up to
-``input_wait·T_s`` past it; whatever is still missing is replaced by the newest older value
-(hold-last) and counted. Lockstep: it waits for its inputs, however long the physics takes.
+The step runs on the zenoh thread that delivers its last missing input (under a lock): no
+asyncio hand-over sits on the control loop's critical path. Realtime: sensor[k] leaves the
+physics at the absolute deadline t_k; if some input is still missing at
+``t_k + input_wait·T_s`` the loop's deadline task runs the step with the newest older values
+(hold-last) and counts it. Lockstep: the step waits for its inputs, however long it takes.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from rallypoint.wire.messages import (
     EstimateMsg,
     HealthMsg,
     LinkHealth,
+    Message,
     ReferenceMsg,
     SensorMsg,
 )
@@ -39,6 +42,8 @@ from rallypoint.wire.messages import (
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
 HEALTH_EVERY_S = 0.5
+
+Put = Callable[[Message], None]
 
 
 def _pct(values: deque[float], q: float) -> float:
@@ -64,40 +69,136 @@ class VehicleNode:
         self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=8)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
+        self.sources = (
+            [SENSOR] + [j for j, _ in self.neighbours] + ([LEADER] if self.uses_leader else [])
+        )
         self.missed_inputs = 0
         self.stale_steps = 0
+        self.est = np.array(spec.observer0, dtype=np.float64)
+        # Control-loop state, guarded by the participant's lock once running.
+        self.next_k: int | None = None  # None until the start message
+        self.stats: LoopStats | None = None
+        self.clock: RealtimeClock | None = None
+        self._put_control: Put | None = None
+        self._put_estimate: Put | None = None
+        self._part: Participant | None = None
+        self._finished: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
-    # --- inputs -------------------------------------------------------------------------
+    # --- inputs (zenoh threads) ---------------------------------------------------------
 
     def _on_sensor(self, msg: SensorMsg, _key: str, now: int) -> None:
-        self.box.put(SENSOR, msg.k, msg.yr, now)
+        self._input(SENSOR, msg.k, msg.yr, now)
 
     def _on_estimate(self, msg: EstimateMsg, key: str, now: int) -> None:
-        j = int(key.rsplit("/", 2)[-2])
+        part = key.rsplit("/", 2)[-2]
+        j = int(part) if part.isdigit() else -1
         if msg.vehicle != j:
             raise DecodeError(
                 f"EstimateMsg.vehicle: expected {j} (the key's id), got {msg.vehicle}", "key"
             )
-        self.box.put(j, msg.k, msg, now)
+        self._input(j, msg.k, msg, now)
 
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
-        self.box.put(LEADER, msg.k, msg.x0, now)
+        self._input(LEADER, msg.k, msg.x0, now)
 
-    # --- the loop -----------------------------------------------------------------------
+    def _input(self, source: int, k: int, value: float | EstimateMsg, now: int) -> None:
+        assert self._part is not None
+        with self._part.lock:
+            self.box.put(source, k, value, now)
+            self._advance()
+
+    # --- the control loop ---------------------------------------------------------------
+
+    def _ready(self, k: int) -> bool:
+        for s in self.sources:
+            newest = self.box.newest_k(s)
+            if newest is None or newest < k:
+                return False
+        return True
+
+    def _advance(self) -> None:
+        """Run every step whose inputs are complete (lock held)."""
+        while self.next_k is not None and self.next_k < self.run.steps and self._ready(self.next_k):
+            self._run_step(self.next_k)
+
+    def _run_step(self, k: int) -> None:
+        """Compute and publish step k (lock held)."""
+        assert self._put_control is not None and self._put_estimate is not None
+        assert self.stats is not None
+        t0 = time.monotonic_ns()
+        u, self.est, stale = self._step(k, self.est)
+        if stale:
+            self.stale_steps += 1
+        ts = self.run.sample_period
+        self._put_control(ControlMsg(vehicle=self.spec.id, k=k, t=k * ts, u=u))
+        self._put_estimate(self._estimate_msg(k + 1, self.est, u))
+        self.stats.record(k, t0, time.monotonic_ns())
+        self.next_k = k + 1
+        if self.next_k >= self.run.steps and self._loop is not None:
+            finished = self._finished
+            assert finished is not None
+            self._loop.call_soon_threadsafe(finished.set)
+
+    async def _deadlines(self) -> None:
+        """Realtime: run a step whose inputs are still missing at t_k + input_wait·T_s."""
+        assert self.clock is not None and self._part is not None
+        slack_ns = int(self.run.input_wait * self.clock.period_ns)
+        while True:
+            with self._part.lock:
+                k = self.next_k
+            if k is None or k >= self.run.steps:
+                return
+            due = self.clock.deadline_mono_ns(k) + slack_ns
+            wait = (due - time.monotonic_ns()) / 1e9
+            if wait > 0:
+                await asyncio.sleep(wait)
+            with self._part.lock:
+                if self.next_k == k and time.monotonic_ns() >= due:
+                    self.missed_inputs += 1
+                    for s in self.sources:
+                        newest = self.box.newest_k(s)
+                        if newest is None or newest < k:
+                            self.box.counters(s).missing += 1
+                    self._run_step(k)
+                    self._advance()
+
+    async def _watchdog(self) -> bool:
+        """Lockstep: fail if no step completes within ``lockstep_timeout_s``."""
+        assert self._part is not None and self._finished is not None
+        last = -1
+        while not self._finished.is_set():
+            try:
+                await asyncio.wait_for(self._finished.wait(), self.run.lockstep_timeout_s)
+            except TimeoutError:
+                with self._part.lock:
+                    k = self.next_k
+                if k == last:
+                    print(
+                        f"vehicle {self.spec.id}: no progress at step {k} for "
+                        f"{self.run.lockstep_timeout_s:g} s",
+                        flush=True,
+                    )
+                    return False
+                last = k if k is not None else -1
+        return True
 
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         spec, run = self.spec, self.run
         async with Participant(run, "vehicle", spec.id, self.on_stop) as part:
+            self._part = part
+            self._loop = asyncio.get_running_loop()
+            self._finished = asyncio.Event()
             keys = part.keys
-            part.on(keys.sensor(spec.id), SensorMsg, self._on_sensor)
+            self._put_control = part.publisher(keys.control(spec.id))
+            self._put_estimate = part.publisher(keys.estimate(spec.id))
+            put_health = part.publisher(keys.health(spec.id), express=False)
+            part.on_direct(keys.sensor(spec.id), SensorMsg, self._on_sensor)
             for j, _ in self.neighbours:
-                part.on(keys.estimate(j), EstimateMsg, self._on_estimate)
+                part.on_direct(keys.estimate(j), EstimateMsg, self._on_estimate)
             if self.uses_leader:
-                part.on(keys.reference, ReferenceMsg, self._on_reference)
-            put_control = part.publisher(keys.control(spec.id))
-            put_estimate = part.publisher(keys.estimate(spec.id))
-            put_health = part.publisher(keys.health(spec.id))
+                part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", j) for j, _ in self.neighbours
             ]
@@ -106,45 +207,40 @@ class VehicleNode:
             if run.dashboard:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
-            self._step(-1, np.array(spec.observer0, dtype=np.float64))  # warm the code paths
+            with part.lock:
+                self._step(-1, self.est.copy())  # warm the code paths before the clock starts
             start = await part.wait_start(timeout=120.0)
-            clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
-            stats = LoopStats(clock if run.clock == "realtime" else None)
-            est = np.array(spec.observer0, dtype=np.float64)
-            put_estimate(self._estimate_msg(0, est, 0.0))
-            sources = (
-                [SENSOR] + [j for j, _ in self.neighbours] + ([LEADER] if self.uses_leader else [])
-            )
-            last_health = time.monotonic()
-            ts = run.sample_period
-            for k in range(run.steps):
-                if part.stopped.is_set():
-                    break
-                if run.clock == "realtime":
-                    await clock.sleep_until(k)
-                    budget = (clock.deadline_mono_ns(k) - time.monotonic_ns()) / 1e9
-                    timeout = max(0.0, budget + run.input_wait * ts / run.time_scale)
+            self.clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
+            with part.lock:
+                self.stats = LoopStats(self.clock if run.clock == "realtime" else None)
+                self._put_estimate(self._estimate_msg(0, self.est, 0.0))
+                self.next_k = 0
+                self._advance()
+            extra = [asyncio.ensure_future(self._deadlines())] if run.clock == "realtime" else []
+            ok = True
+            try:
+                if run.clock == "lockstep":
+                    ok = await _first_of(
+                        self._watchdog(), self._finished.wait(), part.stopped.wait()
+                    )
                 else:
-                    timeout = run.lockstep_timeout_s
-                t_start = time.monotonic_ns()
-                if not await self.box.wait_for(sources, k, timeout):
-                    self.missed_inputs += 1
-                    if run.clock == "lockstep":
-                        print(f"vehicle {spec.id}: inputs of step {k} missing after {timeout} s")
-                        return 1
-                u, est, stale = self._step(k, est)
-                if stale:
-                    self.stale_steps += 1
-                put_control(ControlMsg(vehicle=spec.id, k=k, t=k * ts, u=u))
-                put_estimate(self._estimate_msg(k + 1, est, u))
-                stats.record(k, t_start, time.monotonic_ns())
-                if time.monotonic() - last_health > HEALTH_EVERY_S:
-                    put_health(self._health(k, stats, part.rejects.total, final=False))
-                    last_health = time.monotonic()
-            put_health(self._health(run.steps, stats, part.rejects.total, final=True))
+                    while not (self._finished.is_set() or part.stopped.is_set()):
+                        await _first_of(
+                            self._finished.wait(),
+                            part.stopped.wait(),
+                            asyncio.sleep(HEALTH_EVERY_S),
+                        )
+                        with part.lock:
+                            put_health(self._health(final=False))
+            finally:
+                for task in extra:
+                    task.cancel()
+            with part.lock:
+                self.next_k = run.steps if self.next_k is None else self.next_k
+                put_health(self._health(final=True))
             # Let the last messages leave before the session closes.
             await asyncio.sleep(0.2)
-        return 0
+        return 0 if ok else 1
 
     def _step(self, k: int, est: np.ndarray) -> tuple[float, np.ndarray, bool]:
         """One sampled step from the mailbox's inputs (hold-last where stamp k is missing)."""
@@ -188,7 +284,10 @@ class VehicleNode:
             u=u,
         )
 
-    def _health(self, k: int, stats: LoopStats, rejects: int, *, final: bool) -> HealthMsg:
+    def _health(self, *, final: bool) -> HealthMsg:
+        """Loop timing and per-link counters (lock held)."""
+        stats = self.stats or LoopStats(None)
+        k = self.next_k or 0
         s = stats.summary()
         links = []
         for j, _ in self.neighbours:
@@ -204,6 +303,7 @@ class VehicleNode:
                 )
             )
         sc = self.box.counters(SENSOR)
+        rejects = self._part.rejects.total if self._part is not None else 0
         extra: dict[str, float | int] = {
             "final": int(final),
             "deadline_misses": stats.deadline_misses,
@@ -233,3 +333,12 @@ class VehicleNode:
             rejects=rejects,
             extra=extra,
         )
+
+
+async def _first_of(*aws: object) -> bool:
+    """Await the first of several awaitables; cancel the rest. True unless a watchdog failed."""
+    tasks = [asyncio.ensure_future(a) for a in aws]  # type: ignore[call-overload]
+    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for p in pending:
+        p.cancel()
+    return all(t.result() is not False for t in done if not t.cancelled())
