@@ -34,8 +34,17 @@ class FleetRun:
 
 
 def config(name: str) -> str:
-    """Path of a shipped scenario."""
+    """Path of a shipped scenario (or ``name`` itself if it is a .toml path)."""
+    if name.endswith(".toml"):
+        return name
     return str(REPO / "configs" / f"{name}.toml")
+
+
+def scenario_with(tmp: Path, base: str, extra: str) -> str:
+    """A copy of a shipped scenario with TOML text appended (new sections only)."""
+    path = tmp / f"{base}-custom.toml"
+    path.write_text(Path(config(base)).read_text() + "\n" + extra + "\n")
+    return str(path)
 
 
 def _run_dir(runs: Path) -> Path:
@@ -46,6 +55,7 @@ def _run_dir(runs: Path) -> Path:
 
 def up(tmp: Path, scenario: str, *args: str, timeout: float = 240.0) -> FleetRun:
     """`rallypoint up SCENARIO --runs tmp/runs --quiet ARGS...` to completion."""
+    tmp.mkdir(parents=True, exist_ok=True)
     runs = tmp / "runs"
     cmd = [
         sys.executable,

@@ -24,3 +24,32 @@ def load_resolved(config: str, overrides: dict[str, Any]) -> Resolved:
     """Load, validate and resolve a scenario with CLI overrides (dotted keys)."""
     scn = load_scenario(config, {k: v for k, v in overrides.items() if v is not None})
     return resolve(scn)
+
+
+def add_network_arguments(p: argparse.ArgumentParser) -> None:
+    """Impairment shortcuts for every link (scenario `[network]` defaults)."""
+    g = p.add_argument_group("network impairment (applied at each receiver)")
+    g.add_argument("--loss", type=float, help="loss probability per message, e.g. 0.2")
+    g.add_argument("--burst-length", type=float, help="mean loss burst (messages; > 1: bursty)")
+    g.add_argument("--delay", help="fixed delay, e.g. 30ms, 0.05s")
+    g.add_argument("--jitter", help="delay jitter, e.g. 10ms")
+    g.add_argument("--jitter-distribution", choices=["uniform", "normal", "exponential"])
+    g.add_argument("--duplicate", type=float, help="duplication probability")
+    g.add_argument("--reorder", type=float, help="reordering probability")
+    g.add_argument("--staleness", choices=["hold", "predict"], help="stale-estimate policy")
+    g.add_argument("--seed", type=int, help="run seed (graph, states, every link's faults)")
+
+
+def network_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """Scenario overrides (dotted keys) from :func:`add_network_arguments`' flags."""
+    return {
+        "network.loss": args.loss,
+        "network.burst_length": args.burst_length,
+        "network.delay": args.delay,
+        "network.jitter": args.jitter,
+        "network.jitter_distribution": args.jitter_distribution,
+        "network.duplicate": args.duplicate,
+        "network.reorder": args.reorder,
+        "network.staleness": args.staleness,
+        "seed": args.seed,
+    }

@@ -17,11 +17,12 @@ from rallypoint.cli import (
     process_cmd,
     router_cmd,
     simulate_cmd,
+    sweep_cmd,
     up_cmd,
 )
 from rallypoint.scenario.errors import ConfigError
 
-COMMANDS = (design_cmd, simulate_cmd, up_cmd, command_cmd, router_cmd, process_cmd)
+COMMANDS = (design_cmd, simulate_cmd, up_cmd, sweep_cmd, command_cmd, router_cmd, process_cmd)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -22,7 +22,8 @@ def add_parser(sub: Any) -> None:
         "simulate",
         help="run the centralised sampled reference (no network) and write figures",
         description="Run the whole fleet in one process, sampled exactly as the vehicles run "
-        "it, and write summary.json and paper-style PNG figures.",
+        "it, and write summary.json, paper-style PNG figures and reference.rrd (the live "
+        "dashboard's Rerun layout, to open beside a run's recording.rrd).",
     )
     p.add_argument("config", help="scenario TOML file")
     p.add_argument("--out", type=Path, help="output directory (default runs/<name>-simulate)")
@@ -32,6 +33,11 @@ def add_parser(sub: Any) -> None:
         "--compare", choices=["conventional"], help="also run the paper's drifting baseline"
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--no-rerun",
+        action="store_true",
+        help="skip reference.rrd (the run in the live dashboard's Rerun layout)",
+    )
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
     p.set_defaults(run=run)
 
@@ -93,6 +99,16 @@ def run(args: argparse.Namespace) -> int:
             compare=compare,
         )
     summary["figures"] = [p.name for p in figures]
+    if not args.no_rerun:
+        from rallypoint.dashboard.from_trajectory import facts_of, write_trajectory_rrd
+
+        rrd = write_trajectory_rrd(
+            sim.trajectory,
+            facts_of(res),
+            out_dir / "reference.rrd",
+            recording=f"{res.scenario.name}-reference",
+        )
+        summary["recording"] = rrd.name
     path = write_json(out_dir / "summary.json", summary)
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))

@@ -9,7 +9,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.cli.common import (
+    add_network_arguments,
+    load_resolved,
+    network_overrides,
+    positive_float,
+)
 from rallypoint.runtime.launcher import ROLES, Launcher, LaunchOptions, LaunchResult
 
 
@@ -39,9 +44,23 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--spawn",
         default=",".join(ROLES),
-        help="roles to start locally (comma list of physics,leader,vehicle, or 'none'); the "
+        help="roles to start locally (comma list of physics,leader,vehicle,dashboard, or "
+        "'none'); the "
         "others are started by hand, e.g. on other hosts",
     )
+    p.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="SINK [URL]",
+        help="where the dashboard sends its recording: save (runs/<run-id>/recording.rrd), "
+        "spawn (a native viewer), serve (the web viewer; prints its URL), connect URL (a "
+        "viewer elsewhere). Default: the scenario's [rerun] sink (save). Every sink also "
+        "writes recording.rrd",
+    )
+    p.add_argument("--web-port", type=int, help="serve: the web viewer's HTTP port")
+    p.add_argument("--grpc-port", type=int, help="serve/spawn: the recording's gRPC port")
+    add_network_arguments(p)
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
@@ -65,6 +84,22 @@ async def _launch(launcher: Launcher) -> LaunchResult:
     return await launcher.run()
 
 
+def _rerun(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """The ``--rerun SINK [URL]`` pair, checked; SystemExit(2) with one line if bad."""
+    if not args.rerun:
+        return None, None
+    sink, *rest = args.rerun
+    choices = ("save", "spawn", "serve", "connect", "none")
+    if sink not in choices or len(rest) > (1 if sink == "connect" else 0):
+        print(
+            f"rallypoint up: error: --rerun: expected one of {', '.join(choices)} "
+            f"(connect takes a URL), got {' '.join(args.rerun)!r}",
+            file=sys.stderr,
+        )
+        raise SystemExit(2)
+    return sink, rest[0] if rest else None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the fleet; print the final table."""
     overrides = {
@@ -72,8 +107,20 @@ def run(args: argparse.Namespace) -> int:
         "timing.duration": args.duration,
         "timing.clock": args.clock,
         "timing.time_scale": args.time_scale,
+        **network_overrides(args),
     }
     res = load_resolved(args.config, overrides)
+    sink, url = _rerun(args)
+    if not args.no_dashboard and "dashboard" in _spawn_set(args.spawn):
+        from rallypoint.dashboard.sinks import SinkError, check_sink
+
+        chosen = sink or res.scenario.rerun.sink
+        try:
+            if chosen != "none":
+                check_sink(chosen, url or res.scenario.rerun.url)
+        except SinkError as exc:
+            print(f"rallypoint up: error: {exc}", file=sys.stderr)
+            return 2
     opts = LaunchOptions(
         runs_root=args.runs,
         fleet=args.fleet,
@@ -81,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
         listen=tuple(args.listen),
         progress=not args.quiet,
         ready_timeout=args.ready_timeout,
+        dashboard=not args.no_dashboard,
+        rerun=sink,
+        rerun_url=url,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
     )
     launcher = Launcher(res, opts)
     print(

@@ -53,13 +53,17 @@ def settling_time(traj: Trajectory, tol: Tolerances) -> float | None:
 
 
 def assess(traj: Trajectory, tol: Tolerances, predicted: float | None = None) -> Outcome:
-    """Judge the run at its last sample: converged iff settled there (and, when a stop point
-    was predicted, the fleet's mean lies within ``stop_error`` of it)."""
+    """Judge the run at its last sample: converged iff the fleet is in stationary consensus
+    there (spread and speeds within tolerance; leader-follower: at the rally point).
+
+    Where the fleet stopped relative to a prediction is reported (``stop_error``) but is not
+    part of the verdict: delays, for instance, legitimately move the stop point
+    (ALGORITHM.md §6), and the fleet is still at rest at one common point.
+    """
     x, v = traj.x[-1], traj.v[-1]
     mean = float(x.mean())
     err = None if predicted is None else abs(mean - predicted)
-    settled = bool(settled_mask(traj, tol)[-1])
-    conv = settled and (err is None or err <= tol.stop_error)
+    conv = bool(settled_mask(traj, tol)[-1])
     return Outcome(
         final_x=tuple(float(a) for a in x),
         final_v=tuple(float(a) for a in v),

@@ -160,16 +160,123 @@ class Topology:
 def _sparse_extremes(m: sp.csr_matrix, *, singular: bool = False) -> tuple[float, float]:
     """(smallest positive, largest) eigenvalue of a sparse symmetric PSD matrix.
 
-    Shift-invert about a small negative σ keeps the factorisation non-singular even
-    for L, whose null space is the agreement direction.
+    Both ends come from plain Lanczos runs (three vectors of memory, no restarts: ARPACK's
+    re-orthogonalisation against 20 basis vectors costs more than the matrix–vector
+    products at N ~ 1e5), each stopped by a bound on its eigenvalue error, about 1e-10
+    relative at the small end (it fixes the gains) and 1e-9 at the large end.
+
+    Small end: Lanczos on the inverse, so the wanted eigenvalue is the well-separated
+    largest one. A shift σ < 0 (the old approach) leaves λ2 ≈ 1e-9 of a long ring buried
+    under |σ| and resolved to a few digits; instead, for L, the inverse acts on 1⊥ (L's
+    known null space) through one factorisation of L with a vertex grounded, and for H,
+    which is positive definite, through a factorisation of H itself. ``0.0`` when the
+    matrix is more singular than that (a disconnected graph; H with a component lacking
+    b_i = 1), as the dense path reports.
+
+    Large end: Lanczos on m first, which converges quickly when the top of the spectrum is
+    separated (localised modes, irregular degrees). When the Ritz value instead creeps up
+    to the Gershgorin bound G ≥ λ_max (a band edge: rings, grids), shift-invert just
+    above G spreads out the edge, and the error bound of the transformed problem is
+    (σ − λ) times that of the inverse, so a loose residual gives a tight eigenvalue.
     """
-    largest = float(spla.eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-8)[0])
-    sigma = -1e-3 * max(largest, 1.0)
-    k = 2 if singular else 1
-    vals = np.sort(
-        spla.eigsh(m, k=k, sigma=sigma, which="LM", return_eigenvectors=False, tol=1e-10)
+    import math
+    from collections.abc import Callable
+    from typing import Any
+
+    import scipy.linalg as sla
+
+    n = m.shape[0]
+    start = np.random.default_rng(0).standard_normal(n)  # fixed: repeatable spectra
+
+    def lanczos_top(
+        apply: Callable[[FloatArray], FloatArray],
+        v0: FloatArray,
+        done: Callable[[float, float], bool],
+        max_steps: int,
+        give_up: Callable[[int, float], bool] = lambda j, theta: False,
+    ) -> tuple[float, bool]:
+        # Without re-orthogonalisation the Krylov basis loses orthogonality only once the
+        # top Ritz value has converged; it then spawns copies of it, never a larger value.
+        alphas: list[float] = []
+        betas: list[float] = []
+        v_prev, v = np.zeros(n), v0 / np.linalg.norm(v0)
+        beta, theta = 0.0, -math.inf
+        for j in range(1, min(max_steps, n) + 1):
+            w = apply(v)
+            if beta:
+                w -= beta * v_prev
+            alpha = float(v @ w)
+            w -= alpha * v
+            beta = float(np.linalg.norm(w))
+            alphas.append(alpha)
+            betas.append(beta)
+            # Every step early on (shift-invert steps cost a solve each), then sparser.
+            if j <= 10 or j % (j // 10) == 0:
+                vals, vecs = sla.eigh_tridiagonal(
+                    np.array(alphas), np.array(betas[:-1]), select="i", select_range=(j - 1, j - 1)
+                )
+                theta = float(vals[0])
+                # |β_j y_j| is the residual of the Ritz pair: an eigenvalue lies that close.
+                if beta <= 1e-14 * abs(theta) or done(theta, beta * abs(float(vecs[-1, 0]))):
+                    return theta, True
+                if give_up(j, theta):
+                    break
+            v_prev, v = v, w / beta
+        return theta, False
+
+    def factor(a: sp.spmatrix) -> Any:
+        # Every matrix factorised here is symmetric positive definite: no pivoting needed,
+        # and a symmetric ordering gives about half the fill of the default COLAMD.
+        return spla.splu(
+            sp.csc_matrix(a),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+
+    bound = float(abs(m).sum(axis=1).max())
+    top_tol = 1e-9
+    theta, converged = lanczos_top(
+        lambda x: np.asarray(m @ x),
+        start,
+        lambda t, r: r <= top_tol * abs(t),
+        3000,
+        lambda j, t: j >= 50 and bound - t <= 1e-2 * bound,
     )
-    return float(vals[-1]), largest
+    if converged or bound - theta <= top_tol * bound:
+        largest = theta
+    else:
+        # σ a little above G keeps σI − m positive definite even when λ_max = G (an even
+        # ring); the Ritz value ν of (σI − m)⁻¹ gives λ = σ − 1/ν with error ≈ r/ν².
+        sigma = bound * (1.0 + 1e-7)
+        shifted = factor(sigma * sp.identity(n, format="csc") - m)
+        nu, _ = lanczos_top(
+            shifted.solve, start, lambda t, r: r <= top_tol * t * t * (sigma - 1.0 / t), 1000
+        )
+        largest = max(theta, sigma - 1.0 / nu)
+
+    small_tol = 1e-10
+    if singular:
+        if csgraph.connected_components(m, directed=False)[0] > 1:
+            return 0.0, largest
+        grounded = factor(m[1:, 1:])
+
+        def pseudo_inverse(b: FloatArray) -> FloatArray:
+            # L⁺b: solve with vertex 0 grounded, then move the answer back onto 1⊥.
+            x = np.zeros(n)
+            x[1:] = grounded.solve(b[1:] - b.mean())
+            return np.asarray(x - x.mean())
+
+        nu, _ = lanczos_top(
+            pseudo_inverse, start - start.mean(), lambda t, r: r <= small_tol * t, 1000
+        )
+    else:
+        try:
+            lu = factor(m)
+        except RuntimeError:  # exactly singular
+            return 0.0, largest
+        nu, _ = lanczos_top(lu.solve, start, lambda t, r: r <= small_tol * t, 1000)
+    return 1.0 / nu, largest
 
 
 # --- generators (0-based edge lists) -------------------------------------------------

@@ -18,6 +18,7 @@ from rallypoint.model.design import Controller, Gains
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.sampled import Cancellation, SampledLaw
+from rallypoint.runtime import network_plan
 from rallypoint.runtime.session import ZenohSettings
 
 if TYPE_CHECKING:  # vehicle processes import this module; keep scipy out of them
@@ -46,6 +47,8 @@ class RunInfo:
     input_wait: float = 0.5
     #: lockstep: give up (and fail the run) if a step's inputs take longer than this
     lockstep_timeout_s: float = 20.0
+    #: run seed: every impaired link draws its faults from a stream seeded by it
+    seed: int = 0
 
     def zenoh_settings(self) -> ZenohSettings:
         """The Zenoh settings for this process."""
@@ -147,6 +150,9 @@ class VehicleBrief:
     b: float
     gains: GainsSpec
     observer0: list[float]
+    #: impaired input links ("estimate:<j>", "sensor") -> LinkParams fields; see network_plan
+    impair: dict[str, dict[str, Any]] = field(default_factory=dict)
+    staleness: str = "hold"  # "hold" | "predict"
 
 
 @dataclass(frozen=True)
@@ -158,6 +164,7 @@ class PhysicsBrief:
     b: list[float]
     gains: GainsSpec
     plant0: list[list[float]]  # (N, 2+nz): x, v, z
+    impair: dict[str, dict[str, Any]] = field(default_factory=dict)  # "control:<i>" links
 
 
 @dataclass(frozen=True)
@@ -225,6 +232,10 @@ def build_briefs(
             b=float(topo.b[i]) if res.design.uses_absolute else 0.0,
             gains=gains,
             observer0=res.initial.observer[i].tolist(),
+            impair=network_plan.vehicle_links(
+                res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
+            ),
+            staleness=res.scenario.network.staleness,
         )
         for i in range(topo.n)
     ]
@@ -234,6 +245,7 @@ def build_briefs(
         b=[float(b) if res.design.uses_absolute else 0.0 for b in topo.b],
         gains=gains,
         plant0=res.initial.plant.tolist(),
+        impair=network_plan.control_links(res.scenario, topo.n),
     )
     leader = None
     if res.profile is not None:
@@ -293,6 +305,40 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
         "x_range": [lo, hi],
         "design": design,
     }
+
+
+def build_dashboard_brief(
+    res: Resolved,
+    run: RunInfo,
+    *,
+    run_id: str,
+    sink: str,
+    rrd_path: str,
+    report_path: str,
+    url: str = "",
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    report: dict[str, Any] | None = None,
+) -> DashboardBrief:
+    """The dashboard's brief for a run (recording named after the run id).
+
+    Lockstep runs faster than real time and its recording is the deliverable, so the
+    dashboard tolerates a longer lag there before it downsamples.
+    """
+    return DashboardBrief(
+        run=run,
+        run_id=run_id,
+        title=res.scenario.name,
+        sink=sink,
+        url=url,
+        web_port=web_port,
+        grpc_port=grpc_port,
+        recording=run_id,
+        rrd_path=rrd_path,
+        report_path=report_path,
+        max_lag_s=30.0 if run.clock == "lockstep" else 1.0,
+        **dashboard_facts(res, report),
+    )
 
 
 def write_brief(path: Path, spec: Brief) -> Path:

@@ -112,6 +112,41 @@ class FleetReport:
         }
         np.savez_compressed(path, **arrays)
 
+    @staticmethod
+    def _network(healths: list[HealthMsg], links: dict[str, Any]) -> dict[str, Any]:
+        """Injected faults per impaired link (from the receivers' ``imp:<link>:<field>``
+        counters) and their totals; age of information at use from the link health."""
+        per: dict[str, dict[str, float]] = {}
+        for h in healths:
+            for key, val in h.extra.items():
+                if key.startswith("imp:"):
+                    _, name, fld = key.split(":", 2)
+                    per.setdefault(name, {})[fld] = val
+        for name, row in per.items():
+            if name in links:
+                row["age_p50_s"] = links[name]["age_p50_ms"] / 1e3
+                row["age_p99_s"] = links[name]["age_p99_ms"] / 1e3
+        per = dict(sorted(per.items()))  # a stable order: sums are then bit-reproducible
+        fields = (
+            "sent",
+            "delivered",
+            "dropped",
+            "outage_dropped",
+            "delayed",
+            "duplicated",
+            "reordered",
+        )
+        totals: dict[str, float] = {f: sum(r.get(f, 0) for r in per.values()) for f in fields}
+        delivered = totals["delivered"]
+        totals["measured_loss"] = totals["dropped"] / totals["sent"] if totals["sent"] else 0.0
+        totals["mean_delay_s"] = (
+            sum(r.get("mean_delay_s", 0.0) * r.get("delivered", 0) for r in per.values())
+            / delivered
+            if delivered
+            else 0.0
+        )
+        return {"links": per, "totals": totals}
+
     def process_stats(self) -> dict[str, Any]:
         """Per-process loop timing and per-link counts for summary.json."""
         vehicles: dict[str, Any] = {}
@@ -153,12 +188,14 @@ class FleetReport:
                 }
         ph = self.physics_health
         rejects = sum(h.rejects for h in self.health.values()) + (ph.rejects if ph else 0)
+        network = self._network([*self.health.values(), *([ph] if ph else [])], links)
         return {
             "processes": {
                 "vehicles": vehicles,
                 "physics": dict(ph.extra) | {"deadline_misses": ph.late_steps} if ph else None,
             },
             "links": links,
+            "network": network,
             "deadline_misses": misses,
             "deadline_miss_rate": misses / steps_total if steps_total else None,
             "vehicle_period_p99_ms": _pcts(periods),

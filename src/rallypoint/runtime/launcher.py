@@ -25,7 +25,13 @@ from rallypoint.model.reference import simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import outcome_fields, write_json
-from rallypoint.runtime.briefs import RunInfo, build_briefs, write_brief
+from rallypoint.runtime.briefs import (
+    DashboardBrief,
+    RunInfo,
+    build_briefs,
+    build_dashboard_brief,
+    write_brief,
+)
 from rallypoint.runtime.fleet_report import FleetReport
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.procs import ChildProcesses
@@ -44,7 +50,7 @@ from rallypoint.wire.messages import (
 )
 
 AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
-ROLES = ("physics", "leader", "vehicle")
+ROLES = ("physics", "leader", "vehicle", "dashboard")
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
@@ -66,6 +72,13 @@ class LaunchOptions:
     ready_timeout: float = 60.0
     run_id: str | None = None
     out: TextIO = field(default_factory=lambda: sys.stderr)
+    #: start the Rerun dashboard (unless the scenario's rerun.sink is "none")
+    dashboard: bool = True
+    #: override the scenario's [rerun] section: sink, url, web_port, grpc_port
+    rerun: str | None = None
+    rerun_url: str | None = None
+    web_port: int | None = None
+    grpc_port: int | None = None
 
 
 @dataclass
@@ -108,6 +121,8 @@ class Launcher:
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
         self._last_progress = 0.0
+        self.rerun_sink = opts.rerun or self.scn.rerun.sink
+        self.with_dashboard = opts.dashboard and self.rerun_sink != "none"
 
     # --- set-up -------------------------------------------------------------------------
 
@@ -161,24 +176,66 @@ class Launcher:
             time_scale=t.time_scale,
             zenoh=child_zenoh,
             has_leader=self.res.profile is not None,
+            dashboard=self.with_dashboard,
+            seed=self.scn.seed,
         )
         self.run_info = run
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
-        write_json(
-            self.run_dir / "design.json",
-            design_report(self.res, with_delay_margin=self.res.topology.n <= 20),
-        )
+        report = design_report(self.res, with_delay_margin=self.res.topology.n <= 20)
+        write_json(self.run_dir / "design.json", report)
         physics, vehicles, leader = build_briefs(self.res, run)
-        briefs = {"physics": write_brief(self.run_dir / "physics.json", physics)}
+        briefs: dict[str, Path] = {}
+        if self.with_dashboard:  # first: every other process waits for its alive token
+            briefs["dashboard"] = write_brief(
+                self.run_dir / "dashboard-spec.json", self._dashboard_brief(run, report)
+            )
+        briefs["physics"] = write_brief(self.run_dir / "physics.json", physics)
         if leader is not None:
             briefs["leader"] = write_brief(self.run_dir / "leader.json", leader)
         for v in vehicles:
             briefs[f"vehicle-{v.id}"] = write_brief(self.run_dir / f"vehicle-{v.id}.json", v)
         return briefs
 
+    def _dashboard_brief(self, run: RunInfo, report: dict[str, Any]) -> DashboardBrief:
+        rs, o = self.scn.rerun, self.opts
+        return build_dashboard_brief(
+            self.res,
+            run,
+            run_id=self.run_id,
+            sink=self.rerun_sink,
+            url=o.rerun_url or rs.url,
+            web_port=o.web_port or rs.web_port,
+            grpc_port=o.grpc_port or rs.grpc_port,
+            rrd_path=str(self.run_dir / "recording.rrd"),
+            report_path=str(self.run_dir / "dashboard.json"),
+            report=report,
+        )
+
+    def viewer_url(self) -> str | None:
+        """The web viewer's address when the dashboard serves one."""
+        if not self.with_dashboard or self.rerun_sink != "serve":
+            return None
+        from urllib.parse import quote
+
+        rs, o = self.scn.rerun, self.opts
+        grpc = f"rerun+http://127.0.0.1:{o.grpc_port or rs.grpc_port}/proxy"
+        return f"http://127.0.0.1:{o.web_port or rs.web_port}/?url={quote(grpc, safe='')}"
+
+    def _dashboard_report(self) -> dict[str, Any] | None:
+        """dashboard.json (the dashboard's own counters), or None without a dashboard."""
+        if not self.with_dashboard:
+            return None
+        path = self.run_dir / "dashboard.json"
+        try:
+            loaded: dict[str, Any] = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            return {"error": f"{path.name} not written ({type(exc).__name__})"}
+        return loaded
+
     def _expected_ready(self) -> list[str]:
-        keys = [self.keys.ready("physics")]
+        keys = [self.keys.ready("dashboard")] if self.with_dashboard else []
+        keys.append(self.keys.ready("physics"))
         if self.res.profile is not None:
             keys.append(self.keys.ready("leader"))
         keys += [self.keys.ready("vehicle", i + 1) for i in range(self.res.topology.n)]
@@ -241,7 +298,9 @@ class Launcher:
                     self.died.append(f"{self.names[p.pid]} (pid {p.pid}) exited with code {c}")
                 self.done.set()
                 return
-            if codes and all(c is not None for _, c in codes):
+            # the dashboard runs until it is stopped: the fleet is done when the rest is
+            fleet = [c for p, c in codes if self.names.get(p.pid) != "dashboard"]
+            if fleet and all(c is not None for c in fleet):
                 await asyncio.sleep(1.0)  # the last truth may still be in flight
                 self.done.set()
                 return
@@ -283,6 +342,10 @@ class Launcher:
                             env=CHILD_ENV,
                         )
                         self.names[proc.pid] = name
+                url = self.viewer_url()
+                if url is not None:
+                    self.opts.out.write(f"rallypoint up: dashboard web viewer at {url}\n")
+                    self.opts.out.flush()
                 watch = asyncio.ensure_future(self._watch_children(children))
                 expected = self._expected_ready()
                 ok = await _first(
@@ -315,6 +378,7 @@ class Launcher:
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
+        summary["dashboard"] = self._dashboard_report()
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")
         code = 0 if summary["converged"] and not self.died and not summary["interrupted"] else 1

@@ -14,6 +14,8 @@ is applied late rather than lost.
 from __future__ import annotations
 
 import asyncio
+import heapq
+import itertools
 import time
 from collections.abc import Callable
 
@@ -24,6 +26,7 @@ from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
 from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
+from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
@@ -66,6 +69,15 @@ class PhysicsNode:
         self.loop_latency_ns: list[int] = []
         self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._vehicle_ids = list(range(1, self.n + 1))
+        # Receiver-side impairment of the control links (network.impair_control).
+        self.imp: dict[int, LinkImpairment] = {}
+        for name, prm in spec.impair.items():
+            i = int(name.partition(":")[2])
+            seed = link_seed(spec.run.seed, "control", i, 0)
+            self.imp[i] = LinkImpairment(params_from_dict(prm), seed, spec.run.sample_period)
+        self.arrived: dict[int, int] = {}
+        self._pending: list[tuple[int, int, int, int, float, int]] = []
+        self._seq = itertools.count()
         self._part: Participant | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._finished: asyncio.Event | None = None
@@ -88,17 +100,38 @@ class PhysicsNode:
         if self._clock is None:
             self._lockstep_input(i, msg.k, msg.u, now)
             return
-        # Realtime: switch to this control at its arrival time within the current period.
-        assert self._part is not None
+        imp = self.imp.get(i)
+        if imp is None:
+            self._apply_realtime(i, msg.k, msg.u, now)
+            return
+        assert self._part is not None and self._loop is not None
         with self._part.lock:
-            if msg.k <= self.applied_k[i - 1]:
+            copies = imp.decide(msg.k * self.run.sample_period)
+        for d in copies:
+            if d <= 0.0:
+                self._apply_realtime(i, msg.k, msg.u, now)
+            else:
+                self._loop.call_soon_threadsafe(
+                    self._later, d / self.run.time_scale, i, msg.k, msg.u
+                )
+
+    def _later(self, wall_s: float, i: int, k: int, u: float) -> None:
+        """On the loop: apply a delayed control when its (injected) delay has passed."""
+        assert self._loop is not None
+        self._loop.call_later(wall_s, lambda: self._apply_realtime(i, k, u, time.monotonic_ns()))
+
+    def _apply_realtime(self, i: int, k: int, u: float, now: int) -> None:
+        """Switch vehicle i to control u at its arrival time within the current period."""
+        assert self._part is not None and self._clock is not None
+        with self._part.lock:
+            if k <= self.applied_k[i - 1]:
                 return  # older than what is in force
-            self.applied_k[i - 1] = msg.k
+            self.applied_k[i - 1] = k
             due = self._clock.deadline_mono_ns(self._period_k)
             q = int((now - due) * QUANTA / self._clock.period_ns)
-            if msg.k < self._period_k:
+            if k < self._period_k:
                 self.late_controls += 1
-            self.switches[i - 1].append((min(max(q, 0), QUANTA), msg.u))
+            self.switches[i - 1].append((min(max(q, 0), QUANTA), u))
 
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
         if self._clock is None:
@@ -159,10 +192,19 @@ class PhysicsNode:
     def _lockstep_input(self, source: int, k: int, value: float, now: int) -> None:
         assert self._part is not None
         with self._part.lock:
-            self.box.put(source, k, value, now)
+            imp = self.imp.get(source)
+            if imp is None:
+                self.box.put(source, k, value, now)
+            else:  # faults in whole periods: deterministic for a seed
+                self.arrived[source] = max(self.arrived.get(source, -1), k)
+                for d in imp.decide(k * self.run.sample_period):
+                    avail = k + periods(d, self.run.sample_period)
+                    heapq.heappush(self._pending, (avail, next(self._seq), source, k, value, now))
             self._lockstep_advance()
 
     def _have(self, source: int, k: int) -> bool:
+        if source in self.imp:
+            return self.arrived.get(source, -1) >= k
         newest = self.box.newest_k(source)
         return newest is not None and newest >= k
 
@@ -177,8 +219,11 @@ class PhysicsNode:
                 if run.has_leader and not self._have(LEADER, k + 1):
                     return
                 t0 = time.monotonic_ns()
+                while self._pending and self._pending[0][0] <= k:
+                    _, _, src, stamp, val, when = heapq.heappop(self._pending)
+                    self.box.put(src, stamp, val, when)
                 for i in self._vehicle_ids:
-                    got = self.box.take(i, k)
+                    got = self.box.take(i, k)  # newest delivered by now (hold-last)
                     self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
                 self.state = self.law.plant_step(self.state, self.u)
                 self._stats.record(k, t0, time.monotonic_ns())
@@ -280,6 +325,11 @@ class PhysicsNode:
                         "work_p99_ms": _z(s["work"]["p99_ms"]),
                         "work_max_ms": _z(s["work"]["max_ms"]),
                         **self._latency_stats(),
+                        **{
+                            f"imp:{i}->0:{key}": val
+                            for i, imp in self.imp.items()
+                            for key, val in imp.counters.as_dict().items()
+                        },
                         **process_usage(),
                     },
                 )

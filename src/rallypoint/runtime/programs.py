@@ -13,20 +13,24 @@ import asyncio
 import signal
 import sys
 from collections.abc import Callable, Coroutine, Sequence
+from pathlib import Path
 from typing import Any
 
 from rallypoint.runtime.briefs import (
+    Brief,
+    DashboardBrief,
     LeaderBrief,
     PhysicsBrief,
     RunInfo,
     SpecError,
     VehicleBrief,
     build_briefs,
+    build_dashboard_brief,
     read_brief,
 )
 from rallypoint.runtime.session import env_connect, env_mode
 
-ROLES = ("vehicle", "physics", "leader")
+ROLES = ("vehicle", "physics", "leader", "dashboard")
 
 
 def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -46,15 +50,26 @@ def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
     p.add_argument("--duration", type=float, help="override timing.duration [s]")
     p.add_argument("--dashboard", action="store_true", help="wait for the dashboard to be up")
+    if role == "dashboard":
+        p.add_argument(
+            "--rerun",
+            choices=["save", "spawn", "serve", "connect"],
+            help="Rerun sink, with --config (default the scenario's rerun.sink)",
+        )
+        p.add_argument("--rerun-url", default="", help="viewer URL for --rerun connect")
+        p.add_argument("--out", help="the .rrd to write, with --config (default <fleet>.rrd)")
 
 
-def spec_from_args(
-    role: str, args: argparse.Namespace
-) -> VehicleBrief | PhysicsBrief | LeaderBrief:
+def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
     """Read ``--spec``, or derive this process's spec from the scenario by hand."""
     if args.spec:
         spec = read_brief(args.spec)
-        want = {"vehicle": VehicleBrief, "physics": PhysicsBrief, "leader": LeaderBrief}[role]
+        want: type[Brief] = {
+            "vehicle": VehicleBrief,
+            "physics": PhysicsBrief,
+            "leader": LeaderBrief,
+            "dashboard": DashboardBrief,
+        }[role]
         if not isinstance(spec, want):
             raise SpecError(f"{args.spec}: kind: expected a {want.__name__}")
         return spec
@@ -77,6 +92,7 @@ def spec_from_args(
     if not listen and mode == "peer":
         listen = ["tcp/127.0.0.1:0"]  # reachable for gossip, never on every interface
     run = RunInfo(
+        seed=res.scenario.seed,
         fleet=args.fleet,
         n=res.topology.n,
         sample_period=t.sample_period,
@@ -95,6 +111,20 @@ def spec_from_args(
         has_leader=res.profile is not None,
         dashboard=bool(args.dashboard),
     )
+    if role == "dashboard":
+        scn_rerun = res.scenario.rerun
+        out = args.out or f"{args.fleet}.rrd"
+        return build_dashboard_brief(
+            res,
+            run,
+            run_id=args.fleet,
+            sink=args.rerun or (scn_rerun.sink if scn_rerun.sink != "none" else "save"),
+            url=args.rerun_url or scn_rerun.url,
+            web_port=scn_rerun.web_port,
+            grpc_port=scn_rerun.grpc_port,
+            rrd_path=out,
+            report_path=str(Path(out).with_suffix(".json")),
+        )
     physics, vehicles, leader = build_briefs(res, run)
     if role == "physics":
         return physics
@@ -108,9 +138,7 @@ def spec_from_args(
     return vehicles[vid - 1]
 
 
-def _node_coro(
-    spec: VehicleBrief | PhysicsBrief | LeaderBrief, on_stop: Callable[[str], None]
-) -> Coroutine[Any, Any, int]:
+def _node_coro(spec: Brief, on_stop: Callable[[str], None]) -> Coroutine[Any, Any, int]:
     # Imported per role: a vehicle process never loads the physics' sparse-matrix code.
     if isinstance(spec, VehicleBrief):
         from rallypoint.runtime.vehicle_node import VehicleNode
@@ -120,12 +148,16 @@ def _node_coro(
         from rallypoint.runtime.physics_node import PhysicsNode
 
         return PhysicsNode(spec, on_stop).run_async()
+    if isinstance(spec, DashboardBrief):  # rerun is imported by the dashboard only
+        from rallypoint.dashboard.node import DashboardNode
+
+        return DashboardNode(spec, on_stop).run_async()
     from rallypoint.runtime.leader_node import LeaderNode
 
     return LeaderNode(spec, on_stop).run_async()
 
 
-async def _supervise(spec: VehicleBrief | PhysicsBrief | LeaderBrief) -> int:
+async def _supervise(spec: Brief) -> int:
     loop = asyncio.get_running_loop()
     reason: list[str] = []
 

@@ -15,6 +15,8 @@ physics at the absolute deadline t_k; if some input is still missing at
 from __future__ import annotations
 
 import asyncio
+import heapq
+import itertools
 import math
 import time
 from collections import deque
@@ -26,6 +28,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.sampled import relative_terms
 from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
+from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
@@ -74,6 +77,19 @@ class VehicleNode:
         )
         self.missed_inputs = 0
         self.stale_steps = 0
+        self.predicted_uses = 0
+        ts = spec.run.sample_period
+        self.lockstep = spec.run.clock == "lockstep"
+        # Receiver-side impairment per input link, each with its own seeded stream.
+        self.imp: dict[int, LinkImpairment] = {}
+        for name, prm in spec.impair.items():
+            kind, _, peer = name.partition(":")
+            src = SENSOR if kind == "sensor" else int(peer)
+            seed = link_seed(spec.run.seed, kind, 0 if src == SENSOR else src, spec.id)
+            self.imp[src] = LinkImpairment(params_from_dict(prm), seed, reorder_extra=ts)
+        self.arrived: dict[int, int] = {}  # lockstep: newest stamp physically received
+        self._pending: list[tuple[int, int, int, int, float | EstimateMsg, int]] = []
+        self._seq = itertools.count()
         self.est = np.array(spec.observer0, dtype=np.float64)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
@@ -104,14 +120,57 @@ class VehicleNode:
 
     def _input(self, source: int, k: int, value: float | EstimateMsg, now: int) -> None:
         assert self._part is not None
+        if k >= self.run.steps:
+            return  # the run's last stamps feed no step: ignore them (and count nothing)
         with self._part.lock:
-            self.box.put(source, k, value, now)
+            imp = self.imp.get(source)
+            if imp is None:
+                self.box.put(source, k, value, now)
+            else:
+                self._impaired(imp, source, k, value, now)
             self._advance()
+
+    def _impaired(
+        self, imp: LinkImpairment, source: int, k: int, value: float | EstimateMsg, now: int
+    ) -> None:
+        """Apply the link's faults (lock held): lockstep in whole periods, realtime by timers."""
+        ts = self.run.sample_period
+        copies = imp.decide(k * ts)
+        if self.lockstep:
+            self.arrived[source] = max(self.arrived.get(source, -1), k)
+            for d in copies:
+                avail = k + periods(d, ts)
+                heapq.heappush(self._pending, (avail, next(self._seq), source, k, value, now))
+            return
+        for d in copies:
+            if d <= 0.0:
+                self.box.put(source, k, value, now)
+            elif self._loop is not None:
+                wall = d / self.run.time_scale
+                self._loop.call_soon_threadsafe(
+                    self._loop.call_later, wall, self._deliver_late, source, k, value
+                )
+
+    def _deliver_late(self, source: int, k: int, value: float | EstimateMsg) -> None:
+        assert self._part is not None
+        with self._part.lock:
+            self.box.put(source, k, value, time.monotonic_ns())
+            self._advance()
+
+    def _release(self, k: int) -> None:
+        """Lockstep: messages whose (virtual) delivery step has come join the mailbox."""
+        while self._pending and self._pending[0][0] <= k:
+            _, _, source, stamp, value, now = heapq.heappop(self._pending)
+            self.box.put(source, stamp, value, now)
 
     # --- the control loop ---------------------------------------------------------------
 
     def _ready(self, k: int) -> bool:
         for s in self.sources:
+            if self.lockstep and s in self.imp:
+                if self.arrived.get(s, -1) < k:
+                    return False
+                continue
             newest = self.box.newest_k(s)
             if newest is None or newest < k:
                 return False
@@ -127,6 +186,7 @@ class VehicleNode:
         assert self._put_control is not None and self._put_estimate is not None
         assert self.stats is not None
         t0 = time.monotonic_ns()
+        self._release(k)
         u, self.est, stale = self._step(k, self.est)
         if stale:
             self.stale_steps += 1
@@ -246,10 +306,11 @@ class VehicleNode:
         """One sampled step from the mailbox's inputs (hold-last where stamp k is missing)."""
         now = time.monotonic_ns()
         stale = False
+        ts = self.run.sample_period
         sensor = self.box.take(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
-            self.ages[SENSOR].append((now - sensor.received_ns) / 1e9)
+            self.ages[SENSOR].append((k - sensor.k) * ts)  # age of information at use
         else:
             stale = True
         nbrs: list[tuple[float, float, float]] = []
@@ -258,10 +319,13 @@ class VehicleNode:
             if got is None:
                 continue  # never heard from j: leave it out rather than invent a value
             stale |= got.k != k
-            self.ages[j].append((now - got.received_ns) / 1e9)
+            self.ages[j].append((k - got.k) * ts)
             msg = got.value
             assert isinstance(msg, EstimateMsg)
-            nbrs.append((w, msg.x, msg.v))
+            if got.k < k and self.spec.staleness == "predict":
+                nbrs.append((w, *self._predict(msg, k - got.k)))
+            else:
+                nbrs.append((w, msg.x, msg.v))
         x0 = 0.0
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
@@ -272,6 +336,16 @@ class VehicleNode:
         eps = sy - float(sensor.value) if sensor is not None else 0.0  # type: ignore[arg-type]
         nxt = self.law.observer_step(est, u, eps)
         return u, nxt, stale
+
+    def _predict(self, msg: EstimateMsg, steps: int) -> tuple[float, float]:
+        """The "predict" staleness policy: carry a neighbour's stamped estimate forward to
+        now through the vehicle model, with its last published control held and its
+        innovation unknown (taken as zero)."""
+        self.predicted_uses += 1
+        e = np.array([msg.x, msg.v, *msg.z], dtype=np.float64)
+        for _ in range(steps):
+            e = self.law.Phi @ e + self.law.Gamma_u * msg.u
+        return float(e[0]), float(e[1])
 
     def _estimate_msg(self, k: int, est: np.ndarray, u: float) -> EstimateMsg:
         return EstimateMsg(
@@ -318,8 +392,13 @@ class VehicleNode:
             "sensor_missing": sc.missing,
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99) * 1e3,
+            "predicted_uses": self.predicted_uses,
             **process_usage(),
         }
+        for src, imp in self.imp.items():
+            name = "sensor" if src == SENSOR else f"{src}->{self.spec.id}"
+            for key, val in imp.counters.as_dict().items():
+                extra[f"imp:{name}:{key}"] = val
         return HealthMsg(
             vehicle=self.spec.id,
             t=k * self.run.sample_period,

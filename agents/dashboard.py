@@ -1,0 +1,15 @@
+#!/usr/bin/env python3
+"""The dashboard process of a rallypoint fleet: everything the fleet publishes, into Rerun.
+
+Started by `rallypoint up` as `python agents/dashboard.py --spec runs/<run-id>/dashboard-spec.json`;
+by hand on another host (streams to a viewer there, or saves a file):
+    python agents/dashboard.py --config SCENARIO --fleet NAME --connect tcp/HOST:7447 --rerun serve
+The work is in `rallypoint.dashboard.node`; this file is only its program.
+"""
+
+import sys
+
+from rallypoint.runtime.programs import main
+
+if __name__ == "__main__":
+    sys.exit(main("dashboard", sys.argv[1:]))

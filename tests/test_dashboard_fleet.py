@@ -1,0 +1,335 @@
+"""The dashboard in real runs: `rallypoint up` as a subprocess, every process a real OS
+process over real Zenoh on loopback, the recording read back with ``RrdReader``, and the
+web viewer rendered by a real (headless) browser."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rallypoint.dashboard import layout
+from rallypoint.dashboard.layout import LayoutFacts, entity_paths
+from rallypoint.dashboard.readback import Recording
+from rallypoint.dashboard.screenshot import find_browser, screenshot
+from rallypoint.runtime.ports import free_tcp_port
+from tests.fleet_run import (
+    assert_no_children_left,
+    interrupt,
+    pid_alive,
+    start_up,
+    up,
+    wait_for_file,
+)
+
+pytestmark = pytest.mark.slow
+
+
+def _facts(summary: dict[str, object], n: int, leader: bool) -> LayoutFacts:
+    return LayoutFacts(
+        n=n,
+        sample_period=float(summary["sample_period"]),  # type: ignore[arg-type]
+        edges=(),
+        has_leader=leader,
+        predicted_stop=None if leader else 0.0,
+    )
+
+
+@pytest.mark.parametrize(
+    ("name", "duration", "leader"),
+    [("paper-leaderless", 6.0, False), ("paper-leader-follower", 12.0, True)],
+)
+def test_lockstep_recording_holds_the_layout_and_the_truth_sample_for_sample(
+    tmp_path: Path, name: str, duration: float, leader: bool
+) -> None:
+    run = up(tmp_path, name, "--clock", "lockstep", "--duration", str(duration))
+    s = run.summary
+    assert s["died"] == [], run.stderr
+    dash = s["dashboard"]
+    assert dash["error"] is None and dash["sink"] == "save"
+    samples = dash["samples"]
+    assert samples["logged"] == samples["received"] > 0
+    assert samples["downsampled"] == samples["dropped"] == samples["late"] == 0
+    assert samples["rejected"] == samples["unknown"] == 0
+    assert s["exit_codes"]["dashboard"] == 0
+    assert_no_children_left(s)
+
+    rec = Recording(run.run_dir / "recording.rrd")  # opening the store needs the footer
+    assert rec.recording_id == s["run_id"]
+    n = int(s["vehicles"])
+    missing = set(entity_paths(_facts(s, n, leader))) - rec.entity_paths()
+    assert not missing, f"entity paths missing from the recording: {sorted(missing)}"
+
+    truth = run.truth()
+    for entity, key in [
+        (layout.POS_TRUE, "x"),
+        (layout.VEL_TRUE, "v"),
+        (layout.DIST_TRUE, "d"),
+    ]:
+        steps, values = rec.scalars(entity)
+        np.testing.assert_array_equal(steps, truth["k"])
+        np.testing.assert_array_equal(values, truth[key])  # bit for bit, every step
+    steps, x_hat = rec.scalars(layout.POS_EST)
+    np.testing.assert_array_equal(steps, np.arange(s["steps_expected"] + 1))
+    assert not np.isnan(x_hat).any()  # every vehicle's estimate of every step
+    steps, u = rec.scalars(layout.CONTROL)
+    assert steps.size == s["steps_expected"] and not np.isnan(u).any()
+    if leader:
+        steps, x0 = rec.scalars(layout.RALLY)
+        assert steps.size == s["steps_expected"] + 1 and len(set(x0[:, 0])) >= 1
+    for i in range(1, n + 1):
+        states = [st for _, st in rec.states(layout.process_path("vehicle", i))]
+        assert states[0] == layout.ALIVE and layout.LOST not in states
+
+    views = rec.blueprint_views()
+    names = {v["name"].split(":")[0].split(" (")[0] for v in views}
+    assert {"Road", "Position x", "Velocity v", "Processes", "Link loss"} <= names
+    assert {v["origin"] for v in views} >= {layout.ROAD, layout.PROCESSES}
+
+
+def test_realtime_ring_20_at_50_hz_logs_every_sample_it_receives(tmp_path: Path) -> None:
+    run = up(tmp_path, "ring-20", "--duration", "20", timeout=300)
+    s = run.summary
+    assert s["clock"] == "realtime" and s["vehicles"] == 20 and s["sample_period"] == 0.02
+    samples = s["dashboard"]["samples"]
+    assert samples["received"] > 20 * 2 * 1000  # estimates and controls of 1000 steps
+    assert samples["logged"] == samples["received"], samples
+    assert samples["downsampled"] == samples["dropped"] == samples["late"] == 0
+    assert s["dashboard"]["downsample_max"] == 1  # never fell behind
+    rec = Recording(run.run_dir / "recording.rrd")
+    steps, x = rec.scalars(layout.POS_TRUE)
+    truth = run.truth()
+    np.testing.assert_array_equal(steps, truth["k"])
+    np.testing.assert_array_equal(x, truth["x"])
+    assert_no_children_left(s)
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out += [int(p) for p in text]
+    return out
+
+
+def _child_running(launcher: int, needle: str) -> int:
+    for pid in _children(launcher):
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        if needle in cmd:
+            return pid
+    raise AssertionError(f"no child of {launcher} runs {needle}")
+
+
+def _wait_for_text(path: Path, text: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"{text!r} did not appear in {path} within {timeout} s")
+
+
+def _finish(proc: subprocess.Popen[str], timeout: float = 120.0) -> None:
+    try:
+        proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
+    proc, runs = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    try:
+        log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
+        _wait_for_text(log, "run started", timeout=90)
+        time.sleep(2.0)
+        victim = _child_running(proc.pid, "vehicle-3.json")
+        os.kill(victim, signal.SIGKILL)  # our grandchild, by pid
+        _finish(proc)
+    finally:
+        if proc.poll() is None:
+            interrupt(proc)
+            _finish(proc)
+    run_dir = log.parent.parent
+    rec = Recording(run_dir / "recording.rrd")
+    states = [st for _, st in rec.states(layout.process_path("vehicle", 3))]
+    assert states[-1] == layout.LOST
+    assert layout.LOST not in [st for _, st in rec.states(layout.process_path("vehicle", 1))]
+    assert any("3 LOST" in labels for _, labels in rec.labels(layout.ROAD_VEHICLES))
+    assert any("vehicle 3 LOST" in t for t in rec.texts(layout.EVENTS))
+    assert not pid_alive(victim)
+
+
+def test_ctrl_c_leaves_a_complete_recording(tmp_path: Path) -> None:
+    proc, runs = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    try:
+        log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
+        _wait_for_text(log, "run started", timeout=90)
+        time.sleep(3.0)
+        interrupt(proc)
+        _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    run_dir = log.parent.parent
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["interrupted"] is True
+    samples = s["dashboard"]["samples"]
+    assert samples["logged"] == samples["received"] > 0
+    rec = Recording(run_dir / "recording.rrd")  # complete: footer written at close
+    steps, _ = rec.scalars(layout.POS_TRUE)
+    assert steps.size == len(np.load(run_dir / "truth.npz")["k"])
+    assert any("stop requested" in t for t in rec.texts(layout.EVENTS))
+    assert_no_children_left(s)
+
+
+def _rerun_binary() -> Path | None:
+    try:
+        import rerun_cli
+    except ImportError:
+        return None
+    exe = Path(rerun_cli.__file__).parent / "rerun"
+    return exe if exe.exists() else None
+
+
+def test_connect_streams_the_run_to_a_viewer_elsewhere(tmp_path: Path) -> None:
+    exe = _rerun_binary()
+    if exe is None:
+        pytest.skip("the rerun viewer binary (rerun-cli) is not installed")
+    port = free_tcp_port()
+    received = tmp_path / "received.rrd"
+    # `rerun --save`: listens for SDK clients and streams what arrives to a file
+    argv = [str(exe), "--save", str(received), "--bind", "127.0.0.1", "--port", str(port)]
+    log = (tmp_path / "receiver.log").open("wb")
+    receiver = subprocess.Popen(
+        argv, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "RERUN_ANALYTICS": "0"}
+    )
+    try:
+        time.sleep(1.0)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        run = up(
+            tmp_path,
+            "paper-leaderless",
+            "--clock",
+            "lockstep",
+            "--duration",
+            "3",
+            "--rerun",
+            "connect",
+            url,
+        )
+    finally:
+        receiver.send_signal(signal.SIGINT)
+        try:
+            receiver.wait(20)
+        except subprocess.TimeoutExpired:
+            receiver.kill()
+            receiver.wait()
+        log.close()
+    dash = run.summary["dashboard"]
+    assert dash["error"] is None and dash["sink"] == "connect" and dash["grpc_url"] == url
+    truth = run.truth()
+    for path, complete in ((received, False), (run.run_dir / "recording.rrd", True)):
+        rec = Recording(path, complete=complete)  # what the viewer got, and the tee
+        assert rec.recording_id == run.summary["run_id"]
+        steps, x = rec.scalars(layout.POS_TRUE)
+        np.testing.assert_array_equal(steps, truth["k"])
+        np.testing.assert_array_equal(x, truth["x"])
+
+
+VEHICLE_RGB = np.array([c[:3] for c in layout.vehicle_colors(5)], dtype=np.int32)
+ROAD_BACKGROUND = np.array([18, 20, 24])  # layout's road view background
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as im:
+        return np.asarray(im.convert("RGB"), dtype=np.int32)
+
+
+def _picture_facts(png: bytes) -> dict[str, float]:
+    """What a screenshot shows: spread of values, colours, the road view, vehicle colours."""
+    img = _pixels(png)
+    flat = img.reshape(-1, 3)
+    road = img[60:330, 20:1100]  # top left: the road view
+    return {
+        "height": img.shape[0],
+        "width": img.shape[1],
+        "std": float(img.std()),
+        "colours": len(np.unique(flat, axis=0)),
+        "road_background": float(np.all(np.abs(road - ROAD_BACKGROUND) <= 2, axis=-1).mean()),
+        "vehicle_colours_drawn": sum(
+            int((np.abs(flat - rgb).sum(axis=1) < 40).sum()) > 150 for rgb in VEHICLE_RGB
+        ),
+    }
+
+
+def _shows_the_dashboard(f: dict[str, float]) -> bool:
+    return (
+        f["std"] > 15
+        and f["colours"] > 1500
+        and f["road_background"] > 0.3
+        and f["vehicle_colours_drawn"] >= 4
+    )
+
+
+def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path) -> None:
+    browser = find_browser()
+    if browser is None:
+        pytest.skip("no headless Chromium (.ci/run installs chromium-headless-shell)")
+    web, grpc = free_tcp_port(), free_tcp_port()
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leaderless",
+        "--duration",
+        "120",
+        "--rerun",
+        "serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+    )
+    shot = tmp_path / "dashboard.png"
+    try:
+        log = wait_for_file(runs, "*/logs/dashboard.log", timeout=120)
+        _wait_for_text(log, "web viewer at", timeout=120)
+        url = next(
+            line.split("web viewer at ", 1)[1].strip()
+            for line in log.read_text().splitlines()
+            if "web viewer at" in line
+        )
+        assert f":{web}/" in url and f"%3A{grpc}%2F" in url
+        _wait_for_text(log, "run started", timeout=120)
+        time.sleep(5.0)  # some simulated seconds of data
+        screenshot(
+            url,
+            shot,
+            wait_s=15.0,
+            browser=browser,
+            log=tmp_path / "chromium.log",
+            until=lambda png: _shows_the_dashboard(_picture_facts(png)),
+            timeout_s=150.0,
+        )
+        interrupt(proc)
+        _finish(proc)
+    finally:
+        if proc.poll() is None:
+            interrupt(proc)
+            _finish(proc)
+    facts = _picture_facts(shot.read_bytes())
+    assert (facts["height"], facts["width"]) == (1000, 1600), shot
+    assert facts["std"] > 15, f"{shot} is (nearly) uniform: {facts}"
+    assert facts["colours"] > 1500, f"{shot}: too few distinct colours: {facts}"
+    assert facts["road_background"] > 0.3, f"{shot}: no road view top left: {facts}"
+    assert facts["vehicle_colours_drawn"] >= 4, f"{shot}: vehicle series missing: {facts}"

@@ -1,0 +1,674 @@
+"""`rallypoint sweep`: grid expansion, parsing, files, aggregates, heatmaps, Ctrl-C.
+
+The fast tests drive the real sweep loop (``run_sweep``) with a fake runner that finishes
+runs after a few polls with made-up summaries. The slow ones run real fleets:
+a 2 × 2 sweep of paper-leaderless (measured loss against the configured one) and a sweep
+that is Ctrl-C'd after its first run finished (kept rows, no process left, checked by pid).
+
+Measured-loss bound: over ``n`` messages with i.i.d. loss ``p`` the measured fraction has
+standard deviation ``sqrt(p (1 - p) / n)``; the test allows 5 of them (a false failure
+about once in 1.7 million runs). With no loss configured it must be exactly 0.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+from matplotlib.lines import Line2D
+
+from rallypoint.cli.main import main
+from rallypoint.cli.sweep_run import (
+    CSV_COLUMNS,
+    HEATMAP_FILES,
+    FixedMargin,
+    Margin,
+    RunOutcome,
+    RunSpec,
+    SweepMeta,
+    UpRunner,
+    aggregate,
+    expand_grid,
+    format_delay,
+    parse_delay,
+    parse_delays,
+    parse_losses,
+    record_from_outcome,
+    run_sweep,
+    write_heatmaps,
+)
+from rallypoint.report.heatmaps import MARGIN_GID, HeatmapSpec, margin_position, plot_heatmap
+
+REPO = Path(__file__).resolve().parents[1]
+LEADERLESS = REPO / "configs" / "paper-leaderless.toml"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+T_S = 0.01  # paper-leaderless sample period
+
+# ---------------------------------------------------------------- parsing
+
+
+@pytest.mark.parametrize(
+    ("text", "seconds"),
+    [
+        ("0", 0.0),
+        ("20ms", 0.02),
+        ("0.05s", 0.05),
+        ("250us", 250e-6),
+        ("1.5", 1.5),
+        (" 100 ms ", 0.1),
+        ("1e-3s", 1e-3),
+    ],
+)
+def test_parse_delay(text: str, seconds: float) -> None:
+    assert parse_delay(text) == pytest.approx(seconds, rel=1e-12, abs=0)
+
+
+@pytest.mark.parametrize("text", ["", "ms", "20xs", "-1ms", "nan", "inf", "20 m s", "1,2"])
+def test_parse_delay_rejects(text: str) -> None:
+    with pytest.raises(ValueError, match="expected a delay"):
+        parse_delay(text)
+
+
+def test_parse_lists() -> None:
+    assert parse_losses("0,0.1,0.3,0.5") == [0.0, 0.1, 0.3, 0.5]
+    assert parse_losses("0.3, 0") == [0.0, 0.3]  # sorted
+    assert parse_delays("0,20ms,50ms,100ms") == pytest.approx([0.0, 0.02, 0.05, 0.1])
+    assert parse_delays("0.1s,20ms") == pytest.approx([0.02, 0.1])
+
+
+@pytest.mark.parametrize("text", ["1", "-0.1", "a", "0,,0.1", "", "0,0", "1.0", "nan"])
+def test_parse_losses_rejects(text: str) -> None:
+    with pytest.raises(ValueError):
+        parse_losses(text)
+
+
+@pytest.mark.parametrize("text", ["0,,20ms", "20ms,0.02s", "x"])
+def test_parse_delays_rejects(text: str) -> None:
+    with pytest.raises(ValueError):
+        parse_delays(text)
+
+
+def test_format_delay_round_trips() -> None:
+    assert format_delay(0.0) == "0"
+    assert format_delay(0.02) == "20ms"
+    assert format_delay(1.5) == "1.5s"
+    for d in [0.02, 0.05, 0.1, 250e-6, 1.5, 0.41, 1e-9]:
+        assert parse_delay(format_delay(d)) == pytest.approx(d, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--loss", "0,1"],
+        ["--loss", "0,0.1,x"],
+        ["--loss", "-0.2"],
+        ["--delay", "0,20xs"],
+        ["--delay", "0,,20ms"],
+        ["--seeds", "0"],
+        ["--jobs", "-1"],
+        ["--clock", "sometimes"],
+    ],
+)
+def test_bad_flags_one_line_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", str(LEADERLESS), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rallypoint sweep: error:"), err
+    assert len(err.splitlines()) == 1, err
+
+
+def test_bad_config_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
+    assert code == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------- the grid
+
+
+def test_expand_grid() -> None:
+    losses, delays, seeds = [0.0, 0.1, 0.3, 0.5], [0.0, 0.02, 0.05, 0.1], [0, 1, 2]
+    specs = expand_grid(losses, delays, seeds)
+    assert len(specs) == 48
+    assert [s.index for s in specs] == list(range(48))
+    assert {(s.loss, s.delay_s, s.seed) for s in specs} == {
+        (p, d, s) for p in losses for d in delays for s in seeds
+    }
+    assert len({s.tag for s in specs}) == 48
+    # Cell by cell, seeds innermost: a cell's runs are adjacent (the bar counts cells).
+    assert [(s.loss, s.delay_s) for s in specs[:3]] == [(0.0, 0.0)] * 3
+    assert specs[3].delay_s == 0.02
+    for s in specs:
+        assert losses[s.loss_index] == s.loss and delays[s.delay_index] == s.delay_s
+
+
+def test_up_command_line(tmp_path: Path) -> None:
+    runner = UpRunner(str(LEADERLESS), tmp_path, clock="lockstep", duration=8.0, jitter_s=0.0)
+    specs = expand_grid([0.0, 0.3], [0.0, 0.05], [0, 1])
+    cmds = [runner.command(s, tmp_path / s.tag) for s in specs]
+
+    def flag(cmd: list[str], name: str) -> str:
+        return cmd[cmd.index(name) + 1]
+
+    assert cmds[0][3:5] == ["up", str(LEADERLESS)]
+    assert {flag(c, "--fleet") for c in cmds} == {f"sweep-{runner.token}-{i}" for i in range(8)}
+    last = cmds[-1]
+    assert flag(last, "--clock") == "lockstep"
+    assert float(flag(last, "--loss")) == 0.3
+    assert parse_delay(flag(last, "--delay")) == pytest.approx(0.05)
+    assert flag(last, "--seed") == "1"
+    assert flag(last, "--jitter") == "0"
+    assert float(flag(last, "--duration")) == 8.0
+    assert "--quiet" in last and "--no-dashboard" in last
+    assert flag(last, "--runs") == str(tmp_path / specs[-1].tag)
+    other = UpRunner(str(LEADERLESS), tmp_path, no_dashboard=False)
+    assert "--no-dashboard" not in other.command(specs[0], tmp_path)
+    assert "--duration" not in other.command(specs[0], tmp_path)
+    assert other.token != runner.token  # two sweeps never share a fleet name
+
+
+FAKE_UP = """
+import json, sys, time
+from pathlib import Path
+args = sys.argv[1:]
+runs = Path(args[args.index("--runs") + 1])
+loss = float(args[args.index("--loss") + 1])
+if loss == 0.9:
+    print("rallypoint up: error: argument --loss: rejected", file=sys.stderr)
+    sys.exit(2)
+if loss == 0.5:
+    time.sleep(120)
+run = runs / "fake-run-0001"
+run.mkdir(parents=True)
+summary = {"converged": True, "settling_time": 3.0, "final_spread": 1e-5, "stop_error": 1e-9,
+           "interrupted": False, "network": {"totals": {"sent": 10, "dropped": 1,
+           "delivered": 9, "measured_loss": 0.1, "mean_delay_s": 0.02}}}
+(run / "summary.json").write_text(json.dumps(summary))
+print("done")
+"""
+
+
+def _poll_until(handle: Any, timeout: float = 60.0) -> RunOutcome:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        out = handle.poll()
+        if out is not None:
+            return cast(RunOutcome, out)
+        time.sleep(0.02)
+    raise AssertionError("the run did not finish")
+
+
+def test_up_runner_processes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """UpRunner with a stand-in for `up`: summary read back, stop and timeout by pid."""
+    script = tmp_path / "fake_up.py"
+    script.write_text(FAKE_UP)
+    runner = UpRunner(str(LEADERLESS), tmp_path / "runs", timeout_s=60.0)
+    real = runner.command
+    monkeypatch.setattr(
+        runner, "command", lambda spec, runs: [sys.executable, str(script), *real(spec, runs)[4:]]
+    )
+    specs = expand_grid([0.1, 0.5, 0.9], [0.02], [0])
+
+    out = _poll_until(runner.start(specs[0]))
+    assert out.exit_code == 0 and not out.interrupted and out.error is None
+    assert out.summary is not None and out.summary["converged"] is True
+    assert out.run_dir == tmp_path / "runs" / specs[0].tag / "fake-run-0001"
+    rec = record_from_outcome(specs[0], out, tmp_path)
+    assert rec.measured_loss == 0.1 and rec.sent == 10 and rec.mean_delay_s == 0.02
+    assert "done" in (tmp_path / "runs" / specs[0].tag / "up.log").read_text()
+
+    slow = runner.start(specs[1])
+    pid = cast(Any, slow).proc.pid
+    assert slow.poll() is None
+    runner.stop([])  # stops every run of the runner still going, even one not handed in
+    out = _poll_until(slow)
+    assert out.interrupted and out.summary is None
+    assert not _alive({pid})
+
+    runner.timeout_s = 0.3
+    late = runner.start(specs[1])
+    out = _poll_until(late)
+    assert not out.interrupted and out.error is not None and "timed out" in out.error
+    assert not _alive({cast(Any, late).proc.pid})
+
+    out = _poll_until(runner.start(specs[2]))
+    assert out.exit_code == 2 and out.summary is None
+    assert out.error == "rallypoint up: error: argument --loss: rejected"
+
+
+# ---------------------------------------------------------------- a fake runner
+
+
+def fake_summary(spec: RunSpec) -> dict[str, Any]:
+    """A made-up summary.json: seed 1 at loss 0.5 does not converge."""
+    converged = not (spec.loss == 0.5 and spec.seed == 1)
+    sent = 1000
+    dropped = round(spec.loss * sent) + spec.seed
+    return {
+        "converged": converged,
+        "settling_time": 30.0 + 10 * spec.loss + spec.seed if converged else None,
+        "final_spread": 1e-4 * (1 + spec.seed) if converged else 3.0,
+        "stop_error": -1e-3 * (1 + spec.seed) * (1 + spec.loss),
+        "predicted_agreement": 40.0,
+        "reached_agreement": 40.0,
+        "sample_period": T_S,
+        "network": {
+            "totals": {
+                "sent": sent,
+                "delivered": sent - dropped,
+                "dropped": dropped,
+                "delayed": sent if spec.delay_s else 0,
+                "duplicated": 0,
+                "reordered": 0,
+                "measured_loss": dropped / sent,
+                "mean_delay_s": spec.delay_s,
+            },
+            "links": {},
+        },
+    }
+
+
+@dataclass
+class FakeHandle:
+    spec: RunSpec
+    runner: FakeRunner
+    polls_left: int
+    stopped: bool = False
+
+    def poll(self) -> RunOutcome | None:
+        if self.stopped:
+            return RunOutcome(1, None, None, "stopped", interrupted=True)
+        self.polls_left -= 1
+        if self.polls_left > 0:
+            return None
+        return self.runner.finish(self)
+
+
+@dataclass
+class FakeRunner:
+    """Finishes each run after ``polls`` polls with ``outcome(spec)``."""
+
+    outcome: Callable[[RunSpec], RunOutcome]
+    polls: int = 3
+    interrupt_after: int | None = None  # raise KeyboardInterrupt when this many finished
+    started: list[RunSpec] = field(default_factory=list)
+    live: list[FakeHandle] = field(default_factory=list)
+    finished: int = 0
+    max_live: int = 0
+    stopped: list[RunSpec] = field(default_factory=list)
+
+    def start(self, spec: RunSpec) -> FakeHandle:
+        h = FakeHandle(spec, self, self.polls + (spec.index % 2))
+        self.started.append(spec)
+        self.live.append(h)
+        self.max_live = max(self.max_live, len(self.live))
+        return h
+
+    def finish(self, h: FakeHandle) -> RunOutcome | None:
+        if self.interrupt_after is not None and self.finished >= self.interrupt_after:
+            raise KeyboardInterrupt  # Ctrl-C arrives while the sweep polls
+        self.live.remove(h)
+        self.finished += 1
+        return self.outcome(h.spec)
+
+    def stop(self, handles: Sequence[Any]) -> None:
+        for h in handles:
+            h.stopped = True
+            self.stopped.append(h.spec)
+            if h in self.live:
+                self.live.remove(h)
+
+
+def ok_outcome(spec: RunSpec) -> RunOutcome:
+    s = fake_summary(spec)
+    return RunOutcome(0 if s["converged"] else 1, s, Path("/nowhere") / spec.tag, wall_s=1.0)
+
+
+def meta(losses: list[float], delays: list[float], seeds: int, jobs: int = 2) -> SweepMeta:
+    return SweepMeta(
+        scenario="fake",
+        config="fake.toml",
+        clock="lockstep",
+        duration=8.0,
+        losses=losses,
+        delays_s=delays,
+        seeds=list(range(seeds)),
+        jitter_s=0.0,
+        jobs=jobs,
+        sample_period=T_S,
+    )
+
+
+MARGIN = FixedMargin(Margin(periods=41, sample_period=T_S))
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_fake_sweep_files_and_aggregates(tmp_path: Path) -> None:
+    m = meta([0.0, 0.5], [0.0, 0.05], seeds=2, jobs=3)
+    runner = FakeRunner(ok_outcome)
+    stream = io.StringIO()
+    res = run_sweep(m, runner, tmp_path, margin_source=MARGIN, progress=stream, poll_s=0)
+    assert res.complete and not res.interrupted and res.abort_error is None
+    assert len(runner.started) == 8 and runner.max_live == 3  # --jobs honoured, and used
+
+    rows = read_csv(tmp_path / "sweep.csv")
+    assert tuple(rows[0]) == CSV_COLUMNS
+    assert len(rows) == 8
+    # Grid order whatever the completion order: loss, delay, seed.
+    keys = [(float(r["loss"]), float(r["delay_s"]), int(r["seed"])) for r in rows]
+    assert keys == sorted(keys)
+    r = next(r for r in rows if r["loss"] == "0.5" and r["seed"] == "1" and r["delay_s"] == "0.05")
+    assert r["converged"] == "false" and r["status"] == "not converged"
+    assert r["settling_time"] == "" and float(r["final_spread"]) == 3.0
+    assert float(r["measured_loss"]) == pytest.approx(0.501)
+    assert float(r["mean_delay_s"]) == pytest.approx(0.05)
+    assert int(r["sent"]) == 1000 and int(r["dropped"]) == 501
+
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["complete"] is True and doc["interrupted"] is False
+    assert doc["runs_expected"] == doc["runs_finished"] == 8
+    assert doc["delay_margin_periods"] == 41
+    assert doc["delay_margin_s"] == pytest.approx(0.41)
+    assert doc["losses"] == [0.0, 0.5] and doc["delays_s"] == [0.0, 0.05]
+    assert len(doc["runs"]) == 8 and len(doc["cells"]) == 4
+    cell = next(c for c in doc["cells"] if c["loss"] == 0.5 and c["delay_s"] == 0.05)
+    assert cell["runs"] == 2 and cell["converged"] == 1
+    assert cell["converged_fraction"] == 0.5
+    assert cell["settling_time_mean"] == pytest.approx(35.0)  # the converged seed only
+    assert cell["final_spread_mean"] == pytest.approx((1e-4 + 3.0) / 2)
+    assert cell["final_spread_max"] == 3.0
+    assert cell["stop_error_abs_mean"] == pytest.approx(1.5e-3 * 1.5)  # |.| of seeds 0 and 1
+    assert cell["measured_loss_mean"] == pytest.approx(0.5005)
+    assert cell["mean_delay_s_mean"] == pytest.approx(0.05)
+    clean = next(c for c in doc["cells"] if c["loss"] == 0.0 and c["delay_s"] == 0.0)
+    assert clean["converged_fraction"] == 1.0
+    assert clean["settling_time_mean"] == pytest.approx(30.5)
+    assert clean["settling_time_max"] == pytest.approx(31.0)
+
+    for name in HEATMAP_FILES:  # run_sweep itself writes no figures
+        assert not (tmp_path / name).exists()
+    bar = stream.getvalue()
+    assert "4/4 cells, 8/8 runs" in bar
+    assert "[" + "#" * 30 + "]" in bar
+
+
+def test_aggregate_empty_and_failed_cells() -> None:
+    specs = expand_grid([0.0, 0.3], [0.0], [0, 1])
+    recs = [record_from_outcome(specs[0], ok_outcome(specs[0]))]
+    recs.append(record_from_outcome(specs[1], RunOutcome(1, None, None, "died")))
+    cells = aggregate(recs, [0.0, 0.3], [0.0])
+    assert [c.loss for c in cells] == [0.0, 0.3]
+    first, empty = cells
+    assert first.runs == 2 and first.failed == 1 and first.converged == 1
+    assert first.converged_fraction == 0.5
+    assert empty.runs == 0 and empty.converged_fraction is None
+    assert empty.settling_time_mean is None and empty.measured_loss_mean is None
+
+
+def test_record_from_summary_without_network() -> None:
+    spec = expand_grid([0.1], [0.02], [7])[0]
+    summary = {"converged": True, "settling_time": 12.5, "final_spread": 1e-5, "stop_error": 0.0}
+    rec = record_from_outcome(spec, RunOutcome(0, summary, Path("/o/runs/x/run"), wall_s=2.0))
+    assert rec.converged and rec.status == "converged" and rec.seed == 7
+    assert rec.measured_loss is None and rec.sent is None
+    rel = record_from_outcome(spec, RunOutcome(0, summary, Path("/o/runs/x/run")), Path("/o"))
+    assert rel.run_dir == "runs/x/run"
+
+
+def test_failed_run_is_a_row_and_the_sweep_completes(tmp_path: Path) -> None:
+    def outcome(spec: RunSpec) -> RunOutcome:
+        if spec.loss == 0.3:
+            return RunOutcome(1, None, None, "vehicle-3 died")
+        return ok_outcome(spec)
+
+    res = run_sweep(
+        meta([0.0, 0.3], [0.0], 1), FakeRunner(outcome), tmp_path, margin_source=MARGIN, poll_s=0
+    )
+    assert res.complete
+    rows = read_csv(tmp_path / "sweep.csv")
+    assert [r["status"] for r in rows] == ["converged", "failed"]
+    assert rows[1]["error"] == "vehicle-3 died" and rows[1]["converged"] == "false"
+
+
+def test_bad_input_from_up_aborts(tmp_path: Path) -> None:
+    def outcome(spec: RunSpec) -> RunOutcome:
+        return RunOutcome(2, None, None, "rallypoint up: error: argument --loss: nope")
+
+    runner = FakeRunner(outcome)
+    res = run_sweep(meta([0.0, 0.3], [0.0, 0.05], 1), runner, tmp_path, margin_source=MARGIN)
+    assert not res.complete and res.abort_error is not None
+    assert "argument --loss: nope" in res.abort_error
+    assert len(runner.started) == 2  # nothing new started after the first rejection
+    assert runner.stopped  # the other running one was stopped
+    assert json.loads((tmp_path / "sweep.json").read_text())["error"] == res.abort_error
+
+
+def test_ctrl_c_keeps_finished_runs(tmp_path: Path) -> None:
+    runner = FakeRunner(ok_outcome, interrupt_after=3)
+    res = run_sweep(
+        meta([0.0, 0.1, 0.3], [0.0, 0.05], 1), runner, tmp_path, margin_source=MARGIN, poll_s=0
+    )
+    assert res.interrupted and not res.complete
+    assert len(res.records) == 3
+    assert runner.stopped and not runner.live  # every running run was stopped
+    assert len(runner.started) < 6
+    rows = read_csv(tmp_path / "sweep.csv")
+    assert len(rows) == 3
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["interrupted"] is True and doc["complete"] is False
+    assert doc["runs_finished"] == 3 and doc["runs_expected"] == 6
+
+
+# ---------------------------------------------------------------- heatmaps
+
+
+def test_margin_position() -> None:
+    delays = [0.0, 0.02, 0.05, 0.1]
+    assert margin_position(delays, 0.035) == (pytest.approx(1.5), 0)
+    assert margin_position(delays, 0.05) == (pytest.approx(2.0), 0)
+    assert margin_position(delays, 0.41) == (4.0, 1)
+    assert margin_position([0.02, 0.05], 0.01) == (-1.0, -1)
+    assert margin_position([0.05], 0.05) == (0.0, 0)
+
+
+def margin_lines(fig: Any) -> list[Line2D]:
+    return [a for a in fig.findobj(Line2D) if a.get_gid() == MARGIN_GID]
+
+
+def test_heatmap_margin_line() -> None:
+    spec = HeatmapSpec("t", "c", np.arange(6, dtype=float).reshape(3, 2), lambda v, i, j: "x")
+    fig = plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=0.035, margin_periods=3)
+    (line,) = margin_lines(fig)
+    assert list(line.get_ydata()) == pytest.approx([1.5, 1.5])
+    assert "predicted delay margin" in str(line.get_label())
+    fig = plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=0.41)
+    (line,) = margin_lines(fig)
+    assert list(line.get_ydata()) == pytest.approx([3.0, 3.0])
+    assert fig.axes[0].get_ylim()[1] > 3.0  # the axis extends to show it
+    assert margin_lines(plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=None)) == []
+    with pytest.raises(ValueError, match="expected"):
+        plot_heatmap(spec, [0.0], [0.0, 0.02, 0.05], margin_s=None)
+
+
+def test_write_heatmaps_valid_pngs_with_partial_grid(tmp_path: Path) -> None:
+    m = meta([0.0, 0.1, 0.5], [0.0, 0.05], 2)
+    specs = expand_grid(m.losses, m.delays_s, m.seeds)[:-3]  # as if interrupted
+    recs = [record_from_outcome(s, ok_outcome(s)) for s in specs]
+    cells = aggregate(recs, m.losses, m.delays_s)
+    paths = write_heatmaps(tmp_path, m, cells, Margin(41, T_S))
+    assert [p.name for p in paths] == list(HEATMAP_FILES)
+    for p in paths:
+        assert p.read_bytes()[:8] == PNG_SIGNATURE
+        img = mpimg.imread(p)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        assert float(np.ptp(img[..., :3])) > 0.5  # not a blank image
+    assert not list(tmp_path.glob("*.tmp.png"))
+
+
+# ---------------------------------------------------------------- real fleets (slow)
+
+
+def _sweep_cmd(out: Path) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "rallypoint.cli.main",
+        "sweep",
+        str(LEADERLESS),
+        "--out",
+        str(out),
+    ]
+
+
+def _children(pid: int) -> set[int]:
+    """Every live descendant of ``pid`` (from /proc)."""
+    parents: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            parents[int(d.name)] = int(stat[stat.rfind(")") + 2 :].split()[1])
+    out: set[int] = set()
+    frontier = {pid}
+    while frontier:
+        frontier = {c for c, p in parents.items() if p in frontier} - out
+        out |= frontier
+    return out
+
+
+def _alive(pids: set[int]) -> set[int]:
+    from rallypoint.runtime.procs import alive_pids
+
+    return alive_pids(pids)
+
+
+def _summary_pids(out: Path) -> set[int]:
+    pids: set[int] = set()
+    for path in out.glob("runs/*/*/summary.json"):
+        pids |= {int(p) for p in json.loads(path.read_text()).get("pids", {}).values()}
+    return pids
+
+
+def test_cli_registers_sweep() -> None:
+    from rallypoint.cli import main as main_mod
+    from rallypoint.cli import sweep_cmd
+
+    assert sweep_cmd in main_mod.COMMANDS
+
+
+@pytest.mark.slow
+def test_real_sweep_2x2(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    cmd = [
+        *_sweep_cmd(out),
+        "--loss",
+        "0,0.3",
+        "--delay",
+        "0,50ms",
+        "--duration",
+        "8",
+        "--jobs",
+        "2",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=280, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = read_csv(out / "sweep.csv")
+    assert len(rows) == 4
+    assert {(float(r["loss"]), float(r["delay_s"])) for r in rows} == {
+        (0.0, 0.0),
+        (0.0, 0.05),
+        (0.3, 0.0),
+        (0.3, 0.05),
+    }
+    for r in rows:
+        assert r["status"] != "failed", r
+        p, measured = float(r["loss"]), float(r["measured_loss"])
+        if p == 0:
+            assert measured == 0.0, r
+        else:
+            n = int(r["sent"])
+            assert n > 1000, r
+            assert abs(measured - p) <= 5 * math.sqrt(p * (1 - p) / n), r
+        # Lockstep delays are whole periods: the configured one, to within a period.
+        assert abs(float(r["mean_delay_s"]) - float(r["delay_s"])) <= T_S + 1e-9, r
+    for name in ("sweep.json", *HEATMAP_FILES):
+        assert (out / name).is_file(), name
+    for name in HEATMAP_FILES:
+        assert (out / name).read_bytes()[:8] == PNG_SIGNATURE
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["complete"] is True and len(doc["cells"]) == 4
+    assert isinstance(doc["delay_margin_periods"], int)
+    assert doc["delay_margin_s"] == pytest.approx(doc["delay_margin_periods"] * T_S)
+    fleets = {json.loads(p.read_text())["fleet"] for p in out.glob("runs/*/*/summary.json")}
+    assert len(fleets) == 4  # one fleet name per run
+    assert not _alive(_summary_pids(out))
+
+
+@pytest.mark.slow
+def test_real_sweep_ctrl_c(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    cmd = [
+        *_sweep_cmd(out),
+        "--loss",
+        "0,0.1,0.2",
+        "--delay",
+        "0",
+        "--duration",
+        "8",
+        "--jobs",
+        "1",
+        "--quiet",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+    )
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            seen |= _children(proc.pid)
+            if (out / "sweep.csv").exists() and len(read_csv(out / "sweep.csv")) >= 1:
+                break
+            time.sleep(0.1)
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        for _ in range(10):  # the next run's processes, as they appear
+            seen |= _children(proc.pid)
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, err[-2000:]
+    rows = read_csv(out / "sweep.csv")
+    assert 1 <= len(rows) < 3
+    assert rows[0]["loss"] == "0.0" and rows[0]["status"] != "failed"
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["interrupted"] is True and doc["runs_finished"] == len(rows)
+    seen |= _summary_pids(out)
+    assert seen, "saw no child processes"
+    assert not _alive(seen), f"left behind: {_alive(seen)}"
+    assert os.getpid() not in seen
