@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -70,9 +71,13 @@ def main() -> None:
         ]
         if args.duration is not None:
             cmd += ["--duration", f"{args.duration:g}"]
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
         wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        # Every process of the tree was waited for by its parent, so this is all of them.
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         if proc.returncode != 0:
             sys.stderr.write(proc.stderr)
             raise SystemExit(f"sweep_bench: the sweep exited {proc.returncode}")
@@ -95,6 +100,10 @@ def main() -> None:
         "wall_time_s": round(wall, 2),
         "target_s": TARGET_S,
         "within_target": wall <= TARGET_S,
+        "cpu_s": round(cpu, 1),
+        "cpu_s_per_run": round(cpu / max(1, len(doc["runs"])), 2),
+        # On an otherwise idle machine the sweep cannot beat cpu_s / nproc.
+        "idle_machine_floor_s": round(cpu / (os.cpu_count() or 1), 1),
         "runs": len(doc["runs"]),
         "cells": len(doc["cells"]),
         "jobs": args.jobs,
@@ -134,7 +143,8 @@ def main() -> None:
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(
         f"4x4 sweep: {wall:.1f} s wall ({len(run_walls)} runs, {args.jobs} at once, "
-        f"mean {result['run_wall_s']['mean']} s per run; target {TARGET_S:.0f} s: "
+        f"mean {result['run_wall_s']['mean']} s per run, {cpu:.0f} CPU-s in all; "
+        f"target {TARGET_S:.0f} s: "
         f"{'OK' if result['within_target'] else 'MISSED'}); load {load_start[0]:.1f} -> "
         f"{result['machine']['loadavg_end'][0]:.1f}; wrote {path}"
     )

@@ -53,21 +53,17 @@ def _run_dir(runs: Path) -> Path:
     return dirs[0]
 
 
+def up_argv(runs: Path, scenario: str, *args: str) -> list[str]:
+    """The `rallypoint up SCENARIO --runs RUNS --quiet ARGS...` command line."""
+    cli = [sys.executable, "-m", "rallypoint.cli.main"]
+    return [*cli, "up", config(scenario), "--runs", str(runs), "--quiet", *args]
+
+
 def up(tmp: Path, scenario: str, *args: str, timeout: float = 240.0) -> FleetRun:
-    """`rallypoint up SCENARIO --runs tmp/runs --quiet ARGS...` to completion."""
+    """Run `up` to completion and read back what it wrote."""
     tmp.mkdir(parents=True, exist_ok=True)
     runs = tmp / "runs"
-    cmd = [
-        sys.executable,
-        "-m",
-        "rallypoint.cli.main",
-        "up",
-        config(scenario),
-        "--runs",
-        str(runs),
-        "--quiet",
-        *args,
-    ]
+    cmd = up_argv(runs, scenario, *args)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=tmp)
     run_dir = _run_dir(runs)
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -77,17 +73,7 @@ def up(tmp: Path, scenario: str, *args: str, timeout: float = 240.0) -> FleetRun
 def start_up(tmp: Path, scenario: str, *args: str) -> tuple[subprocess.Popen[str], Path]:
     """Start `up` in the background; returns the process and the runs folder."""
     runs = tmp / "runs"
-    cmd = [
-        sys.executable,
-        "-m",
-        "rallypoint.cli.main",
-        "up",
-        config(scenario),
-        "--runs",
-        str(runs),
-        "--quiet",
-        *args,
-    ]
+    cmd = up_argv(runs, scenario, *args)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp)
     return proc, runs
 

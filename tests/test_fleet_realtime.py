@@ -113,5 +113,5 @@ def test_ctrl_c_stops_everything_and_still_writes_a_summary(tmp_path: Path) -> N
     run_dir = next(p.parent for p in runs.glob("*/run.json"))
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["interrupted"] is True and s["converged"] is False
-    assert len(s["pids"]) == 6  # physics + 5 vehicles
+    assert len(s["pids"]) == 7  # dashboard + physics + 5 vehicles
     assert_no_children_left(s)

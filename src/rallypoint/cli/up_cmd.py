@@ -52,7 +52,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--rerun",
         nargs="+",
-        metavar="SINK [URL]",
+        metavar=("SINK", "URL"),
         help="where the dashboard sends its recording: save (runs/<run-id>/recording.rrd), "
         "spawn (a native viewer), serve (the web viewer; prints its URL), connect URL (a "
         "viewer elsewhere). Default: the scenario's [rerun] sink (save). Every sink also "
@@ -61,6 +61,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--web-port", type=int, help="serve: the web viewer's HTTP port")
     p.add_argument("--grpc-port", type=int, help="serve/spawn: the recording's gRPC port")
     add_network_arguments(p)
+    p.add_argument(
+        "--topology",
+        choices=["auto", "mesh", "router"],
+        default="auto",
+        help="Zenoh links: mesh (peer to peer, gossip), router (the launcher routes, "
+        "processes are clients), auto (mesh up to 12 vehicles)",
+    )
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
@@ -109,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
         "timing.time_scale": args.time_scale,
         **network_overrides(args),
     }
-    res = load_resolved(args.config, overrides)
     sink, url = _rerun(args)
+    res = load_resolved(args.config, overrides)
     if not args.no_dashboard and "dashboard" in _spawn_set(args.spawn):
         from rallypoint.dashboard.sinks import SinkError, check_sink
 
@@ -128,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         listen=tuple(args.listen),
         progress=not args.quiet,
         ready_timeout=args.ready_timeout,
+        topology=args.topology,
         dashboard=not args.no_dashboard,
         rerun=sink,
         rerun_url=url,

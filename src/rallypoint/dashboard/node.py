@@ -64,7 +64,7 @@ from rallypoint.wire.messages import (
 )
 
 TICK_S = 0.1
-"""Wall seconds between flushes (one ``send_columns`` per entity per tick)."""
+"""Wall seconds between drains of the inbox (decode, assemble rows)."""
 ROW_MAX_AGE_S = 0.5
 """A per-step row still missing a vehicle after this long is written with NaN there."""
 MAX_FACTOR = 64
@@ -72,6 +72,9 @@ MAX_BATCH = 60_000
 """Most samples handled per tick (the loop stays responsive; the rest waits)."""
 MAX_BACKLOG = 2_000_000
 """Beyond this many waiting samples the oldest are dropped unseen (and counted)."""
+NICE = 10
+"""The dashboard lowers its own CPU priority by this much: under contention the control
+loops (which have deadlines) go first; the dashboard, behind, downsamples and says so."""
 STEP_KINDS = frozenset({KeyKind.TRUTH, KeyKind.ESTIMATE, KeyKind.CONTROL, KeyKind.REFERENCE})
 
 
@@ -359,12 +362,14 @@ class DashboardNode:
         self.backlog_max = 0
         self.lag_max_s = 0.0
         self.tick_s_values: deque[float] = deque(maxlen=100_000)
+        self._ticks_since_flush = 0
+        self._window_backlog = 0
+        self._window_lag_s = 0.0
         self.newest_k = -1
         self.newest_ns = 0
         self.run_complete = False
         self.clock: RealtimeClock | None = None
         self.final_health: set[int] = set()
-        self.alive: set[str] = set()
         self.events: list[str] = []
         self._states: dict[str, str] = {}  # liveliness key -> alive | done | lost
         # network state, one slot per directed link / vehicle
@@ -405,6 +410,8 @@ class DashboardNode:
     async def run_async(self) -> int:
         """Run until stopped (SIGINT, StopMsg, launcher gone); returns an exit code."""
         spec = self.spec
+        with contextlib.suppress(OSError, AttributeError):  # not on every platform
+            os.nice(NICE)
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=spec.recording)
         self.rec = rec
         path = Path(spec.rrd_path) if spec.rrd_path else None
@@ -492,13 +499,19 @@ class DashboardNode:
         self._drain(len(inbox) if final else MAX_BATCH)
         newest = self.newest_ns if self.newest_ns else now
         self._release(newest, force=final)
-        self._log_network()
-        if self.newest_k >= 0 and not final:
-            lg = self.logger
-            lg.series(layout.DASH_BACKLOG, self.newest_k, [backlog])
-            lg.series(layout.DASH_LAG, self.newest_k, [lag_s * 1e3])
-            lg.series(layout.DASH_DOWNSAMPLE, self.newest_k, [self.factor])
-        self.logger.flush()
+        self._window_backlog = max(self._window_backlog, backlog)
+        self._window_lag_s = max(self._window_lag_s, lag_s)
+        self._ticks_since_flush += 1
+        if final or self._ticks_since_flush * self.tick_s >= self.spec.flush_s - 1e-9:
+            self._ticks_since_flush = 0
+            self._log_network()
+            if self.newest_k >= 0 and not final:
+                lg = self.logger
+                lg.series(layout.DASH_BACKLOG, self.newest_k, [self._window_backlog])
+                lg.series(layout.DASH_LAG, self.newest_k, [self._window_lag_s * 1e3])
+                lg.series(layout.DASH_DOWNSAMPLE, self.newest_k, [self.factor])
+            self._window_backlog, self._window_lag_s = 0, 0.0
+            self.logger.flush()
         self.tick_s_values.append(time.perf_counter() - t0)
 
     def _drain(self, limit: int) -> None:
@@ -760,7 +773,10 @@ class DashboardNode:
         pk = self._parse(key)
         if pk is None or pk.kind is not KeyKind.ALIVE or pk.role is None:
             return None
-        return pk.role.value, int(pk.vehicle or 0)
+        index = int(pk.vehicle or 0)
+        if pk.role is Role.VEHICLE and not 1 <= index <= self.n:
+            return None  # not a vehicle of this fleet's layout
+        return pk.role.value, index
 
     def _on_alive(self, key: str) -> None:
         got = self._role_of(key)

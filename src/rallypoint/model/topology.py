@@ -166,9 +166,9 @@ def _sparse_extremes(m: sp.csr_matrix, *, singular: bool = False) -> tuple[float
     relative at the small end (it fixes the gains) and 1e-9 at the large end.
 
     Small end: Lanczos on the inverse, so the wanted eigenvalue is the well-separated
-    largest one. A shift σ < 0 (the old approach) leaves λ2 ≈ 1e-9 of a long ring buried
-    under |σ| and resolved to a few digits; instead, for L, the inverse acts on 1⊥ (L's
-    known null space) through one factorisation of L with a vertex grounded, and for H,
+    largest one. (Shift-invert about a σ < 0 would bury λ2 ≈ 1e-9 of a long ring under
+    |σ| and resolve it to a few digits.) For L the inverse acts on 1⊥ (L's known null
+    space) through one factorisation of L with a vertex grounded; for H,
     which is positive definite, through a factorisation of H itself. ``0.0`` when the
     matrix is more singular than that (a disconnected graph; H with a component lacking
     b_i = 1), as the dense path reports.
@@ -199,25 +199,34 @@ def _sparse_extremes(m: sp.csr_matrix, *, singular: bool = False) -> tuple[float
         # top Ritz value has converged; it then spawns copies of it, never a larger value.
         alphas: list[float] = []
         betas: list[float] = []
-        v_prev, v = np.zeros(n), v0 / np.linalg.norm(v0)
-        beta, theta = 0.0, -math.inf
+
+        # einsum, not BLAS: OpenBLAS threads dot products this long, and on a busy machine
+        # each one can then wait a scheduler tick for its second thread.
+        def dot(a: FloatArray, b: FloatArray) -> float:
+            return float(np.einsum("i,i->", a, b))
+
+        v_prev, v = np.zeros(n), v0 / math.sqrt(dot(v0, v0))
+        beta, theta, scale = 0.0, -math.inf, 0.0
         for j in range(1, min(max_steps, n) + 1):
             w = apply(v)
             if beta:
                 w -= beta * v_prev
-            alpha = float(v @ w)
+            alpha = dot(v, w)
             w -= alpha * v
-            beta = float(np.linalg.norm(w))
+            scale = max(scale, abs(alpha) + beta)
+            beta = math.sqrt(dot(w, w))
             alphas.append(alpha)
             betas.append(beta)
+            # β ≈ 0: the Krylov space is invariant and its Ritz values are exact.
+            exhausted = beta <= 1e-13 * scale
             # Every step early on (shift-invert steps cost a solve each), then sparser.
-            if j <= 10 or j % (j // 10) == 0:
+            if exhausted or j <= 10 or j % (j // 10) == 0:
                 vals, vecs = sla.eigh_tridiagonal(
                     np.array(alphas), np.array(betas[:-1]), select="i", select_range=(j - 1, j - 1)
                 )
                 theta = float(vals[0])
                 # |β_j y_j| is the residual of the Ritz pair: an eigenvalue lies that close.
-                if beta <= 1e-14 * abs(theta) or done(theta, beta * abs(float(vecs[-1, 0]))):
+                if exhausted or done(theta, beta * abs(float(vecs[-1, 0]))):
                     return theta, True
                 if give_up(j, theta):
                     break

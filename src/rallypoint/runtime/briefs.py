@@ -195,6 +195,9 @@ class DashboardBrief:
     design: dict[str, Any] = field(default_factory=dict)
     #: wall seconds a sample may wait before the dashboard downsamples (it says so)
     max_lag_s: float = 1.0
+    #: wall seconds between flushes to Rerun (one chunk per entity each): a viewer ingests
+    #: per chunk, so fewer, larger chunks keep it current (streaming) and load fast (files)
+    flush_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -337,6 +340,7 @@ def build_dashboard_brief(
         rrd_path=rrd_path,
         report_path=report_path,
         max_lag_s=30.0 if run.clock == "lockstep" else 1.0,
+        flush_s=1.0 if sink == "save" else 0.5,
         **dashboard_facts(res, report),
     )
 

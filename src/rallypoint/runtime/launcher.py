@@ -51,6 +51,8 @@ from rallypoint.wire.messages import (
 
 AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
 ROLES = ("physics", "leader", "vehicle", "dashboard")
+#: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
+MESH_MAX = 12
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
@@ -66,6 +68,9 @@ class LaunchOptions:
 
     runs_root: Path = Path("runs")
     fleet: str | None = None
+    #: "mesh": peers meshed by gossip; "router": the launcher routes, children are clients;
+    #: "auto": mesh up to MESH_MAX vehicles (every link costs every process), router above
+    topology: str = "auto"
     spawn: frozenset[str] = frozenset(ROLES)
     listen: tuple[str, ...] = ()
     progress: bool = True
@@ -122,7 +127,11 @@ class Launcher:
         self.run_phase_s: float | None = None
         self._last_progress = 0.0
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
-        self.with_dashboard = opts.dashboard and self.rerun_sink != "none"
+        # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
+        # it is up (the fleet cannot know it is coming, so it does not wait for it).
+        self.with_dashboard = (
+            opts.dashboard and self.rerun_sink != "none" and "dashboard" in opts.spawn
+        )
 
     # --- set-up -------------------------------------------------------------------------
 
@@ -141,8 +150,17 @@ class Launcher:
         listen = tuple(self.opts.listen) or tuple(z.listen)
         if not listen and not connect:
             listen = (loopback_endpoint(free_tcp_port()),)
+        topology = self.opts.topology
+        if topology == "auto":
+            topology = "mesh" if self.res.topology.n <= MESH_MAX else "router"
+        own_mode = mode
+        if topology == "router" and not connect:
+            # A full mesh of N+3 processes is (N+3)²/2 links, each with its own keep-alives
+            # and threads' work: measured, 50 peers could not even all come up on 2 cores.
+            own_mode, mode = "router", "client"
+        self.topology_used = topology if not connect else "external"
         mine = ZenohSettings(
-            mode=mode,
+            mode=own_mode,
             listen=listen,
             connect=connect,
             multicast_scouting=z.multicast_scouting,
@@ -182,7 +200,8 @@ class Launcher:
         self.run_info = run
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
-        report = design_report(self.res, with_delay_margin=self.res.topology.n <= 20)
+        # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
+        report = design_report(self.res, with_delay_margin=False)
         write_json(self.run_dir / "design.json", report)
         physics, vehicles, leader = build_briefs(self.res, run)
         briefs: dict[str, Path] = {}
@@ -424,6 +443,7 @@ class Launcher:
             "ready_after_s": ready_s,
             "wall_time_s": wall,
             "run_phase_s": self.run_phase_s,
+            "zenoh_topology": self.topology_used,
             "sim_speed": (
                 self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None
             ),

@@ -1,0 +1,51 @@
+"""bench/model_bench.py --quick runs end to end and writes sane JSON (no timing asserts)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _numbers(node: Any) -> list[float]:
+    if isinstance(node, bool):
+        return []
+    if isinstance(node, int | float):
+        return [float(node)]
+    if isinstance(node, dict):
+        return [x for v in node.values() for x in _numbers(v)]
+    if isinstance(node, list):
+        return [x for v in node for x in _numbers(v)]
+    return []
+
+
+@pytest.mark.slow
+def test_model_bench_quick(tmp_path: Path) -> None:
+    out = tmp_path / "model_bench.json"
+    subprocess.run(
+        [sys.executable, str(REPO / "bench" / "model_bench.py"), "--quick", "--out", str(out)],
+        check=True,
+        cwd=REPO,
+        timeout=600,
+    )
+    doc = json.loads(out.read_text())
+    assert doc["quick"] is True
+    for key in ("reference", "continuous", "design"):
+        nums = _numbers(doc[key])
+        assert nums, key
+        assert all(math.isfinite(x) for x in nums), key
+    assert doc["reference"]["wall_s"] > 0
+    con = doc["continuous"]
+    assert con["exact"]["wall_s"] > 0 and con["ivp"]["wall_s"] > 0
+    assert con["max_abs_diff"] < 1e-6
+    des = doc["design"]
+    assert des["grid"]["wall_s"] > 0 and des["grid"]["predicted_agreement"]["wall_s"] > 0
+    # The sparse extremes agree with dense eigvalsh (they fix the gains).
+    assert des["max_rel_err_vs_dense"] < 1e-8
