@@ -98,7 +98,17 @@ def up(config: str, *args: str) -> dict[str, Any]:
     """One `rallypoint up` run; its summary."""
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run(
-            [*CLI, "up", str(REPO / "configs" / config), "--runs", tmp, "--quiet", *args],
+            # The dashboard has its own benchmark (bench/dashboard_bench.py): measure the fleet.
+            [
+                *CLI,
+                "up",
+                str(REPO / "configs" / config),
+                "--runs",
+                tmp,
+                "--quiet",
+                "--no-dashboard",
+                *args,
+            ],
             capture_output=True,
             text=True,
             timeout=900,
@@ -115,7 +125,7 @@ def scale_row(n: int, duration: float) -> dict[str, Any]:
     vehicles = s["processes"]["vehicles"].values()
     wall = s["run_phase_s"] or duration
     cpu = [v["cpu_s"] for v in vehicles if v.get("cpu_s") is not None]
-    rss = [v["maxrss_mb"] for v in vehicles if v.get("maxrss_mb") is not None]
+    rss = [v["rss_mb"] for v in vehicles if v.get("rss_mb") is not None]
     return {
         "vehicles": n,
         "sample_period_s": s["sample_period"],
@@ -125,6 +135,10 @@ def scale_row(n: int, duration: float) -> dict[str, Any]:
         "rss_per_vehicle_mb_median": statistics.median(rss) if rss else None,
         "rss_per_vehicle_mb_max": max(rss) if rss else None,
         "ready_after_s": s["ready_after_s"],
+        "zenoh_topology": s.get("zenoh_topology"),
+        "pss_per_vehicle_mb_median": statistics.median(
+            [v["pss_mb"] for v in vehicles if v.get("pss_mb") is not None] or [0.0]
+        ),
         "converged": s["converged"],
         "died": s["died"],
     }

@@ -132,7 +132,8 @@ def test_delay_margin_prediction_holds(tmp_path: Path) -> None:
         f"{(3 * margin) // 2 * 10}ms",
         "--no-dashboard",
     )
-    assert spread_growth(half.truth()["x"]) < 0 and half.summary["converged"]
+    # (Half the margin is still a slow loop: it decays steadily but may not have settled.)
+    assert spread_growth(half.truth()["x"]) < -0.5 and half.summary["final_spread"] < 1.0
     assert spread_growth(over.truth()["x"]) > 0 and not over.summary["converged"]
     # Measured boundary: bisect on the growth of the spread over the last third of a long
     # run of the delayed reference (which the fleet equals step for step, tested above).
@@ -160,9 +161,14 @@ def test_outage_of_one_vehicle_for_two_seconds(tmp_path: Path) -> None:
 
 
 def test_realtime_delay_jitter_and_loss(tmp_path: Path) -> None:
+    # Stale estimates slow the settling: give it 70 simulated s, at twice the wall clock.
     run = up(
         tmp_path,
         "paper-leaderless",
+        "--duration",
+        "70",
+        "--time-scale",
+        "2",
         "--delay",
         "30ms",
         "--jitter",

@@ -74,7 +74,7 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
             cwd=tmp_path,
         )
         assert cmd.returncode == 0, cmd.stderr
-        out, err = proc.communicate(timeout=180)
+        _out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -104,7 +104,7 @@ def test_ctrl_c_stops_everything_and_still_writes_a_summary(tmp_path: Path) -> N
         wait_for_file(runs, "*/logs/vehicle-5.log", 60)
         time.sleep(4.0)
         interrupt(proc)
-        out, err = proc.communicate(timeout=60)
+        _out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

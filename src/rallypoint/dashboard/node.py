@@ -12,9 +12,10 @@ all N vehicles and hands them to :class:`~rallypoint.dashboard.logger.DashboardL
 which sends one ``send_columns`` per entity. If the oldest waiting sample has waited longer
 than ``max_lag_s``, the dashboard is behind: it says so (an event, a line in its log, the
 ``/dashboard/downsample`` series) and logs only every m-th step (m doubling up to 64) until
-it has caught up, rather than lagging forever. On SIGINT (how the launcher stops it), a
-StopMsg or the launcher's disappearance it stops receiving, drains the inbox, flushes and
-closes the recording, and writes its counters to ``dashboard.json``.
+it has caught up, rather than lagging forever. On SIGINT (how the launcher stops it) or
+the launcher's disappearance it stops receiving, drains the inbox, flushes and closes the
+recording, and writes its counters to ``dashboard.json``; a StopMsg is only an event (the
+fleet takes a moment to stop, and that is recorded too).
 """
 
 from __future__ import annotations
@@ -72,9 +73,6 @@ MAX_BATCH = 60_000
 """Most samples handled per tick (the loop stays responsive; the rest waits)."""
 MAX_BACKLOG = 2_000_000
 """Beyond this many waiting samples the oldest are dropped unseen (and counted)."""
-NICE = 10
-"""The dashboard lowers its own CPU priority by this much: under contention the control
-loops (which have deadlines) go first; the dashboard, behind, downsamples and says so."""
 STEP_KINDS = frozenset({KeyKind.TRUTH, KeyKind.ESTIMATE, KeyKind.CONTROL, KeyKind.REFERENCE})
 
 
@@ -410,8 +408,6 @@ class DashboardNode:
     async def run_async(self) -> int:
         """Run until stopped (SIGINT, StopMsg, launcher gone); returns an exit code."""
         spec = self.spec
-        with contextlib.suppress(OSError, AttributeError):  # not on every platform
-            os.nice(NICE)
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=spec.recording)
         self.rec = rec
         path = Path(spec.rrd_path) if spec.rrd_path else None
@@ -437,7 +433,7 @@ class DashboardNode:
             print(f"rallypoint dashboard: web viewer at {self.sink.viewer_url}", flush=True)
         if path is not None:
             print(f"rallypoint dashboard: recording to {path}", flush=True)
-        part = Participant(self.run, Role.DASHBOARD.value, 0, self.on_stop)
+        part = Participant(self.run, Role.DASHBOARD.value, 0, self._participant_stop)
         part.node = _DashboardSession(self.run.zenoh_settings(), self._declare)
         try:
             async with part:
@@ -458,6 +454,13 @@ class DashboardNode:
         finally:
             self.finish()
         return 0
+
+    def _participant_stop(self, reason: str) -> None:
+        """A StopMsg does not stop the dashboard: the fleet takes a moment to stop and it
+        records that too (the StopMsg is an event); the launcher then stops it by pid,
+        and a dashboard started by hand stops when the launcher goes."""
+        if reason == "launcher lost" and self.on_stop is not None:
+            self.on_stop(reason)
 
     def finish(self) -> None:
         """Stop receiving, log everything still waiting, close the recording, write the report."""

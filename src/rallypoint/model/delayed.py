@@ -80,6 +80,11 @@ def simulate_delayed(
 
 
 def spread_growth(x: FloatArray) -> float:
-    """log(spread at the end / spread two-thirds in): > 0 grows (unstable), < 0 decays."""
+    """log(peak spread over the last third / peak spread over the middle third).
+
+    > 0 grows (unstable), < 0 decays. Peaks over long windows rather than two samples, so
+    the phase of a slow oscillation cannot flip the sign.
+    """
     s = x.max(axis=1) - x.min(axis=1)
-    return float(np.log(s[-1] / s[2 * len(s) // 3]))
+    n = len(s)
+    return float(np.log(s[2 * n // 3 :].max() / s[n // 3 : 2 * n // 3].max()))

@@ -77,6 +77,8 @@ class VehicleNode:
         )
         self.missed_inputs = 0
         self.stale_steps = 0
+        self.skipped_steps = 0
+        self.u_last = 0.0
         self.predicted_uses = 0
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
@@ -178,8 +180,30 @@ class VehicleNode:
 
     def _advance(self) -> None:
         """Run every step whose inputs are complete (lock held)."""
+        self._catch_up()
         while self.next_k is not None and self.next_k < self.run.steps and self._ready(self.next_k):
             self._run_step(self.next_k)
+
+    def _catch_up(self) -> None:
+        """Realtime, lock held: never act on a period that is already over.
+
+        A vehicle that fell a whole period behind (an overloaded host) would otherwise compute
+        controls for the past and have them applied late — an actuation delay of many periods,
+        which destabilises the loop. Instead it skips to the current step, carrying its
+        observer forward open loop with the control the physics has been holding, publishes
+        that estimate so its neighbours are not kept waiting, and counts the skipped steps.
+        """
+        if self.lockstep or self.clock is None or self.next_k is None:
+            return
+        now_k = min(self.clock.step_at(), self.run.steps - 1)
+        if now_k <= self.next_k:
+            return
+        assert self._put_estimate is not None
+        for _ in range(now_k - self.next_k):
+            self.est = self.law.observer_step(self.est, self.u_last, 0.0)
+        self.skipped_steps += now_k - self.next_k
+        self.next_k = now_k
+        self._put_estimate(self._estimate_msg(now_k, self.est, self.u_last))
 
     def _run_step(self, k: int) -> None:
         """Compute and publish step k (lock held)."""
@@ -188,6 +212,7 @@ class VehicleNode:
         t0 = time.monotonic_ns()
         self._release(k)
         u, self.est, stale = self._step(k, self.est)
+        self.u_last = u
         if stale:
             self.stale_steps += 1
         ts = self.run.sample_period
@@ -214,6 +239,7 @@ class VehicleNode:
             if wait > 0:
                 await asyncio.sleep(wait)
             with self._part.lock:
+                self._catch_up()
                 if self.next_k == k and time.monotonic_ns() >= due:
                     self.missed_inputs += 1
                     for s in self.sources:
@@ -393,6 +419,7 @@ class VehicleNode:
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99) * 1e3,
             "predicted_uses": self.predicted_uses,
+            "skipped_steps": self.skipped_steps,
             **process_usage(),
         }
         for src, imp in self.imp.items():
