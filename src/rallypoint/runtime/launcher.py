@@ -52,7 +52,7 @@ from rallypoint.wire.messages import (
 AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
 ROLES = ("physics", "leader", "vehicle", "dashboard")
 #: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
-MESH_MAX = 12
+MESH_MAX = 30
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
