@@ -169,7 +169,11 @@ def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
     rec = Recording(run_dir / "recording.rrd")
     states = [st for _, st in rec.states(layout.process_path("vehicle", 3))]
     assert states[-1] == layout.LOST
-    assert layout.LOST not in [st for _, st in rec.states(layout.process_path("vehicle", 1))]
+    # Vehicle 1 was alive when vehicle 3 was lost (at the end everyone leaves: not a loss
+    # of interest here, and its timing against the dashboard's own stop is a race).
+    t_lost = next(t for t, st in rec.states(layout.process_path("vehicle", 3)) if st == layout.LOST)
+    v1 = rec.states(layout.process_path("vehicle", 1))
+    assert v1 and all(st != layout.LOST for t, st in v1 if t < t_lost)
     assert any("3 LOST" in labels for _, labels in rec.labels(layout.ROAD_VEHICLES))
     assert any("vehicle 3 LOST" in t for t in rec.texts(layout.EVENTS))
     assert not pid_alive(victim)
