@@ -56,11 +56,3 @@ class RallyProfile:
     def final(self, until: float) -> float:
         """The rally point in force at ``until`` (where the fleet should end)."""
         return self.value(until)
-
-    def last_change(self, until: float) -> float:
-        """Time of the last change at or before ``until``."""
-        last = 0.0
-        for ts, _ in self.steps:
-            if ts <= until:
-                last = ts
-        return last

@@ -12,7 +12,7 @@ import asyncio
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Self, TypeVar
+from typing import Self, TypeVar
 
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.liveliness import AliveWatcher
@@ -142,7 +142,3 @@ class Participant:
     def peer_alive(self, role: str, index: int = 0) -> str:
         """The alive-token key of a peer."""
         return self.keys.alive(role, index)
-
-    def status(self) -> dict[str, Any]:
-        """Reject counts for health/summary."""
-        return {"rejects": self.rejects.total}
