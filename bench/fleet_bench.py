@@ -35,8 +35,12 @@ sys.path.insert(0, str(REPO / "bench"))
 CLI = [sys.executable, "-m", "rallypoint.cli.main"]
 
 
-def raw_pingpong(count: int) -> dict[str, float]:
-    """RTT with plain zenoh callbacks on both sides (the floor for any zenoh-python loop)."""
+def raw_pingpong(count: int, interval_s: float = 0.0) -> dict[str, float]:
+    """RTT with plain zenoh callbacks on both sides (the floor for any zenoh-python loop).
+
+    ``interval_s`` spaces the pings: 0 is back to back (hot caches, threads never park);
+    the fleet's own period (10 ms) is what a control loop sees — every round trip starts
+    from sleeping threads and cold caches."""
     import zenoh
 
     from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
@@ -64,6 +68,8 @@ def raw_pingpong(count: int) -> dict[str, float]:
                 continue
             if i >= 300:
                 rtts.append((time.perf_counter_ns() - t0) / 1e3)
+            if interval_s:
+                time.sleep(interval_s)
         sub.undeclare()
     finally:
         session.close()
@@ -102,7 +108,7 @@ def up(config: str, *args: str) -> dict[str, Any]:
             [
                 *CLI,
                 "up",
-                str(REPO / "configs" / config),
+                str(REPO / "configs" / config),  # an absolute path replaces the folder
                 "--runs",
                 tmp,
                 "--quiet",
@@ -166,17 +172,30 @@ def main() -> None:
         "command": " ".join(["bench/fleet_bench.py", *sys.argv[1:]]),
     }
     out["raw_pingpong"] = raw_pingpong(count)
+    out["raw_pingpong_paced_10ms"] = raw_pingpong(count // 3 if args.quick else 1500, 0.01)
     out["bridge_pingpong"] = asyncio.run(ping(count, 32, False))
-    s = up("paper-leaderless.toml", "--duration", str(duration * 2))
-    ph = s["processes"]["physics"] or {}
-    out["control_loop"] = {
-        "p50_us": ph.get("loop_latency_p50_us"),
-        "p99_us": ph.get("loop_latency_p99_us"),
-        "n": ph.get("loop_latency_count"),
-        "p50_over_raw_rtt": (ph.get("loop_latency_p50_us") or 0) / out["raw_pingpong"]["p50_us"],
-        "deadline_miss_rate": s["deadline_miss_rate"],
-    }
-    print(json.dumps(out["control_loop"]), flush=True)
+    rtt = out["raw_pingpong"]["p50_us"]
+    paced = out["raw_pingpong_paced_10ms"]["p50_us"]
+    for name, cfg in (
+        ("control_loop", "paper-leaderless.toml"),
+        ("control_loop_pair", str(REPO / "bench" / "configs" / "pair-leaderless.toml")),
+    ):
+        s = up(cfg, "--duration", str(duration * 2))
+        ph = s["processes"]["physics"] or {}
+        out[name] = {
+            "config": Path(cfg).name,
+            "vehicles": len(s["processes"]["vehicles"]),
+            "p50_us": ph.get("loop_latency_p50_us"),
+            "p99_us": ph.get("loop_latency_p99_us"),
+            "n": ph.get("loop_latency_count"),
+            "p50_over_raw_rtt": (ph.get("loop_latency_p50_us") or 0) / rtt,
+            "p50_over_paced_rtt": (ph.get("loop_latency_p50_us") or 0) / paced,
+            "deadline_miss_rate": s["deadline_miss_rate"],
+            "vehicle_work_p50_us": statistics.median(
+                1e3 * (v.get("work_p50_ms") or 0.0) for v in s["processes"]["vehicles"].values()
+            ),
+        }
+        print(json.dumps(out[name]), flush=True)
     out["realtime_scale"] = []
     for n in sizes:
         row = scale_row(n, duration)

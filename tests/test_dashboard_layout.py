@@ -16,12 +16,14 @@ import pytest
 import rerun as rr
 
 from rallypoint.dashboard import layout
+from rallypoint.dashboard.fast_decode import fast_control, fast_estimate
 from rallypoint.dashboard.from_trajectory import facts_of, steps_of, write_trajectory_rrd
 from rallypoint.dashboard.layout import LayoutFacts, entity_paths
 from rallypoint.dashboard.logger import DashboardLogger
-from rallypoint.dashboard.node import DashboardNode, StepRows, fast_control, fast_estimate
+from rallypoint.dashboard.node import DashboardNode
 from rallypoint.dashboard.readback import Recording
 from rallypoint.dashboard.sinks import SinkError, check_sink, web_viewer_url
+from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, read_brief, write_brief
 from rallypoint.scenario.load import load_scenario

@@ -32,25 +32,20 @@ from matplotlib import image as mpimg
 from matplotlib.lines import Line2D
 
 from rallypoint.cli.main import main
-from rallypoint.cli.sweep_run import (
-    CSV_COLUMNS,
-    HEATMAP_FILES,
-    FixedMargin,
-    Margin,
-    RunOutcome,
+from rallypoint.cli.sweep_grid import (
     RunSpec,
     SweepMeta,
-    UpRunner,
-    aggregate,
     expand_grid,
     format_delay,
     parse_delay,
     parse_delays,
     parse_losses,
-    record_from_outcome,
-    run_sweep,
-    write_heatmaps,
 )
+from rallypoint.cli.sweep_loop import run_sweep
+from rallypoint.cli.sweep_margin import FixedMargin, Margin
+from rallypoint.cli.sweep_outputs import HEATMAP_FILES, write_heatmaps
+from rallypoint.cli.sweep_results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
+from rallypoint.cli.sweep_run import UpRunner
 from rallypoint.report.heatmaps import MARGIN_GID, HeatmapSpec, margin_position, plot_heatmap
 
 REPO = Path(__file__).resolve().parents[1]

@@ -23,19 +23,17 @@ from types import FrameType
 from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
-from rallypoint.cli.sweep_run import (
-    DesignProbe,
+from rallypoint.cli.sweep_grid import (
     SweepMeta,
-    SweepResult,
-    UpRunner,
     format_delay,
     parse_delay,
     parse_delays,
     parse_losses,
-    run_sweep,
-    up_supports,
-    write_heatmaps,
 )
+from rallypoint.cli.sweep_loop import SweepResult, run_sweep
+from rallypoint.cli.sweep_margin import DesignProbe
+from rallypoint.cli.sweep_outputs import write_heatmaps
+from rallypoint.cli.sweep_run import UpRunner, up_supports
 
 DEFAULT_LOSS = "0,0.1,0.3,0.5"
 DEFAULT_DELAY = "0,20ms,50ms,100ms"

@@ -19,6 +19,7 @@ docs/runtime-notes.md.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import threading
 import time
@@ -194,10 +195,16 @@ class LoopStats:
             if end_ns > self.clock.deadline_mono_ns(k + 1):
                 self.deadline_misses += 1
 
-    def summary(self) -> dict[str, Any]:
-        """Counts plus p50/p99/max of lateness, period and work, in milliseconds."""
+    def summary(self, recent: int | None = None) -> dict[str, Any]:
+        """Counts plus p50/p99/max of lateness, period and work, in milliseconds.
+
+        ``recent``: percentiles over only the last ``recent`` steps (counts still cover the
+        run) — what a periodic health report needs, at a cost that does not grow with the
+        run's length."""
 
         def stats(values: deque[int]) -> dict[str, float]:
+            if recent is not None and len(values) > recent:
+                values = deque(itertools.islice(values, len(values) - recent, None))
             ordered = sorted(v / 1e6 for v in values)
             return {
                 "p50_ms": _percentile(ordered, 0.50),
@@ -216,14 +223,19 @@ class LoopStats:
         }
 
 
-def process_usage() -> dict[str, float]:
+def process_usage(memory: bool = True) -> dict[str, float]:
     """CPU seconds so far, and memory in MB: current RSS, and PSS (shared library pages
     divided among the processes mapping them — the fair per-process share in a fleet of
-    identical processes on one host). Linux /proc; RSS falls back to getrusage elsewhere."""
+    identical processes on one host). Linux /proc; RSS falls back to getrusage elsewhere.
+
+    ``memory=False`` skips /proc/self/smaps_rollup, which the kernel builds by walking every
+    mapping (~0.1 ms): periodic reports leave it to the final one."""
     import resource
 
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": ru.ru_maxrss / 1024.0}
+    if not memory:
+        return out
     try:
         with open("/proc/self/smaps_rollup") as f:
             for line in f:

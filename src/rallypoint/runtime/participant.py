@@ -9,6 +9,7 @@ arriving means that peer's declarations reached us, so our first puts are not lo
 from __future__ import annotations
 
 import asyncio
+import gc
 import threading
 import time
 from collections.abc import Callable
@@ -126,6 +127,10 @@ class Participant:
         """The launcher's start message (shared epoch)."""
         await asyncio.wait_for(self._started.wait(), timeout)
         assert self.start_msg is not None
+        # Everything allocated so far lives for the whole run: freezing it keeps the
+        # collector's full passes (milliseconds, on the control loop's thread) short.
+        gc.collect()
+        gc.freeze()
         return self.start_msg
 
     def _on_start(self, msg: StartMsg, _key: str, _now: int) -> None:

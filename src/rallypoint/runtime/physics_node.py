@@ -64,10 +64,12 @@ class PhysicsNode:
         self.applied_k = np.full(self.n, -1)
         self.late_controls = 0
         self._clock: RealtimeClock | None = None
-        # control-loop latency: sensor[k] published -> control[k] back here, per arrival
-        self._sensor_sent_ns: dict[int, int] = {}
+        # control-loop latency: vehicle i's sensor[k] put -> its control[k] back here
+        self._sensor_sent_ns: dict[int, list[int]] = {}
         self.loop_latency_ns: list[int] = []
         self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._switch_tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._period_k = 0  # realtime: the open period [t_k, t_k+1) controls now land in
         self._vehicle_ids = list(range(1, self.n + 1))
         # Receiver-side impairment of the control links (network.impair_control).
         self.imp: dict[int, LinkImpairment] = {}
@@ -88,15 +90,16 @@ class PhysicsNode:
         self._put_truth: Callable[[Message], None] = lambda _m: None
 
     def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
-        sent = self._sensor_sent_ns.get(msg.k)
-        if sent is not None and len(self.loop_latency_ns) < 1_000_000:
-            self.loop_latency_ns.append(now - sent)
         part = key.rsplit("/", 2)[-2]
         i = int(part) if part.isdigit() else -1
         if msg.vehicle != i or not 1 <= i <= self.n:
             raise DecodeError(
                 f"ControlMsg.vehicle: expected {i} (the key's id), got {msg.vehicle}", "key"
             )
+        sent = self._sensor_sent_ns.get(msg.k)
+        # 0: a control computed before its sensor left (a realtime hold-last step) — no loop.
+        if sent is not None and 0 < sent[i - 1] <= now and len(self.loop_latency_ns) < 1_000_000:
+            self.loop_latency_ns.append(now - sent[i - 1])
         if self._clock is None:
             self._lockstep_input(i, msg.k, msg.u, now)
             return
@@ -121,7 +124,11 @@ class PhysicsNode:
         self._loop.call_later(wall_s, lambda: self._apply_realtime(i, k, u, time.monotonic_ns()))
 
     def _apply_realtime(self, i: int, k: int, u: float, now: int) -> None:
-        """Switch vehicle i to control u at its arrival time within the current period."""
+        """Switch vehicle i to control u at its arrival time within the open period.
+
+        A control that arrives after the period it belongs to (k < the open period, or past
+        the open period's end before the physics woke up) is a late actuation: applied late,
+        and counted."""
         assert self._part is not None and self._clock is not None
         with self._part.lock:
             if k <= self.applied_k[i - 1]:
@@ -129,7 +136,7 @@ class PhysicsNode:
             self.applied_k[i - 1] = k
             due = self._clock.deadline_mono_ns(self._period_k)
             q = int((now - due) * QUANTA / self._clock.period_ns)
-            if k < self._period_k:
+            if k < self._period_k or q >= QUANTA:
                 self.late_controls += 1
             self.switches[i - 1].append((min(max(q, 0), QUANTA), u))
 
@@ -148,11 +155,42 @@ class PhysicsNode:
             self._zoh_cache[quanta] = (phi, integ @ self.law.design.B_u)
         return self._zoh_cache[quanta]
 
+    def _tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per switch instant q: the exact effect over one period of the old control held
+        for q/QUANTA of it and the new one for the rest, e^{A(T-τ)}Γ(τ) and Γ(T-τ)."""
+        if self._switch_tables is None:
+            phi_full = self._zoh(QUANTA)[0]
+            old = np.empty((QUANTA + 1, phi_full.shape[0]))
+            new = np.empty_like(old)
+            for q in range(QUANTA + 1):
+                old[q] = self._zoh(QUANTA - q)[0] @ self._zoh(q)[1]
+                new[q] = self._zoh(QUANTA - q)[1]
+            self._switch_tables = (old, new)
+        return self._switch_tables
+
     def _advance_realtime(self) -> None:
-        """Integrate every vehicle through the period just ended, control switches included."""
-        held = [i for i in range(self.n) if not self.switches[i]]
+        """Integrate every vehicle through the period just ended, control switches included.
+
+        Vehicles with no new control, or exactly one (the usual case), advance together in
+        one vectorised exact step; several switches in one period take the general path."""
+        counts = [len(sw) for sw in self.switches]
+        held = [i for i in range(self.n) if counts[i] == 0]
         if held:  # no new control this period: one exact step with u held, all at once
             self.state[held] = self.law.plant_step(self.state[held], self.u[held])
+        one = [i for i in range(self.n) if counts[i] == 1]
+        if one:
+            old, new = self._tables()
+            qs = np.array([self.switches[i][0][0] for i in one])
+            u_new = np.array([self.switches[i][0][1] for i in one])
+            idx = np.array(one)
+            self.state[idx] = (
+                self.state[idx] @ self._zoh(QUANTA)[0].T
+                + old[qs] * self.u[idx, None]
+                + new[qs] * u_new[:, None]
+            )
+            self.u[idx] = u_new
+            for i in one:
+                self.switches[i].clear()
         for i in range(self.n):
             sw = self.switches[i]
             if not sw:
@@ -171,21 +209,28 @@ class PhysicsNode:
             self.state[i] = s
             sw.clear()
 
-    def _publish(
-        self,
-        k: int,
-        put_sensor: list[Callable[[Message], None]],
-        put_truth: Callable[[Message], None],
-    ) -> None:
+    def _messages(self, k: int) -> tuple[list[SensorMsg], TruthMsg]:
+        """Step k's sensor readings and truth, from the state at t_k (lock held)."""
         t = k * self.run.sample_period
         x, v = self.state[:, 0], self.state[:, 1]
         yr = self.fleet.sensor_readings(x, v, self.x0)
-        self._sensor_sent_ns[k] = time.monotonic_ns()
-        self._sensor_sent_ns.pop(k - 8, None)
-        for i in range(self.n):
-            put_sensor[i](SensorMsg(k=k, t=t, yr=float(yr[i])))
+        sensors = [SensorMsg(k=k, t=t, yr=float(y)) for y in yr.tolist()]
         d = self.state[:, 2:] @ self.law.design.shape.C_d
-        put_truth(TruthMsg.from_arrays(k, t, x, v, d))
+        return sensors, TruthMsg.from_arrays(k, t, x, v, d)
+
+    def _send(self, k: int, sensors: list[SensorMsg], truth: TruthMsg) -> None:
+        """Publish step k: every sensor first (the control loops wait on them), then truth.
+
+        Needs no lock: realtime, the controls that arrive meanwhile are applied at once."""
+        sent = self._sensor_sent_ns[k] = [0] * self.n
+        self._sensor_sent_ns.pop(k - 8, None)
+        for i, msg in enumerate(sensors):
+            sent[i] = time.monotonic_ns()
+            self._put_sensor[i](msg)
+        self._put_truth(truth)
+
+    def _publish(self, k: int) -> None:
+        self._send(k, *self._messages(k))
 
     # --- lockstep: driven from the zenoh threads ----------------------------------------
 
@@ -232,7 +277,7 @@ class PhysicsNode:
             if run.has_leader:
                 ref = self.box.take(LEADER, k + 1)
                 self.x0 = float(ref.value) if ref is not None else self.x0
-            self._publish(k + 1, self._put_sensor, self._put_truth)
+            self._publish(k + 1)
             self.published = k + 1
         if self.published >= run.steps and self._loop is not None and self._finished is not None:
             self._loop.call_soon_threadsafe(self._finished.set)
@@ -289,19 +334,19 @@ class PhysicsNode:
                 clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
                 self._clock = clock
                 stats = LoopStats(clock)
+                self._tables()
                 for k in range(run.steps + 1):
-                    with part.lock:
-                        self._period_k = k
                     await clock.sleep_until(k)
                     t0 = time.monotonic_ns()
                     with part.lock:
-                        self._period_k = k
                         if k > 0:
-                            self._advance_realtime()
+                            self._advance_realtime()  # the period [t_k-1, t_k) just ended
+                        self._period_k = k
                         if run.has_leader:
                             ref = self.box.newest(LEADER)
                             self.x0 = float(ref.value) if ref is not None else self.x0
-                        self._publish(k, self._put_sensor, self._put_truth)
+                        sensors, truth = self._messages(k)
+                    self._send(k, sensors, truth)
                     stats.record(k, t0, time.monotonic_ns())
                     if part.stopped.is_set():
                         break
@@ -324,6 +369,8 @@ class PhysicsNode:
                         "work_p50_ms": _z(s["work"]["p50_ms"]),
                         "work_p99_ms": _z(s["work"]["p99_ms"]),
                         "work_max_ms": _z(s["work"]["max_ms"]),
+                        "lateness_p50_ms": _z(s["lateness"]["p50_ms"]),
+                        "lateness_p99_ms": _z(s["lateness"]["p99_ms"]),
                         **self._latency_stats(),
                         **{
                             f"imp:{i}->0:{key}": val
@@ -336,8 +383,6 @@ class PhysicsNode:
             )
             await asyncio.sleep(0.2)
         return 0 if ok else 1
-
-    _period_k: int = 0
 
     def _latency_stats(self) -> dict[str, float]:
         """p50/p99/max of sensor-out to control-in, µs (the control-loop latency)."""

@@ -75,6 +75,9 @@ def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
         return spec
     if not args.config or not args.fleet:
         raise SpecError("expected --spec FILE, or --config SCENARIO with --fleet NAME")
+    # Imported here: a process started from a spec file needs no scenario code (and the
+    # scenario package pulls in scipy, ~10 MB of resident memory per vehicle).
+    from rallypoint.scenario.errors import ConfigError
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
 
@@ -83,7 +86,10 @@ def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
         overrides["timing.clock"] = args.clock
     if args.duration is not None:
         overrides["timing.duration"] = args.duration
-    res = resolve(load_scenario(args.config, overrides))
+    try:
+        res = resolve(load_scenario(args.config, overrides))
+    except ConfigError as exc:
+        raise SpecError(str(exc)) from None
     t = res.scenario.timing
     zen = res.scenario.zenoh
     mode = args.mode or env_mode() or zen.mode
@@ -186,11 +192,9 @@ def main(role: str, argv: Sequence[str] | None = None) -> int:
 
 def run_role(role: str, args: argparse.Namespace) -> int:
     """Run a process from parsed arguments."""
-    from rallypoint.scenario.errors import ConfigError
-
     try:
         spec = spec_from_args(role, args)
-    except (SpecError, ConfigError) as exc:
+    except SpecError as exc:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
     return asyncio.run(_supervise(spec))

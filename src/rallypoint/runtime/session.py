@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -232,6 +233,8 @@ class ZenohNode:
         if session is not None:
             try:
                 session.close()
+            except Exception as exc:  # a close that times out must not hide the run's result
+                print(f"rallypoint: warning: zenoh session close failed: {exc}", file=sys.stderr)
             finally:
                 self.close_duration_s = time.perf_counter() - t0
 

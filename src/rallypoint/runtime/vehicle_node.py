@@ -45,14 +45,24 @@ from rallypoint.wire.messages import (
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
 HEALTH_EVERY_S = 0.5
+HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
 
 Put = Callable[[Message], None]
 
 
-def _pct(values: deque[float], q: float) -> float:
+def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
+    """Percentile q (0–100) of the last ``recent`` values (all if None); linear
+    interpolation, as numpy's default. Plain Python: a few hundred values cost less than
+    numpy's call overhead."""
     if not values:
         return 0.0
-    return float(np.percentile(np.fromiter(values, float), q))
+    if recent is not None and len(values) > recent:
+        values = deque(itertools.islice(values, len(values) - recent, None))
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
 
 
 def _finite_or_zero(x: float) -> float:
@@ -388,7 +398,9 @@ class VehicleNode:
         """Loop timing and per-link counters (lock held)."""
         stats = self.stats or LoopStats(None)
         k = self.next_k or 0
-        s = stats.summary()
+        # Periodic reports cover the recent past; the final one the whole run.
+        recent = None if final else HEALTH_WINDOW
+        s = stats.summary(recent)
         links = []
         for j, _ in self.neighbours:
             c = self.box.counters(j)
@@ -398,8 +410,8 @@ class VehicleNode:
                     received=c.received,
                     lost=c.missing,
                     late=c.late,
-                    age_p50=_pct(self.ages[j], 50),
-                    age_p99=_pct(self.ages[j], 99),
+                    age_p50=_pct(self.ages[j], 50, recent),
+                    age_p99=_pct(self.ages[j], 99, recent),
                 )
             )
         sc = self.box.counters(SENSOR)
@@ -416,11 +428,11 @@ class VehicleNode:
             "lateness_max_ms": _finite_or_zero(s["lateness"]["max_ms"]),
             "sensor_received": sc.received,
             "sensor_missing": sc.missing,
-            "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50) * 1e3,
-            "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99) * 1e3,
+            "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
+            "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
             "skipped_steps": self.skipped_steps,
-            **process_usage(),
+            **process_usage(memory=final),
         }
         for src, imp in self.imp.items():
             name = "sensor" if src == SENSOR else f"{src}->{self.spec.id}"

@@ -1,0 +1,176 @@
+"""The sweep itself: run every run of the grid, a few at once, and say how it ended.
+
+Up to ``jobs`` runs go at once. Everything that touches processes happens in the calling
+thread (a poll loop, no worker threads), so a Ctrl-C lands in one place and every child is
+stopped by its pid through the runner (:mod:`rallypoint.cli.sweep_run`).
+
+After every finished run ``sweep.csv`` and ``sweep.json`` are rewritten atomically
+(:mod:`rallypoint.cli.sweep_outputs`), so an interrupted sweep keeps every run that
+finished. The runner is a protocol: the tests drive the same loop with a fake one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from rallypoint.cli.sweep_grid import RunSpec, SweepMeta, expand_grid, format_delay
+from rallypoint.cli.sweep_margin import Margin, MarginSource
+from rallypoint.cli.sweep_outputs import write_outputs
+from rallypoint.cli.sweep_progress import Progress
+from rallypoint.cli.sweep_results import CellStats, RunRecord, aggregate, record_from_outcome
+from rallypoint.cli.sweep_run import RunHandle, Runner
+
+__all__ = ["SweepAbortError", "SweepResult", "run_sweep"]
+
+
+@dataclass
+class SweepResult:
+    """How a sweep ended."""
+
+    records: list[RunRecord]
+    cells: list[CellStats]
+    margin: Margin | None
+    complete: bool
+    interrupted: bool
+    wall_time_s: float
+    abort_error: str | None = None
+
+
+class SweepAbortError(Exception):
+    """`up` rejected its input (exit 2): every other run would too."""
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: nothing to protect
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def run_sweep(
+    meta: SweepMeta,
+    runner: Runner,
+    out_dir: Path,
+    *,
+    margin_source: MarginSource,
+    progress: TextIO | None = None,
+    poll_s: float = 0.05,
+    on_record: Callable[[RunRecord], None] | None = None,
+) -> SweepResult:
+    """Run the grid with up to ``meta.jobs`` runs at once; files are rewritten as runs finish.
+
+    Ctrl-C (KeyboardInterrupt in this thread) stops every running child by pid, keeps the
+    finished runs, and returns with ``interrupted=True``. A run that `up` rejects as bad
+    input (exit 2) stops the sweep the same way with ``abort_error`` set.
+    """
+    t0 = time.monotonic()
+    specs = expand_grid(meta.losses, meta.delays_s, meta.seeds)
+    per_cell = len(meta.seeds)
+    cell_left = {(s.loss_index, s.delay_index): per_cell for s in specs}
+    pending = list(reversed(specs))
+    running: dict[int, tuple[RunSpec, RunHandle]] = {}
+    records: list[RunRecord] = []
+    margin: Margin | None = None
+    bar = Progress(progress, len(cell_left), len(specs))
+    interrupted = False
+    abort: str | None = None
+
+    def flush(complete: bool = False) -> None:
+        write_outputs(
+            out_dir,
+            meta,
+            records,
+            margin,
+            complete=complete,
+            interrupted=interrupted,
+            wall_time_s=time.monotonic() - t0,
+            error=abort,
+        )
+
+    def cells_done() -> int:
+        return sum(1 for v in cell_left.values() if v == 0)
+
+    try:
+        flush()
+        while pending or running:
+            while pending and len(running) < max(1, meta.jobs):
+                spec = pending.pop()
+                running[spec.index] = (spec, runner.start(spec))
+            finished = False
+            for idx, (spec, handle) in list(running.items()):
+                out = handle.poll()
+                if out is None:
+                    continue
+                del running[idx]
+                finished = True
+                if out.exit_code == 2 and out.summary is None:
+                    abort = (
+                        f"rallypoint up rejected the run loss={spec.loss:g} delay="
+                        f"{format_delay(spec.delay_s)} seed={spec.seed}: "
+                        f"{out.error or 'exit 2'}"
+                    )
+                    raise SweepAbortError(abort)
+                if out.interrupted:
+                    raise KeyboardInterrupt
+                rec = record_from_outcome(spec, out, out_dir)
+                records.append(rec)
+                cell_left[(spec.loss_index, spec.delay_index)] -= 1
+                if on_record is not None:
+                    on_record(rec)
+            if margin is None:
+                margin = margin_source.poll()
+            if finished:
+                flush()
+            bar.update(cells_done(), len(records), len(running))
+            if running and not finished:
+                time.sleep(poll_s)
+        while margin is None:
+            margin = margin_source.poll()
+            if margin is None:
+                time.sleep(poll_s)
+    except (KeyboardInterrupt, SweepAbortError) as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt)
+        with _sigint_ignored():  # a second Ctrl-C must not cut the cleanup short
+            runner.stop([h for _, h in running.values()])
+            for spec, handle in list(running.values()):
+                # A run that had already finished on its own before the stop is kept.
+                out = handle.poll()
+                if out is not None and not out.interrupted and out.exit_code != 2:
+                    records.append(record_from_outcome(spec, out, out_dir))
+                    cell_left[(spec.loss_index, spec.delay_index)] -= 1
+            running.clear()
+            if margin is None:
+                margin = margin_source.poll()
+                if margin is None:
+                    margin_source.stop()
+                    margin = margin_source.poll()
+    finally:
+        bar.update(cells_done(), len(records), len(running))
+        bar.close()
+    complete = not interrupted and abort is None
+    flush(complete=complete)
+    cells = aggregate(records, meta.losses, meta.delays_s)
+    return SweepResult(
+        records=sorted(
+            records,
+            key=lambda r: (meta.losses.index(r.loss), meta.delays_s.index(r.delay_s), r.seed),
+        ),
+        cells=cells,
+        margin=margin,
+        complete=complete,
+        interrupted=interrupted,
+        wall_time_s=time.monotonic() - t0,
+        abort_error=abort,
+    )

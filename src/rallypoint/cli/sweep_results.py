@@ -1,0 +1,189 @@
+"""What the runs of a sweep report and what the sweep makes of it.
+
+:class:`RunOutcome` is what a runner reports for a finished run; :class:`RunRecord` is its
+row of ``sweep.csv`` (:func:`record_from_outcome`); :class:`CellStats` are the per-cell
+aggregates over seeds (:func:`aggregate`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from rallypoint.cli.sweep_grid import RunSpec
+
+__all__ = [
+    "CSV_COLUMNS",
+    "CellStats",
+    "RunOutcome",
+    "RunRecord",
+    "aggregate",
+    "finite_or_none",
+    "record_from_outcome",
+]
+
+# ---------------------------------------------------------------- one run's outcome
+
+
+@dataclass
+class RunOutcome:
+    """What a runner reports for a finished run."""
+
+    exit_code: int
+    summary: dict[str, Any] | None = None
+    run_dir: Path | None = None
+    error: str | None = None
+    interrupted: bool = False
+    wall_s: float = 0.0
+
+
+@dataclass
+class RunRecord:
+    """One row of sweep.csv: a finished run, the numbers the sweep reports about it."""
+
+    loss: float
+    delay_s: float
+    seed: int
+    status: str  # "converged", "not converged" or "failed" (no summary)
+    converged: bool
+    settling_time: float | None
+    final_spread: float | None
+    stop_error: float | None
+    measured_loss: float | None
+    mean_delay_s: float | None
+    sent: int | None
+    delivered: int | None
+    dropped: int | None
+    exit_code: int
+    wall_s: float
+    run_dir: str | None
+    error: str | None = None
+
+
+CSV_COLUMNS = tuple(f.name for f in fields(RunRecord))
+
+
+def finite_or_none(x: Any) -> float | None:
+    """``x`` as a float if it is a finite number (not a bool), else None."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return None
+    return float(x) if math.isfinite(x) else None
+
+
+def _int(x: Any) -> int | None:
+    return int(x) if isinstance(x, int) and not isinstance(x, bool) else None
+
+
+def record_from_outcome(spec: RunSpec, out: RunOutcome, root: Path | None = None) -> RunRecord:
+    """The row for a finished run; ``run_dir`` relative to ``root`` when it is inside it."""
+    s = out.summary or {}
+    net = s.get("network")
+    totals: dict[str, Any] = {}
+    if isinstance(net, dict) and isinstance(net.get("totals"), dict):
+        totals = net["totals"]
+    converged = bool(s.get("converged")) if out.summary is not None else False
+    status = "converged" if converged else "not converged"
+    if out.summary is None:
+        status = "failed"
+    run_dir: str | None = None
+    if out.run_dir is not None:
+        try:
+            run_dir = str(out.run_dir.relative_to(root)) if root is not None else str(out.run_dir)
+        except ValueError:
+            run_dir = str(out.run_dir)
+    return RunRecord(
+        loss=spec.loss,
+        delay_s=spec.delay_s,
+        seed=spec.seed,
+        status=status,
+        converged=converged,
+        settling_time=finite_or_none(s.get("settling_time")),
+        final_spread=finite_or_none(s.get("final_spread")),
+        stop_error=finite_or_none(s.get("stop_error")),
+        measured_loss=finite_or_none(totals.get("measured_loss")),
+        mean_delay_s=finite_or_none(totals.get("mean_delay_s")),
+        sent=_int(totals.get("sent")),
+        delivered=_int(totals.get("delivered")),
+        dropped=_int(totals.get("dropped")),
+        exit_code=out.exit_code,
+        wall_s=round(out.wall_s, 3),
+        run_dir=run_dir,
+        error=out.error,
+    )
+
+
+# ---------------------------------------------------------------- aggregates over seeds
+
+
+@dataclass
+class CellStats:
+    """One grid cell over its seeds (only runs that finished count)."""
+
+    loss: float
+    delay_s: float
+    runs: int
+    converged: int
+    failed: int
+    converged_fraction: float | None
+    settling_time_mean: float | None
+    settling_time_max: float | None
+    final_spread_mean: float | None
+    final_spread_max: float | None
+    stop_error_abs_mean: float | None
+    stop_error_abs_max: float | None
+    measured_loss_mean: float | None
+    mean_delay_s_mean: float | None
+    seeds: list[int] = field(default_factory=list)
+
+
+def _mean(xs: Iterable[float | None]) -> float | None:
+    vals = [x for x in xs if x is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+def _max(xs: Iterable[float | None]) -> float | None:
+    vals = [x for x in xs if x is not None]
+    return max(vals) if vals else None
+
+
+def aggregate(
+    records: Iterable[RunRecord], losses: Sequence[float], delays_s: Sequence[float]
+) -> list[CellStats]:
+    """Per-cell statistics, every cell of the grid (loss outer, delay inner), even empty ones.
+
+    Settling time is averaged over the converged runs only (a run that never settles has
+    none); the other means are over every run of the cell that produced a summary.
+    """
+    by_cell: dict[tuple[float, float], list[RunRecord]] = {}
+    for rec in records:
+        by_cell.setdefault((rec.loss, rec.delay_s), []).append(rec)
+    out: list[CellStats] = []
+    for loss in losses:
+        for delay in delays_s:
+            recs = sorted(by_cell.get((loss, delay), []), key=lambda r: r.seed)
+            ok = [r for r in recs if r.status != "failed"]
+            conv = [r for r in recs if r.converged]
+            stop = [abs(r.stop_error) if r.stop_error is not None else None for r in ok]
+            out.append(
+                CellStats(
+                    loss=loss,
+                    delay_s=delay,
+                    runs=len(recs),
+                    converged=len(conv),
+                    failed=len(recs) - len(ok),
+                    converged_fraction=len(conv) / len(recs) if recs else None,
+                    settling_time_mean=_mean(r.settling_time for r in conv),
+                    settling_time_max=_max(r.settling_time for r in conv),
+                    final_spread_mean=_mean(r.final_spread for r in ok),
+                    final_spread_max=_max(r.final_spread for r in ok),
+                    stop_error_abs_mean=_mean(stop),
+                    stop_error_abs_max=_max(stop),
+                    measured_loss_mean=_mean(r.measured_loss for r in ok),
+                    mean_delay_s_mean=_mean(r.mean_delay_s for r in ok),
+                    seeds=[r.seed for r in recs],
+                )
+            )
+    return out

@@ -1,0 +1,113 @@
+"""The fleet's network health as the dashboard shows it: per link, per vehicle, physics.
+
+Built from the health messages the vehicles and the physics publish, and from the lateness
+of the estimates: loss and message age per directed link, deadline jitter and misses per
+vehicle, estimate latency, the physics' late steps. :meth:`NetworkHealth.log` writes them
+as series, :meth:`NetworkHealth.color_links` colours the graph's edges by the worse
+direction of each.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rallypoint.dashboard import layout
+from rallypoint.dashboard.layout import LayoutFacts
+from rallypoint.dashboard.logger import DashboardLogger
+from rallypoint.runtime.briefs import RunInfo
+from rallypoint.wire.messages import DecodeError, HealthMsg
+
+__all__ = ["NetworkHealth"]
+
+
+class NetworkHealth:
+    """Network state, one slot per directed link (``facts.links``) / vehicle."""
+
+    def __init__(self, facts: LayoutFacts, run: RunInfo) -> None:
+        self.facts = facts
+        self.run = run
+        self.n = run.n
+        self._link_index = {link: m for m, link in enumerate(facts.links)}
+        nl = len(self._link_index)
+        self.loss = np.full(nl, np.nan)
+        self.age50 = np.full(nl, np.nan)
+        self.age99 = np.full(nl, np.nan)
+        self._link_prev: dict[int, tuple[int, int]] = {}
+        self.jitter = np.full(self.n, np.nan)
+        self.misses = np.full(self.n, np.nan)
+        self._latency: list[list[float]] = [[] for _ in range(self.n)]
+        self._dirty = False
+        self._physics_misses: float | None = None
+
+    def on_health(self, msg: HealthMsg, *, physics: bool) -> None:
+        """Take in a vehicle's (or the physics') health; ``DecodeError`` if not of this fleet."""
+        if physics:
+            self._physics_misses = float(msg.late_steps)
+            self._dirty = True
+            return
+        i = msg.vehicle
+        if not 1 <= i <= self.n:
+            raise DecodeError(f"HealthMsg.vehicle: {i} is not a vehicle of this fleet")
+        for link in msg.links:
+            m = self._link_index.get((link.peer, i))
+            if m is None:
+                continue
+            prev_rx, prev_lost = self._link_prev.get(m, (0, 0))
+            d_rx, d_lost = link.received - prev_rx, link.lost - prev_lost
+            if d_rx + d_lost > 0:
+                self.loss[m] = d_lost / (d_rx + d_lost)
+            self._link_prev[m] = (link.received, link.lost)
+            self.age50[m] = link.age_p50 * 1e3
+            self.age99[m] = link.age_p99 * 1e3
+        self.jitter[i - 1] = float(msg.extra.get("lateness_p99_ms", 0.0))
+        self.misses[i - 1] = float(msg.late_steps)
+        self._dirty = True
+
+    def latency(self, vehicle: int, seconds: float) -> None:
+        """One estimate of ``vehicle`` (1-based) arrived ``seconds`` after its step's deadline."""
+        self._latency[vehicle - 1].append(seconds)
+
+    def link_level(self, m: int) -> int:
+        """0 unknown, 1 good, 2 degraded, 3 bad."""
+        loss, age = self.loss[m], self.age99[m]
+        if math.isnan(loss) and math.isnan(age):
+            return 0
+        period_ms = self.run.sample_period / self.run.time_scale * 1e3
+        if (loss == loss and loss >= 0.2) or (age == age and age > 5 * period_ms):
+            return 3
+        if (loss == loss and loss >= 0.02) or (age == age and age > 2 * period_ms):
+            return 2
+        return 1
+
+    def color_links(self, lg: DashboardLogger, lost: set[int]) -> None:
+        """Colour every edge of the graph; an edge to a ``lost`` vehicle is bad."""
+        palette = [layout.UNKNOWN, layout.GOOD, layout.WARN, layout.BAD]
+        for e, (i, j) in enumerate(self.facts.edges):
+            if i in lost or j in lost:
+                level = 3
+            else:
+                level = max(
+                    self.link_level(self._link_index[(i, j)]),
+                    self.link_level(self._link_index[(j, i)]),
+                )
+            lg.link_colors[e] = palette[level]
+
+    def log(self, lg: DashboardLogger, k: int) -> None:
+        """Write the latency, and the other series if a health message came since, at step k."""
+        if any(self._latency[j] for j in range(self.n)):
+            lat = np.array([np.mean(v) * 1e3 if v else np.nan for v in self._latency])
+            lg.series(layout.LATENCY, k, lat)
+            self._latency = [[] for _ in range(self.n)]
+        if not self._dirty:
+            return
+        self._dirty = False
+        if len(self.loss):
+            lg.series(layout.LINK_LOSS, k, self.loss)
+            lg.series(layout.LINK_AGE_P50, k, self.age50)
+            lg.series(layout.LINK_AGE_P99, k, self.age99)
+        lg.series(layout.JITTER, k, self.jitter)
+        lg.series(layout.DEADLINE_MISSES, k, self.misses)
+        if self._physics_misses is not None:
+            lg.series(layout.PHYSICS_MISSES, k, [self._physics_misses])
