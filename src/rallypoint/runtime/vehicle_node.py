@@ -8,8 +8,12 @@ simulator runs), publish control[k], propagate the observer, publish estimate[k+
 The step runs on the zenoh thread that delivers its last missing input (under a lock): no
 asyncio hand-over sits on the control loop's critical path. Realtime: sensor[k] leaves the
 physics at the absolute deadline t_k; if some input is still missing at
-``t_k + input_wait·T_s`` the loop's deadline task runs the step with the newest older values
-(hold-last) and counts it. Lockstep: the step waits for its inputs, however long it takes.
+``t_k + input_wait·T_s`` a deadline timer runs the step with the newest older values
+(hold-last) and counts it. The timer is armed only when a step is seen to be incomplete —
+sensor[k] came without some neighbour's estimate[k], or a stamp newer than k came before
+sensor[k] — so a healthy loop costs no wake-up beyond its messages (each wake-up costs
+~0.2–0.4 ms of CPU on this VM; docs/benchmarks.md). The health tick catches anything else.
+Lockstep: the step waits for its inputs, however long it takes.
 """
 
 from __future__ import annotations
@@ -105,6 +109,7 @@ class VehicleNode:
         self.est = np.array(spec.observer0, dtype=np.float64)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
+        self._armed_k = -1  # realtime: newest step with a deadline timer armed
         self.stats: LoopStats | None = None
         self.clock: RealtimeClock | None = None
         self._put_control: Put | None = None
@@ -141,6 +146,15 @@ class VehicleNode:
             else:
                 self._impaired(imp, source, k, value, now)
             self._advance()
+            self._arm_if_incomplete(source, k)
+
+    def _arm_if_incomplete(self, source: int, k: int) -> None:
+        """Lock held, after an input of stamp k: a step that this input should have completed
+        but did not (sensor[k] without some estimate[k], or any stamp beyond the step) gets
+        its deadline timer."""
+        nk = self.next_k
+        if nk is not None and nk < self.run.steps and (k > nk or (k == nk and source == SENSOR)):
+            self._arm(nk)
 
     def _impaired(
         self, imp: LinkImpairment, source: int, k: int, value: float | EstimateMsg, now: int
@@ -168,6 +182,7 @@ class VehicleNode:
         with self._part.lock:
             self.box.put(source, k, value, time.monotonic_ns())
             self._advance()
+            self._arm_if_incomplete(source, k)
 
     def _release(self, k: int) -> None:
         """Lockstep: messages whose (virtual) delivery step has come join the mailbox."""
@@ -235,29 +250,49 @@ class VehicleNode:
             assert finished is not None
             self._loop.call_soon_threadsafe(finished.set)
 
-    async def _deadlines(self) -> None:
-        """Realtime: run a step whose inputs are still missing at t_k + input_wait·T_s."""
-        assert self.clock is not None and self._part is not None
-        slack_ns = int(self.run.input_wait * self.clock.period_ns)
-        while True:
-            with self._part.lock:
-                k = self.next_k
-            if k is None or k >= self.run.steps:
+    def _due_ns(self, k: int) -> int:
+        assert self.clock is not None
+        return self.clock.deadline_mono_ns(k) + int(self.run.input_wait * self.clock.period_ns)
+
+    def _arm(self, k: int) -> None:
+        """Realtime, lock held: make sure a deadline timer will run step k (once per step)."""
+        if self.lockstep or self._loop is None or self.clock is None or k <= self._armed_k:
+            return
+        self._armed_k = k
+        # asyncio's clock is time.monotonic, the clock deadlines are kept in.
+        when = self._due_ns(k) / 1e9
+        self._loop.call_soon_threadsafe(self._loop.call_at, when, self._on_deadline, k)
+
+    def _on_deadline(self, k: int) -> None:
+        """On the loop at t_k + input_wait·T_s: run step k with what there is, if still due."""
+        assert self._part is not None
+        with self._part.lock:
+            self._catch_up()
+            if self.next_k != k:
                 return
-            due = self.clock.deadline_mono_ns(k) + slack_ns
-            wait = (due - time.monotonic_ns()) / 1e9
-            if wait > 0:
-                await asyncio.sleep(wait)
-            with self._part.lock:
-                self._catch_up()
-                if self.next_k == k and time.monotonic_ns() >= due:
-                    self.missed_inputs += 1
-                    for s in self.sources:
-                        newest = self.box.newest_k(s)
-                        if newest is None or newest < k:
-                            self.box.counters(s).missing += 1
-                    self._run_step(k)
-                    self._advance()
+            now, due = time.monotonic_ns(), self._due_ns(k)
+            if now < due:  # woken a hair early (float seconds): come back at the deadline
+                assert self._loop is not None
+                self._loop.call_at(due / 1e9 + 1e-6, self._on_deadline, k)
+                return
+            self.missed_inputs += 1
+            for s in self.sources:
+                newest = self.box.newest_k(s)
+                if newest is None or newest < k:
+                    self.box.counters(s).missing += 1
+            self._run_step(k)
+            self._advance()
+
+    def _check_overdue(self) -> None:
+        """Realtime safety net (health tick, lock held): a step past its deadline whose
+        timer was never armed — nothing at all arrived for it — runs now, or is skipped."""
+        k = self.next_k
+        if self.clock is None or k is None or k >= self.run.steps or k <= self._armed_k:
+            return
+        if time.monotonic_ns() >= self._due_ns(k):
+            self._armed_k = k
+            assert self._loop is not None
+            self._loop.call_soon(self._on_deadline, k)
 
     async def _watchdog(self) -> bool:
         """Lockstep: fail if no step completes within ``lockstep_timeout_s``."""
@@ -312,25 +347,19 @@ class VehicleNode:
                 self._put_estimate(self._estimate_msg(0, self.est, 0.0))
                 self.next_k = 0
                 self._advance()
-            extra = [asyncio.ensure_future(self._deadlines())] if run.clock == "realtime" else []
             ok = True
-            try:
-                if run.clock == "lockstep":
-                    ok = await _first_of(
-                        self._watchdog(), self._finished.wait(), part.stopped.wait()
+            if run.clock == "lockstep":
+                ok = await _first_of(self._watchdog(), self._finished.wait(), part.stopped.wait())
+            else:
+                while not (self._finished.is_set() or part.stopped.is_set()):
+                    await _first_of(
+                        self._finished.wait(),
+                        part.stopped.wait(),
+                        asyncio.sleep(HEALTH_EVERY_S),
                     )
-                else:
-                    while not (self._finished.is_set() or part.stopped.is_set()):
-                        await _first_of(
-                            self._finished.wait(),
-                            part.stopped.wait(),
-                            asyncio.sleep(HEALTH_EVERY_S),
-                        )
-                        with part.lock:
-                            put_health(self._health(final=False))
-            finally:
-                for task in extra:
-                    task.cancel()
+                    with part.lock:
+                        self._check_overdue()
+                        put_health(self._health(final=False))
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k
                 put_health(self._health(final=True))
