@@ -137,6 +137,8 @@ def scale_row(n: int, duration: float) -> dict[str, Any]:
         "sample_period_s": s["sample_period"],
         "deadline_miss_rate": s["deadline_miss_rate"],
         "steps_with_stale_inputs": sum(v["steps_with_stale_inputs"] or 0 for v in vehicles),
+        "steps_skipped": sum(v.get("steps_skipped") or 0 for v in vehicles),
+        "steps_late": sum(v["deadline_misses"] or 0 for v in vehicles),
         "cpu_per_vehicle_pct_of_core": 100 * statistics.mean(cpu) / wall if cpu else None,
         "rss_per_vehicle_mb_median": statistics.median(rss) if rss else None,
         "rss_per_vehicle_mb_max": max(rss) if rss else None,

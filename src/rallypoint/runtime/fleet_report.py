@@ -166,6 +166,7 @@ class FleetReport:
                 "lateness_p50_ms": e.get("lateness_p50_ms"),
                 "lateness_p99_ms": e.get("lateness_p99_ms"),
                 "deadline_misses": h.late_steps,
+                "steps_skipped": e.get("skipped_steps"),
                 "steps_with_stale_inputs": e.get("stale_steps"),
                 "steps_with_missing_inputs": h.missed_inputs,
                 "rejects": h.rejects,
@@ -176,7 +177,9 @@ class FleetReport:
                 "pss_mb": e.get("pss_mb"),
             }
             periods.append(h.period_p99 * 1e3)
-            misses += h.late_steps
+            # A step skipped because its period was over (an overloaded host) missed its
+            # deadline as surely as one that finished late.
+            misses += h.late_steps + int(e.get("skipped_steps") or 0)
             steps_total += h.k
             for link in h.links:
                 links[f"{link.peer}->{i}"] = {
