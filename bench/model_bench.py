@@ -4,10 +4,11 @@
 
 1. reference simulator: ``simulate_sampled`` on a 10,000-vehicle ring (absolute measurement
    on every 10th vehicle, constant disturbances), 60 s at T_s = 10 ms — target ≤ 10 s wall;
-2. continuous time: exact LTI propagation (``closed_loop`` + ``propagate_exact``, the expm
-   included) against scipy ``solve_ivp`` (``propagate_ivp``, rtol 1e-10) on one 100-vehicle
-   closed loop (ring with random chords, constant + sinusoid disturbances), state at
-   t = 60 s — target ≥ 100× faster, max |difference| ≤ 1e-6;
+2. continuous time: exact LTI propagation (``closed_loop`` + ``propagate_exact``: its
+   per-mode path, eigen-decompositions, Sylvester decoupling and expms included) against
+   scipy ``solve_ivp`` (``propagate_ivp``, rtol 1e-10) on one 100-vehicle closed loop (ring
+   with random chords, constant + sinusoid disturbances), state at t = 60 s — target ≥ 100×
+   faster, max |difference| ≤ 1e-6; the dense path (one expm of the whole loop) is timed too;
 3. design + certification of a 316×316 grid (99,856 vehicles, 2 % with an absolute
    measurement) — target ≤ 5 s; also a 100,000-vehicle ring (λ2 ≈ 4e-9), the sparse spectra
    checked against dense ``eigvalsh`` on 1,600–3,000-vehicle versions of both graphs and
@@ -24,6 +25,7 @@ average. Targets are reported, not asserted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -44,6 +46,7 @@ from rallypoint.model.continuous import closed_loop, propagate_exact, propagate_
 from rallypoint.model.design import Design, design
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.margins import sampled_stability
+from rallypoint.model.modal import modal_form
 from rallypoint.model.reference import InitialState, simulate_sampled
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import DENSE_LIMIT, Topology, grid_edges, ring_edges
@@ -224,6 +227,7 @@ def _warm_up() -> None:
     q0 = loop.initial(random_initial(6, 3, rng))
     times = np.array([0.0, 1.0])
     propagate_exact(loop, q0, times)
+    propagate_exact(dataclasses.replace(loop, parts=None), q0, times)
     propagate_ivp(loop, q0, times)
 
 
@@ -237,14 +241,19 @@ def bench_continuous(s: Sizes, repeat: int) -> dict[str, Any]:
     ini = random_initial(n, shape.nz, rng)
     loop, t_loop = timed(lambda: closed_loop(des, topo), 1)
     q0 = loop.initial(ini)
+    assert loop.parts is not None
+    path = "modal" if modal_form(loop.parts, loop.M, loop.m) is not None else "dense"
+    # Without its parts the loop can only take the dense path (one expm of the whole loop).
+    dense_loop = dataclasses.replace(loop, parts=None)
     ends = np.array([0.0, t_end])
-    # The same final state also through a 1 s grid: one expm of M·1 s (fewer squarings than
-    # M·60 s) applied 60 times.
+    # The same final state also through a 1 s grid: the exponentials of 1 s (fewer
+    # squarings than 60 s) applied 60 times.
     grid = np.arange(0.0, t_end + 0.5, 1.0)
-    (exact, t_exact), (exact_grid, t_grid), (ivp, t_ivp) = timed_together(
+    (exact, t_exact), (exact_grid, t_grid), (dense, t_dense), (ivp, t_ivp) = timed_together(
         [
             lambda: propagate_exact(loop, q0, ends),
             lambda: propagate_exact(loop, q0, grid),
+            lambda: propagate_exact(dense_loop, q0, ends),
             lambda: propagate_ivp(loop, q0, ends, rtol=1e-10),
         ],
         repeat,
@@ -258,13 +267,18 @@ def bench_continuous(s: Sizes, repeat: int) -> dict[str, Any]:
         "disturbance": "constant_sinusoid(0.4)",
         "t_end_s": t_end,
         "closed_loop_build_s": t_loop["wall_s"],
+        "exact_path": path,
         "exact": t_exact,
         "exact_1s_grid": t_grid,
+        "exact_dense": t_dense,
         "ivp": {**t_ivp, "method": "DOP853", "rtol": 1e-10, "atol": 1e-12},
         "speedup": t_ivp["wall_s"] / t_exact["wall_s"],
         "speedup_1s_grid": t_ivp["wall_s"] / t_grid["wall_s"],
+        "speedup_dense": t_ivp["wall_s"] / t_dense["wall_s"],
         "max_abs_diff": diff,
         "max_abs_diff_1s_grid": float(np.abs(exact_grid[-1] - ivp[-1]).max()),
+        "max_abs_diff_dense": float(np.abs(dense[-1] - ivp[-1]).max()),
+        "max_abs_diff_modal_vs_dense": float(np.abs(exact[-1] - dense[-1]).max()),
         "max_abs_state": float(np.abs(exact[-1]).max()),
         "final_position_spread": float(np.ptp(plant[:, 0])),
         "target_speedup": TARGETS["continuous_speedup"],
@@ -422,13 +436,19 @@ def table(res: dict[str, Any], quick: bool) -> str:
         (
             f"continuous exact vs ivp, {con['vehicles']} veh, t={con['t_end_s']:g} s",
             f"{con['speedup']:.0f}x "
-            f"({con['exact']['wall_s']:.2f} s vs {con['ivp']['wall_s']:.1f} s)",
+            f"({con['exact']['wall_s']:.3f} s vs {con['ivp']['wall_s']:.1f} s)",
             f">= {con['target_speedup']:g}x",
             met(con["speedup"] >= con["target_speedup"]),
         ),
         (
-            "  same, exact on a 1 s grid",
-            f"{con['speedup_1s_grid']:.0f}x ({con['exact_1s_grid']['wall_s']:.2f} s)",
+            f"  same, exact on a 1 s grid ({con['exact_path']} path)",
+            f"{con['speedup_1s_grid']:.0f}x ({con['exact_1s_grid']['wall_s']:.3f} s)",
+            "",
+            "",
+        ),
+        (
+            "  same, dense path (one expm of the whole loop)",
+            f"{con['speedup_dense']:.0f}x ({con['exact_dense']['wall_s']:.2f} s)",
             "",
             "",
         ),

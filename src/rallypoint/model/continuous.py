@@ -3,22 +3,23 @@ a scipy ``solve_ivp`` path to cross-check it.
 
 State per vehicle, vehicle-major: q_i = (x, v, z, x̂, v̂, ẑ) — plant then observer — so the
 fleet state is q ∈ R^{N·2(2+nz)}. The leader's x_0 enters affinely and is piecewise
-constant, so each piece is propagated exactly by one matrix exponential of the system
-augmented with x_0 as a constant state.
+constant, so each piece is propagated exactly by matrix exponentials of the system
+augmented with x_0 as a constant state. Usually those are N small per-mode exponentials
+(:mod:`rallypoint.model.modal`). The dense fallback is one exponential of the whole system.
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from rallypoint.model.design import Design
 from rallypoint.model.fleet import FleetMatrices
+from rallypoint.model.modal import LoopParts, modal_form, propagate_blocks, propagate_modal
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.reference import InitialState
 from rallypoint.model.topology import Topology
@@ -28,12 +29,17 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ClosedLoop:
-    """q̇ = M q + m·x_0 for the whole fleet (dense; meant for N up to a few hundred)."""
+    """q̇ = M q + m·x_0 for the whole fleet (dense; meant for N up to a few hundred).
+
+    ``parts`` are the per-vehicle and graph factors M was built from; without them
+    :func:`propagate_exact` can only take the dense path.
+    """
 
     M: FloatArray
     m: FloatArray
     n: int
     n_obs: int
+    parts: LoopParts | None = field(default=None, repr=False, compare=False)
 
     def initial(self, initial: InitialState) -> FloatArray:
         """Stack (plant, observer) per vehicle into q(0)."""
@@ -46,28 +52,39 @@ class ClosedLoop:
 
 
 def closed_loop(design: Design, topology: Topology) -> ClosedLoop:
-    """Assemble M, m with K_cd = −C_d (the continuous-time law cancels exactly)."""
+    """Assemble M, m (ALGORITHM.md §3 (4)–(5), §4, §5) with K_cd = −C_d (the
+    continuous-time law cancels exactly)."""
     fm = FleetMatrices.build(design, topology)
     n, no = topology.n, design.n_obs
-    a_o, b_u, c_o, k_o = design.A_o, design.B_u, design.C_o, design.K_o
     ex, ev = np.eye(no)[0], np.eye(no)[1]
     kz = np.zeros(no)
     kz[2:] = design.K_cd
-    lc = fm.consensus.toarray()
-    hs = fm.sense.toarray()
+    parts = LoopParts(
+        a_o=design.A_o,
+        b_u=design.B_u,
+        k_o=design.K_o,
+        c_o=design.C_o,
+        f_self=-design.alpha_v * ev + kz,
+        f_nbr=design.k_cx * ex + design.k_cv * ev,
+        consensus=fm.consensus.toarray(),
+        sense=fm.sense.toarray(),
+        x0_gain=-design.k_cx * fm.b if fm.leader_follower else np.zeros(n),
+    )
+    mm, aff = _assemble(parts)
+    return ClosedLoop(M=mm, m=aff, n=n, n_obs=no, parts=parts)
+
+
+def _assemble(parts: LoopParts) -> tuple[FloatArray, FloatArray]:
+    """(M, m) from the factors, vehicle-major."""
+    n, no = parts.n, parts.n_obs
     eye = np.eye(n)
     # u = F_u ê (+ f_u x0): the control law on the observer states only.
-    f_u = (
-        np.kron(eye, -design.alpha_v * ev + kz)
-        + design.k_cx * np.kron(lc, ex)
-        + design.k_cv * np.kron(lc, ev)
-    )
-    f_x0 = -design.k_cx * fm.b if fm.leader_follower else np.zeros(n)
+    f_u = np.kron(eye, parts.f_self) + np.kron(parts.consensus, parts.f_nbr)
     # ε = (Hs ⊗ C_o)(ê − s); the leader's y_0 cancels between ŷ_r and y_r.
-    g_eps = np.kron(hs, c_o)
-    bu = np.kron(eye, b_u.reshape(-1, 1))
-    ko = np.kron(eye, k_o.reshape(-1, 1))
-    big_a = np.kron(eye, a_o)
+    g_eps = np.kron(parts.sense, parts.c_o)
+    bu = np.kron(eye, parts.b_u.reshape(-1, 1))
+    ko = np.kron(eye, parts.k_o.reshape(-1, 1))
+    big_a = np.kron(eye, parts.a_o)
     m_ss = big_a
     m_se = bu @ f_u
     m_es = -ko @ g_eps
@@ -77,9 +94,8 @@ def closed_loop(design: Design, topology: Topology) -> ClosedLoop:
         [np.arange(n * no).reshape(n, no), n * no + np.arange(n * no).reshape(n, no)], axis=1
     ).ravel()
     full = np.block([[m_ss, m_se], [m_es, m_ee]])
-    aff = np.concatenate([bu @ f_x0, bu @ f_x0])
-    mm = full[np.ix_(perm, perm)]
-    return ClosedLoop(M=mm, m=aff[perm], n=n, n_obs=no)
+    aff = np.concatenate([bu @ parts.x0_gain, bu @ parts.x0_gain])
+    return full[np.ix_(perm, perm)], aff[perm]
 
 
 def propagate_exact(
@@ -88,38 +104,26 @@ def propagate_exact(
     times: FloatArray,
     profile: RallyProfile | None = None,
 ) -> FloatArray:
-    """q(t) at the (increasing) ``times``, exact, piecewise over the rally point's steps.
+    """q(t) at the (increasing) ``times``, exact, piecewise over the rally point's steps
+    (ALGORITHM.md §3–§5).
 
-    A uniform grid reuses one matrix exponential per piece: q(t+h) = Φ_h q(t) + Γ_h x_0.
+    The modal path (:func:`rallypoint.model.modal.modal_form`) is taken whenever it applies.
+    It propagates N independent per-mode blocks, for leaderless loops too, where L and H
+    share no eigenbasis. The dense path propagates the whole (dim+1)-system instead. It is
+    used when ``loop.parts`` is ``None``, or when ``modal_form`` declines: a consensus pole
+    resonates with an observer pole (leaderless only), or the parts do not reproduce M.
+    Either way a uniform grid reuses the exponentials of one piece:
+    q(t+h) = Φ_h q(t) + Γ_h x_0.
     """
+    form = modal_form(loop.parts, loop.M, loop.m) if loop.parts is not None else None
+    if form is not None:
+        return propagate_modal(form, q0, times, profile)
     dim = q0.size
-    aug = np.zeros((dim + 1, dim + 1))
-    aug[:dim, :dim] = loop.M
-    aug[:dim, dim] = loop.m
-    out = np.empty((len(times), dim))
-    state = np.append(q0, profile.value(0.0) if profile else 0.0)
-    t_now = 0.0
-    breaks = [t for t, _ in profile.steps[1:]] if profile else []
-    cache: dict[float, FloatArray] = {}
-
-    def step(h: float) -> FloatArray:
-        key = round(h, 12)
-        if key not in cache:
-            cache[key] = sla.expm(aug * h)
-        return cache[key]
-
-    for idx, t in enumerate(times):
-        while breaks and breaks[0] <= t:
-            tb = breaks.pop(0)
-            if tb > t_now:
-                state = step(tb - t_now) @ state
-                t_now = tb
-            state[-1] = profile.value(tb) if profile else 0.0
-        if t > t_now:
-            state = step(float(t - t_now)) @ state
-            t_now = float(t)
-        out[idx] = state[:dim]
-    return out
+    aug = np.zeros((1, dim + 1, dim + 1))
+    aug[0, :dim, :dim] = loop.M
+    aug[0, :dim, dim] = loop.m
+    state = np.append(q0, profile.value(0.0) if profile else 0.0)[None]
+    return propagate_blocks(aug, state, times, profile, lambda z: z[0, :dim])
 
 
 def propagate_ivp(
