@@ -45,8 +45,10 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
         "paper-leader-follower",
         "--fleet",
         fleet,
+        # Settling takes ~25 simulated s after the command, which lands 10–25 simulated s
+        # in (process start-up on a slow host, at twice the wall clock's speed).
         "--duration",
-        "60",
+        "80",
         "--time-scale",
         "2",
     )
