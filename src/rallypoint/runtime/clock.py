@@ -19,15 +19,22 @@ docs/runtime-notes.md.
 from __future__ import annotations
 
 import asyncio
-import itertools
 import math
 import threading
 import time
 from collections import deque
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Literal
 
-__all__ = ["LoopStats", "RealtimeClock", "WakeMode", "wall_to_monotonic_offset_ns"]
+__all__ = [
+    "LoopStats",
+    "RealtimeClock",
+    "WakeMode",
+    "percentile",
+    "sorted_tail",
+    "wall_to_monotonic_offset_ns",
+]
 
 WakeMode = Literal["thread", "asyncio"]
 
@@ -149,7 +156,15 @@ class RealtimeClock:
         return now - deadline
 
 
-def _percentile(sorted_values: list[float], q: float) -> float:
+def sorted_tail(values: Iterable[float], recent: int | None = None) -> list[float]:
+    """The last ``recent`` of ``values`` (all if None), sorted, for :func:`percentile`."""
+    kept = list(values)
+    return sorted(kept[-recent:] if recent is not None else kept)
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """Quantile q (0–1) of sorted values, linear interpolation (numpy's default); NaN if
+    empty. Plain Python: for a few hundred values it costs less than numpy's call overhead."""
     if not sorted_values:
         return math.nan
     pos = (len(sorted_values) - 1) * q
@@ -203,12 +218,10 @@ class LoopStats:
         run's length."""
 
         def stats(values: deque[int]) -> dict[str, float]:
-            if recent is not None and len(values) > recent:
-                values = deque(itertools.islice(values, len(values) - recent, None))
-            ordered = sorted(v / 1e6 for v in values)
+            ordered = [v / 1e6 for v in sorted_tail(values, recent)]
             return {
-                "p50_ms": _percentile(ordered, 0.50),
-                "p99_ms": _percentile(ordered, 0.99),
+                "p50_ms": percentile(ordered, 0.50),
+                "p99_ms": percentile(ordered, 0.99),
                 "max_ms": ordered[-1] if ordered else math.nan,
                 "min_ms": ordered[0] if ordered else math.nan,
             }

@@ -31,7 +31,13 @@ import numpy as np
 from rallypoint.model.design import Controller
 from rallypoint.model.sampled import relative_terms
 from rallypoint.runtime.briefs import VehicleBrief
-from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
+from rallypoint.runtime.clock import (
+    LoopStats,
+    RealtimeClock,
+    percentile,
+    process_usage,
+    sorted_tail,
+)
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
@@ -55,18 +61,8 @@ Put = Callable[[Message], None]
 
 
 def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
-    """Percentile q (0–100) of the last ``recent`` values (all if None); linear
-    interpolation, as numpy's default. Plain Python: a few hundred values cost less than
-    numpy's call overhead."""
-    if not values:
-        return 0.0
-    if recent is not None and len(values) > recent:
-        values = deque(itertools.islice(values, len(values) - recent, None))
-    ordered = sorted(values)
-    pos = (len(ordered) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(ordered) - 1)
-    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+    """Percentile q (0–100) of the last ``recent`` values (all if None); 0 if none."""
+    return percentile(sorted_tail(values, recent), q / 100.0) if values else 0.0
 
 
 def _finite_or_zero(x: float) -> float:
