@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,6 +69,29 @@ def up(tmp: Path, scenario: str, *args: str, timeout: float = 240.0) -> FleetRun
     run_dir = _run_dir(runs)
     summary = json.loads((run_dir / "summary.json").read_text())
     return FleetRun(proc.returncode, proc.stdout, proc.stderr, run_dir, summary)
+
+
+def up_on_a_host_that_keeps_up(
+    tmp: Path, scenario: str, *args: str, max_miss_rate: float, attempts: int = 2
+) -> FleetRun:
+    """Run a realtime fleet; retry, then skip, if the host could not keep its deadlines.
+
+    A realtime run's verdict is about the controller only when the processes got the CPU
+    they needed: on an overloaded host, steps are skipped or use stale neighbour estimates
+    (counted as deadline misses) and the stop point moves for reasons outside rallypoint.
+    Above ``max_miss_rate`` the run is repeated in a fresh folder; if every attempt is over
+    it, the test is skipped naming the measured rates, never passed.
+    """
+    rates: list[float] = []
+    for attempt in range(attempts):
+        run = up(tmp / f"attempt-{attempt + 1}", scenario, *args)
+        rate = float(run.summary.get("deadline_miss_rate") or 0.0)
+        if rate <= max_miss_rate:
+            return run
+        rates.append(rate)
+        print(f"attempt {attempt + 1}: missed {rate:.1%} of steps (> {max_miss_rate:.0%})")
+    shown = ", ".join(f"{r:.1%}" for r in rates)
+    pytest.skip(f"host overloaded: the fleet missed {shown} of its steps (> {max_miss_rate:.0%})")
 
 
 def start_up(tmp: Path, scenario: str, *args: str) -> tuple[subprocess.Popen[str], Path]:

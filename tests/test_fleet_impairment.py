@@ -17,7 +17,12 @@ from rallypoint.model.delayed import simulate_delayed, spread_growth
 from rallypoint.model.margins import delay_margin_periods
 from rallypoint.model.sampled import SampledLaw
 from tests import worked_example as we
-from tests.fleet_run import assert_no_children_left, scenario_with, up
+from tests.fleet_run import (
+    assert_no_children_left,
+    scenario_with,
+    up,
+    up_on_a_host_that_keeps_up,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -162,7 +167,9 @@ def test_outage_of_one_vehicle_for_two_seconds(tmp_path: Path) -> None:
 
 def test_realtime_delay_jitter_and_loss(tmp_path: Path) -> None:
     # Stale estimates slow the settling: give it 70 simulated s, at twice the wall clock.
-    run = up(
+    # Lost and late estimates count as misses by design (~4 % on a quiet host); far above
+    # that, the host, not the injected faults, is what the run measures.
+    run = up_on_a_host_that_keeps_up(
         tmp_path,
         "paper-leaderless",
         "--duration",
@@ -176,6 +183,7 @@ def test_realtime_delay_jitter_and_loss(tmp_path: Path) -> None:
         "--loss",
         "0.1",
         "--no-dashboard",
+        max_miss_rate=0.15,
     )
     s = run.summary
     tot = s["network"]["totals"]

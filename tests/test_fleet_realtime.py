@@ -19,7 +19,7 @@ from tests.fleet_run import (
     assert_no_children_left,
     interrupt,
     start_up,
-    up,
+    up_on_a_host_that_keeps_up,
     wait_for_file,
 )
 
@@ -27,7 +27,9 @@ pytestmark = pytest.mark.slow
 
 
 def test_realtime_paper_leaderless_stops_at_the_reference_point(tmp_path: Path) -> None:
-    run = up(tmp_path, "paper-leaderless")
+    # 5 vehicles at 100 Hz miss no step on a quiet 2-core host; one in 16 missed (a slow or
+    # shared host) already moved the stop point by 0.13 (stale neighbour estimates, §6).
+    run = up_on_a_host_that_keeps_up(tmp_path, "paper-leaderless", max_miss_rate=0.02)
     s = run.summary
     print(f"stop error {s['stop_error']:.3e}, deadline miss rate {s['deadline_miss_rate']:.4f}")
     assert s["clock"] == "realtime" and s["sample_period"] == 0.01
@@ -94,18 +96,17 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
 def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
     # The scenario as written: 20 vehicles at 50 Hz on the wall clock (the dashboard has its
     # own ring-20 test; here only the fleet runs).
-    run = up(tmp_path, "ring-20", "--no-dashboard", "--duration", "120")
+    # 20 vehicle processes at 50 Hz need ~1.1 of this VM's 2 cores when the host runs at
+    # full speed (docs/benchmarks.md); one attempt only, as the run takes two minutes.
+    run = up_on_a_host_that_keeps_up(
+        tmp_path, "ring-20", "--no-dashboard", "--duration", "120", max_miss_rate=0.10, attempts=1
+    )
     s = run.summary
     print(
         f"ring-20: stop error {s['stop_error']}, miss rate {s['deadline_miss_rate']}, "
         f"max |v| {s['final_max_speed']}, converged {s['converged']}"
     )
     assert s["vehicles"] == 20 and s["died"] == []
-    if (s["deadline_miss_rate"] or 0.0) > 0.10:
-        # 20 vehicle processes at 50 Hz need ~1.1 of this VM's 2 cores when the host runs at
-        # full speed (docs/benchmarks.md); on a throttled or shared host the fleet skips
-        # steps (counted as misses) and the claim is about the host, not the controller.
-        pytest.skip(f"host overloaded: the fleet missed {s['deadline_miss_rate']:.0%} of steps")
     # At one common point and nearly at rest (the slowest mode is still decaying at the
     # scenario's strict 1e-3 speed tolerance when the wall-clock run is loaded).
     assert s["final_spread"] < 0.05
