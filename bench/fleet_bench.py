@@ -35,12 +35,23 @@ sys.path.insert(0, str(REPO / "bench"))
 CLI = [sys.executable, "-m", "rallypoint.cli.main"]
 
 
-def raw_pingpong(count: int, interval_s: float = 0.0) -> dict[str, float]:
+def _callback(fn: Any, keep: bool) -> Any:
+    """A plain Python callback, or rallypoint's (which keeps the zenoh thread's Python
+    thread state between samples, runtime/bridge.py)."""
+    if not keep:
+        return fn
+    from rallypoint.runtime.bridge import zenoh_callback
+
+    return zenoh_callback(fn)
+
+
+def raw_pingpong(count: int, interval_s: float = 0.0, keep: bool = False) -> dict[str, float]:
     """RTT with plain zenoh callbacks on both sides (the floor for any zenoh-python loop).
 
     ``interval_s`` spaces the pings: 0 is back to back (hot caches, threads never park);
     the fleet's own period (10 ms) is what a control loop sees — every round trip starts
-    from sleeping threads and cold caches."""
+    from sleeping threads and cold caches. ``keep``: both sides' callbacks keep their
+    thread state, as rallypoint's do (the stricter baseline)."""
     import zenoh
 
     from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
@@ -48,7 +59,7 @@ def raw_pingpong(count: int, interval_s: float = 0.0) -> dict[str, float]:
     port = free_tcp_port()
     prefix = f"rallypoint/bench-raw-{uuid.uuid4().hex[:8]}"
     child = subprocess.Popen(
-        [sys.executable, __file__, "--raw-pong", loopback_endpoint(port), prefix]
+        [sys.executable, __file__, "--raw-pong", loopback_endpoint(port), prefix, str(int(keep))]
     )
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -58,7 +69,7 @@ def raw_pingpong(count: int, interval_s: float = 0.0) -> dict[str, float]:
     got = threading.Event()
     rtts: list[float] = []
     try:
-        sub = session.declare_subscriber(f"{prefix}/pong", lambda _s: got.set())
+        sub = session.declare_subscriber(f"{prefix}/pong", _callback(lambda _s: got.set(), keep))
         pub = session.declare_publisher(f"{prefix}/ping")
         for i in range(count + 300):
             got.clear()
@@ -83,7 +94,7 @@ def raw_pingpong(count: int, interval_s: float = 0.0) -> dict[str, float]:
     }
 
 
-def _raw_pong(connect: str, prefix: str) -> None:
+def _raw_pong(connect: str, prefix: str, keep: str) -> None:
     import zenoh
 
     conf = zenoh.Config()
@@ -93,7 +104,8 @@ def _raw_pong(connect: str, prefix: str) -> None:
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
     pub = session.declare_publisher(f"{prefix}/pong")
-    session.declare_subscriber(f"{prefix}/ping", lambda s: pub.put(s.payload.to_bytes()))
+    echo = _callback(lambda s: pub.put(s.payload.to_bytes()), keep == "1")
+    session.declare_subscriber(f"{prefix}/ping", echo)
     try:
         threading.Event().wait()
     finally:
@@ -157,7 +169,7 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="small sizes and short runs")
     p.add_argument("--sizes", default="10,25,50,100")
     p.add_argument("--duration", type=float, default=20.0)
-    p.add_argument("--raw-pong", nargs=2, help=argparse.SUPPRESS)
+    p.add_argument("--raw-pong", nargs=3, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.raw_pong:
         _raw_pong(*args.raw_pong)
@@ -175,9 +187,17 @@ def main() -> None:
     }
     out["raw_pingpong"] = raw_pingpong(count)
     out["raw_pingpong_paced_10ms"] = raw_pingpong(count // 3 if args.quick else 1500, 0.01)
+    out["raw_pingpong_kept_state"] = raw_pingpong(count, keep=True)
+    out["raw_pingpong_kept_state_paced_10ms"] = raw_pingpong(
+        count // 3 if args.quick else 1500, 0.01, keep=True
+    )
     out["bridge_pingpong"] = asyncio.run(ping(count, 32, False))
-    rtt = out["raw_pingpong"]["p50_us"]
-    paced = out["raw_pingpong_paced_10ms"]["p50_us"]
+    # The target's reference is the faster of the two raw variants (the stricter ratio).
+    rtt = min(out["raw_pingpong"]["p50_us"], out["raw_pingpong_kept_state"]["p50_us"])
+    paced = min(
+        out["raw_pingpong_paced_10ms"]["p50_us"],
+        out["raw_pingpong_kept_state_paced_10ms"]["p50_us"],
+    )
     for name, cfg in (
         ("control_loop", "paper-leaderless.toml"),
         ("control_loop_pair", str(REPO / "bench" / "configs" / "pair-leaderless.toml")),

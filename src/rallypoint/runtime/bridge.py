@@ -11,6 +11,8 @@ zenoh thread would only be logged by Zenoh and the sample is unwanted anyway.
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -23,10 +25,34 @@ __all__ = [
     "Publisher",
     "call_in_loop",
     "declare_publisher",
+    "keep_thread_state",
     "subscribe",
     "subscribe_direct",
     "zenoh_callback",
 ]
+
+
+_kept = threading.local()
+
+
+def keep_thread_state() -> None:
+    """Keep the calling zenoh thread's Python thread state for the thread's whole life.
+
+    A zenoh thread is foreign to Python: every callback enters Python through
+    ``PyGILState_Ensure``, which, finding no thread state, creates one (a 16 KiB frame
+    stack, mmap'd) and destroys it again on the way out (munmap, which in a threaded
+    process sends TLB-shootdown interrupts to every CPU running it). Measured with strace
+    on a lockstep vehicle: one mmap/munmap pair per message received. One extra
+    ``PyGILState_Ensure`` that is never released keeps the state alive, so later callbacks
+    only take and drop the GIL: 10–25 % faster lockstep, 10 % less vehicle CPU
+    (docs/benchmarks.md). Call it with the GIL held (it is, in any Python callback);
+    ``ctypes.pythonapi`` keeps the GIL across the call. The state is reclaimed when the
+    interpreter finalises; rallypoint closes every session before that, so no callback
+    runs later.
+    """
+    if not getattr(_kept, "done", False):
+        ctypes.pythonapi.PyGILState_Ensure()
+        _kept.done = True
 
 
 def zenoh_callback(fn: Callable[[zenoh.Sample], None]) -> Any:
@@ -34,12 +60,18 @@ def zenoh_callback(fn: Callable[[zenoh.Sample], None]) -> Any:
 
     ``fn`` runs on a zenoh thread; it should only copy data out of the sample and hand it
     on with :func:`call_in_loop`. ``indirect=False`` makes Zenoh call it directly from its
-    receive thread instead of through an extra Python-side dispatch thread.
+    receive thread instead of through an extra Python-side dispatch thread, and
+    :func:`keep_thread_state` spares that thread a new Python thread state per sample.
     """
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        keep_thread_state()
+        fn(sample)
+
     try:
-        return zenoh.handlers.Callback(fn, indirect=False)
+        return zenoh.handlers.Callback(on_sample, indirect=False)
     except TypeError:  # older zenoh-python without the keyword
-        return fn
+        return on_sample
 
 
 def call_in_loop(loop: asyncio.AbstractEventLoop, fn: Callable[..., Any], *args: Any) -> bool:
