@@ -28,7 +28,7 @@ from rallypoint.runtime.briefs import (
     build_dashboard_brief,
     read_brief,
 )
-from rallypoint.runtime.session import env_connect, env_mode
+from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
 
 ROLES = ("vehicle", "physics", "leader", "dashboard")
 
@@ -197,4 +197,5 @@ def run_role(role: str, args: argparse.Namespace) -> int:
     except SpecError as exc:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
+    use_fleet_zenoh_runtime()
     return asyncio.run(_supervise(spec))

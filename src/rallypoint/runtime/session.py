@@ -35,6 +35,7 @@ from rallypoint.runtime.bridge import (
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
 
 __all__ = [
+    "FLEET_ZENOH_RUNTIME",
     "SessionError",
     "Undeclarable",
     "ZenohNode",
@@ -291,3 +292,20 @@ def env_mode() -> str | None:
 
     mode = os.environ.get("RALLYPOINT_MODE", "").strip()
     return mode or None
+
+
+#: Zenoh's receive runtime with one worker instead of two. A fleet process receives a few
+#: small messages per step; with two workers each sample also wakes the idle one to steal
+#: work, an extra context switch per message. Measured on the 2-core VM: lockstep 12–20 %
+#: faster, 25 vehicles at 50 Hz 10–20 % less CPU (docs/benchmarks.md). Not for router
+#: sessions, which forward everything (a single *app* worker once deadlocked the
+#: launcher's router).
+FLEET_ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+
+
+def use_fleet_zenoh_runtime() -> None:
+    """Before the process's first Zenoh session: apply :data:`FLEET_ZENOH_RUNTIME` unless
+    ``ZENOH_RUNTIME`` is already set (Zenoh reads it when its runtimes first start)."""
+    import os
+
+    os.environ.setdefault("ZENOH_RUNTIME", FLEET_ZENOH_RUNTIME)
