@@ -1,4 +1,4 @@
-"""bench/model_bench.py --quick runs end to end and writes sane JSON (no timing asserts)."""
+"""The benchmarks' --quick modes run end to end and write sane JSON (no timing asserts)."""
 
 from __future__ import annotations
 
@@ -49,3 +49,34 @@ def test_model_bench_quick(tmp_path: Path) -> None:
     assert des["grid"]["wall_s"] > 0 and des["grid"]["predicted_agreement"]["wall_s"] > 0
     # The sparse extremes agree with dense eigvalsh (they fix the gains).
     assert des["max_rel_err_vs_dense"] < 1e-8
+
+
+@pytest.mark.slow
+def test_floor_bench_quick_counts_every_step(tmp_path: Path) -> None:
+    out = tmp_path / "floor.json"
+    subprocess.run(
+        # --mesh-max 8: the 10-vehicle ring goes through a router, the 5-vehicle paper
+        # graph is meshed, so both of the launcher's topologies are exercised.
+        [
+            sys.executable,
+            str(REPO / "bench" / "floor_bench.py"),
+            "--quick",
+            "--mesh-max",
+            "8",
+            "--out",
+            str(out),
+        ],
+        check=True,
+        cwd=REPO,
+        timeout=300,
+    )
+    doc = json.loads(out.read_text())
+    lock = doc["lockstep"]
+    assert lock["topology"] == "mesh" and lock["vehicles"] == 5 and lock["steps"] == 500
+    assert lock["steps_per_s"] > 0 and lock["cpu_ms_per_step_total"] > 0
+    (ring,) = doc["realtime"]
+    assert ring["topology"] == "router" and ring["vehicles"] == 10
+    # 3 s at 50 Hz, the first second not counted: 100 steps for each of 10 vehicles.
+    assert ring["counted"] == 10 * 100
+    assert 0 <= ring["misses"] <= ring["counted"]
+    assert ring["cpu_router_pct"] is not None and ring["cpu_router_pct"] > 0

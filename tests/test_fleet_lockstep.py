@@ -58,3 +58,25 @@ def test_lockstep_fleet_equals_reference_at_every_step(
         assert v["final"] and v["steps_with_stale_inputs"] == 0
     assert s["rejects_total"] == 0
     assert_no_children_left(s)
+
+
+def test_lockstep_fleet_through_the_launchers_router_equals_reference(tmp_path: Path) -> None:
+    # The topology `up` picks above MESH_MAX vehicles: the launcher routes, all are clients.
+    run = up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "3",
+        "--topology",
+        "router",
+        "--no-dashboard",
+    )
+    s = run.summary
+    assert s["zenoh_topology"] == "router" and s["died"] == [], run.stderr
+    x_ref, v_ref, _ = _reference("paper-leaderless", 3.0)
+    truth = run.truth()
+    np.testing.assert_allclose(truth["x"], x_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(truth["v"], v_ref, rtol=0, atol=1e-9)
+    assert_no_children_left(s)

@@ -66,7 +66,7 @@ def add_parser(sub: Any) -> None:
         choices=["auto", "mesh", "router"],
         default="auto",
         help="Zenoh links: mesh (peer to peer, gossip), router (the launcher routes, "
-        "processes are clients), auto (mesh up to 30 vehicles)",
+        "processes are clients), auto (mesh up to 12 vehicles)",
     )
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")

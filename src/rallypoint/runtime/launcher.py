@@ -52,7 +52,10 @@ from rallypoint.wire.messages import (
 AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
 ROLES = ("physics", "leader", "vehicle", "dashboard")
 #: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
-MESH_MAX = 30
+#: Measured on 2 cores (docs/benchmarks.md, session 3): from 20 vehicles on, the router costs
+#: each vehicle 25 % less CPU than the mesh's N² links and even lowers the loop latency; at
+#: 10 the mesh is 10 % faster per loop, so the small fleets stay peer to peer.
+MESH_MAX = 12
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",

@@ -1,0 +1,463 @@
+"""Floor benchmark: bare zenoh-python processes, rallypoint's message pattern, zero maths.
+
+    .venv/bin/python bench/floor_bench.py [--quick] [--lockstep-steps 3000]
+        [--sizes 10,25,50,100] [--duration 20] [--mesh-max N] [--out PATH]
+
+rallypoint's numbers (bench/fleet_bench.py) add up Zenoh plus the Python callbacks that move
+the messages, rallypoint's runtime, and the control maths. This keeps only the first: one
+physics and N vehicle processes, one Zenoh session each, configured as rallypoint does it
+(peer mesh seeded by one process, or above the launcher's MESH_MAX a router in the parent
+with the children as clients; one rx worker; ``zenoh_callback``; state under a lock), send
+the fleet's messages at realistic sizes. A vehicle "runs" step k, computing nothing, once
+it holds sensor[k] and every neighbour's estimate k, then puts control[k], estimate[k+1].
+
+1. lockstep, paper graph (N=5): sensor[k+1] goes out once all controls[k] are in. Steps/s,
+   x real time at T_s = 10 ms, CPU of all processes per step.
+2. realtime, ring of N at 50 Hz: sensor[k] at t0 + k*T; vehicle i misses step k if control[k]
+   is not in by t0 + (k+1)*T. Miss rate after the first second, CPU of each vehicle, the
+   physics and the router (% of one core), time until every process is ready.
+
+The gap to fleet_bench's numbers is what rallypoint itself costs. CPU: /proc/<pid>/stat (all
+threads) at the run's start and end; the router's is the parent's own (it also polls a file).
+Writes bench/results/floor_bench.json (_quick with --quick) with nproc and load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rallypoint.runtime.bridge import zenoh_callback
+from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
+from rallypoint.runtime.session import ZenohSettings, open_session, use_fleet_zenoh_runtime
+
+REPO = Path(__file__).resolve().parents[1]
+SENSOR_BYTES, ESTIMATE_BYTES, CONTROL_BYTES = 60, 100, 70
+PERIOD_S = 0.02  # realtime: 50 Hz
+LOCKSTEP_TS = 0.01  # the sample period "x real time" refers to
+WARMUP_S = 1.0  # realtime steps before this are not counted
+LEAD_S = 0.5  # physics starts this long after everyone is ready
+PAPER_EDGES = ((1, 2), (1, 3), (2, 4), (3, 4), (4, 5))
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def payload(k: int, size: int) -> bytes:
+    """``size`` bytes whose first 8 encode step ``k``."""
+    return k.to_bytes(8, "little") + b"x" * (size - 8)
+
+
+def step_of(sample: zenoh.Sample) -> int:
+    """The step number a sample carries."""
+    return int.from_bytes(sample.payload.to_bytes()[:8], "little")
+
+
+def neighbours(graph: str, n: int) -> dict[int, list[int]]:
+    """Vehicle id (1..n) -> neighbour ids: the paper graph (n=5) or a ring of n."""
+    if graph == "paper":
+        out: dict[int, set[int]] = {i: set() for i in range(1, 6)}
+        for a, b in PAPER_EDGES:
+            out[a].add(b)
+            out[b].add(a)
+    else:
+        out = {i: {(i - 2) % n + 1, i % n + 1} - {i} for i in range(1, n + 1)}
+    return {i: sorted(v) for i, v in out.items()}
+
+
+# --- child side ---------------------------------------------------------------------------
+
+
+class Child:
+    """One child process: its session, declarations, stop flag and readiness handshake."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        use_fleet_zenoh_runtime()
+        self.spec = spec
+        self.prefix: str = spec["prefix"]
+        self.stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
+        settings = ZenohSettings(
+            mode=spec["mode"], listen=tuple(spec["listen"]), connect=tuple(spec["connect"])
+        )
+        self.session: Any = open_session(settings)
+        self.handles: list[Any] = []
+
+    def sub(self, key: str, fn: Callable[[zenoh.Sample], None]) -> None:
+        """Subscribe ``fn`` (run on the zenoh receive thread) to ``key``."""
+        self.handles.append(self.session.declare_subscriber(key, zenoh_callback(fn)))
+
+    def pub(self, key: str) -> Any:
+        """A reliable (congestion control BLOCK) publisher on ``key``."""
+        pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.handles.append(pub)
+        return pub
+
+    def gone(self) -> bool:
+        """SIGTERM received, or the parent died (never outlive it)."""
+        return self.stop.is_set() or os.getppid() != self.spec["parent"]
+
+    def ready(self, name: str, needed: set[str], timeout_s: float = 300.0) -> None:
+        """Declare ``<p>/alive/<name>`` (subscribers are declared), then wait for ``needed``."""
+        base = f"{self.prefix}/alive/"
+        seen: set[str] = set()
+        lock, complete = threading.Lock(), threading.Event()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                with lock:
+                    seen.add(str(sample.key_expr)[len(base) :])
+                    if needed <= seen:
+                        complete.set()
+
+        self.handles.append(self.session.liveliness().declare_token(base + name))
+        watch = self.session.liveliness().declare_subscriber(
+            base + "**", zenoh_callback(on_token), history=True
+        )
+        deadline = time.monotonic() + timeout_s
+        try:
+            while not complete.wait(0.05):
+                if self.gone() or time.monotonic() > deadline:
+                    raise SystemExit(f"{name}: not ready, missing {sorted(needed - seen)}")
+        finally:
+            watch.undeclare()
+
+    def idle(self) -> None:
+        """Wait (without spinning) until SIGTERM or the parent's death."""
+        while not self.gone():
+            self.stop.wait(0.2)
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session (an open one hangs exit)."""
+        for handle in reversed(self.handles):
+            with contextlib.suppress(Exception):  # teardown must reach session.close()
+                handle.undeclare()
+        self.session.close()
+
+
+def emit(event: str, **fields: Any) -> None:
+    """One JSON line for the parent on stdout."""
+    print(json.dumps({"event": event, **fields}), flush=True)
+
+
+def run_physics(spec: dict[str, Any]) -> None:
+    """Put sensors (lockstep: when all controls are in; realtime: on deadlines), count."""
+    child = Child(spec)
+    n, steps, realtime, p = spec["n"], spec["steps"], spec["realtime"], spec["prefix"]
+    lock, done = threading.Lock(), threading.Event()
+    counts: dict[int, int] = {}
+    evaluated = [-1]  # realtime: last step whose deadline was checked
+    t_end = [0.0]
+    try:
+        sensors = [child.pub(f"{p}/vehicle/{i}/sensor") for i in range(1, n + 1)]
+        emit("listening")
+
+        def put_sensors(k: int) -> None:
+            data = payload(k, SENSOR_BYTES)
+            for pub in sensors:
+                pub.put(data)
+
+        def on_control(sample: zenoh.Sample) -> None:
+            k = step_of(sample)
+            with lock:
+                if k <= evaluated[0]:
+                    return  # realtime: too late, already counted as missed
+                got = counts[k] = counts.get(k, 0) + 1
+                if realtime or got < n:
+                    return
+                del counts[k]
+            if k + 1 < steps:
+                put_sensors(k + 1)
+            else:
+                t_end[0] = time.monotonic()
+                done.set()
+
+        child.sub(f"{p}/vehicle/*/control", on_control)
+        child.ready("physics", {f"vehicle/{i}" for i in range(1, n + 1)})
+        ready = time.monotonic()
+        epoch = ready + LEAD_S
+        emit("ready", t=ready, epoch=epoch)
+        time.sleep(max(0.0, epoch - time.monotonic()))
+        if not realtime:
+            put_sensors(0)
+            while not done.wait(0.2):
+                if child.gone():
+                    return
+            emit("done", run_s=t_end[0] - epoch)
+        else:
+            misses = counted = 0
+            late: list[float] = []
+            for k in range(steps + 1):
+                deadline = epoch + k * PERIOD_S
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                if k >= 1:
+                    with lock:
+                        got = counts.pop(k - 1, 0)
+                        evaluated[0] = k - 1
+                    if (k - 1) * PERIOD_S >= WARMUP_S:
+                        misses, counted = misses + n - got, counted + n
+                if k < steps:
+                    late.append(time.monotonic() - deadline)
+                    put_sensors(k)
+                if child.gone():
+                    return
+            late.sort()
+            p99_ms = 1e3 * late[int(0.99 * len(late))]
+            emit("done", misses=misses, counted=counted, wake_late_p99_ms=p99_ms)
+        child.idle()  # stay alive so the parent can read this process's CPU
+    finally:
+        child.close()
+
+
+class Vehicle:
+    """A vehicle's inputs per step, and the (empty) step it runs when they are complete."""
+
+    def __init__(self, child: Child, vid: int, nbrs: list[int], steps: int) -> None:
+        p = child.prefix
+        self.lock = threading.Lock()
+        self.inputs: dict[int, int] = {}  # step -> sensor + neighbour estimates received
+        self.next_k, self.steps, self.need, self.started = 0, steps, len(nbrs) + 1, False
+        self.control = child.pub(f"{p}/vehicle/{vid}/control")
+        self.estimate = child.pub(f"{p}/vehicle/{vid}/estimate")
+        for key in [f"{p}/vehicle/{vid}/sensor", *(f"{p}/vehicle/{j}/estimate" for j in nbrs)]:
+            child.sub(key, self.on_input)
+
+    def on_input(self, sample: zenoh.Sample | None) -> None:
+        """sensor[k] or a neighbour's estimate k (``None``: start); run what is complete."""
+        ran: list[int] = []
+        with self.lock:
+            if sample is None:
+                self.started = True
+            else:
+                k = step_of(sample)
+                self.inputs[k] = self.inputs.get(k, 0) + 1
+            k = self.next_k
+            while self.started and k < self.steps and self.inputs.get(k) == self.need:
+                del self.inputs[k]
+                ran.append(k)
+                k += 1
+            self.next_k = k
+        for k in ran:  # the step itself: nothing to compute, just the two puts
+            self.control.put(payload(k, CONTROL_BYTES))
+            self.estimate.put(payload(k + 1, ESTIMATE_BYTES))
+
+
+def run_vehicle(spec: dict[str, Any]) -> None:
+    """A purely reactive vehicle; idles after its last step until SIGTERM."""
+    child = Child(spec)
+    try:
+        vid, nbrs = spec["id"], spec["neighbours"]
+        vehicle = Vehicle(child, vid, nbrs, spec["steps"])
+        child.ready(f"vehicle/{vid}", {"physics", *(f"vehicle/{j}" for j in nbrs)})
+        vehicle.estimate.put(payload(0, ESTIMATE_BYTES))  # neighbours are subscribed now
+        vehicle.on_input(None)
+        child.idle()
+    finally:
+        child.close()
+
+
+# --- parent side --------------------------------------------------------------------------
+
+
+def proc_cpu_s(pid: int) -> float:
+    """user+sys CPU seconds of ``pid`` (all its threads) from /proc/<pid>/stat."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def self_cpu_s() -> float:
+    """user+sys CPU seconds of this process (the router, when there is one)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def report(tmp: Path, procs: dict[str, subprocess.Popen[bytes]], limit: int = 5) -> str:
+    """Stderr tails of the children that failed (else of any that wrote to stderr)."""
+    failed = [k for k, p in procs.items() if p.poll() not in (None, 0, -signal.SIGTERM)]
+    names = failed or [k for k in procs if (tmp / f"{k}.err").stat().st_size]
+    tails = [
+        f"--- {k} (exit {procs[k].poll()}):\n{(tmp / f'{k}.err').read_text()[-2000:]}"
+        for k in names[:limit]
+    ]
+    return "\n".join(tails) or "(no child wrote to stderr)"
+
+
+def wait_event(
+    tmp: Path, procs: dict[str, subprocess.Popen[bytes]], event: str, timeout_s: float
+) -> dict[str, Any]:
+    """Poll the physics' stdout for ``event``; fail (with stderr) if a child dies first."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in (tmp / "physics.out").read_text().splitlines():
+            msg: dict[str, Any] = json.loads(line)
+            if msg["event"] == event:
+                return msg
+        if any(p.poll() is not None for p in procs.values()):
+            raise RuntimeError(f"a child exited before '{event}':\n{report(tmp, procs)}")
+        time.sleep(0.02)
+    raise RuntimeError(f"no '{event}' within {timeout_s:.0f} s:\n{report(tmp, procs)}")
+
+
+def run_fleet(graph: str, n: int, steps: int, realtime: bool, mesh_max: int) -> dict[str, Any]:
+    """Spawn physics + n vehicles (and a router above ``mesh_max``), run, measure, stop."""
+    from rallypoint.runtime.launcher import CHILD_ENV
+
+    nbrs = neighbours(graph, n)
+    prefix = f"rallypoint/floor-{uuid.uuid4().hex[:8]}"
+    common = dict(prefix=prefix, n=n, steps=steps, realtime=realtime, parent=os.getpid())
+    seed = loopback_endpoint(free_tcp_port())
+    routed = n > mesh_max
+    env = {**os.environ, **CHILD_ENV}
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    router: Any = None
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+
+        def spawn(name: str, role: str, spec: dict[str, Any]) -> None:
+            argv = [sys.executable, __file__, "--child", role, json.dumps({**common, **spec})]
+            with open(tmp / f"{name}.out", "wb") as out, open(tmp / f"{name}.err", "wb") as err:
+                procs[name] = subprocess.Popen(argv, stdout=out, stderr=err, env=env)
+
+        try:
+            t0 = time.monotonic()
+            if routed:  # like the launcher: it routes, the children are clients
+                router = open_session(ZenohSettings(mode="router", listen=(seed,)))
+                phys = kid = {"mode": "client", "listen": [], "connect": [seed]}
+            else:  # the physics seeds the mesh, gossip meshes the vehicles
+                phys = {"mode": "peer", "listen": [seed], "connect": []}
+                kid = {"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [seed]}
+            spawn("physics", "physics", phys)
+            wait_event(tmp, procs, "listening", 120)  # no connect retries for the vehicles
+            for i in range(1, n + 1):
+                spawn(f"vehicle-{i}", "vehicle", {**kid, "id": i, "neighbours": nbrs[i]})
+            ready = wait_event(tmp, procs, "ready", 300)
+            time.sleep(max(0.0, ready["epoch"] - time.monotonic()))
+            cpu0 = {k: proc_cpu_s(p.pid) for k, p in procs.items()}
+            own0, w0 = self_cpu_s(), time.monotonic()
+            budget = 60 + (steps * PERIOD_S if realtime else steps * 0.05)
+            done = wait_event(tmp, procs, "done", budget)
+            cpu = {k: proc_cpu_s(p.pid) - cpu0[k] for k, p in procs.items()}
+            own, wall = self_cpu_s() - own0, time.monotonic() - w0
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.terminate()
+            for p in procs.values():
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(10)
+            if router is not None:
+                router.close()
+        bad = {k: p.returncode for k, p in procs.items() if p.returncode != 0}
+        if bad:
+            print(
+                f"warning: children exited non-zero {bad}:\n{report(tmp, procs)}", file=sys.stderr
+            )
+    veh = [cpu[f"vehicle-{i}"] for i in range(1, n + 1)]
+    row: dict[str, Any] = {"graph": graph, "vehicles": n, "steps": steps, "wall_s": wall}
+    row |= {"topology": "router" if routed else "mesh", "ready_after_s": ready["t"] - t0}
+    if not realtime:
+        sps = steps / done["run_s"]
+        return row | {
+            "run_s": done["run_s"],
+            "steps_per_s": sps,
+            "x_real_time_at_10ms": sps * LOCKSTEP_TS,
+            "cpu_ms_per_step_total": 1e3 * (cpu["physics"] + sum(veh)) / steps,
+            "cpu_ms_per_step_physics": 1e3 * cpu["physics"] / steps,
+            "cpu_ms_per_step_per_vehicle": 1e3 * sum(veh) / n / steps,
+        }
+    return row | {
+        "duration_s": steps * PERIOD_S,
+        "miss_rate": done["misses"] / done["counted"] if done["counted"] else None,
+        "misses": done["misses"],
+        "counted": done["counted"],
+        "cpu_per_vehicle_pct_of_core": 100 * sum(veh) / n / wall,
+        "cpu_per_vehicle_pct_max": 100 * max(veh) / wall,
+        "cpu_physics_pct": 100 * cpu["physics"] / wall,
+        "cpu_router_pct": 100 * own / wall if routed else None,
+        "physics_wake_late_p99_ms": done["wake_late_p99_ms"],
+    }
+
+
+def main() -> None:
+    """CLI: run the benchmarks (or, with the hidden --child, one child role)."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="500 lockstep steps, N=10 for 3 s")
+    p.add_argument("--lockstep-steps", type=int, default=3000)
+    p.add_argument("--sizes", default="10,25,50,100")
+    p.add_argument("--duration", type=float, default=20.0)
+    p.add_argument("--mesh-max", type=int, help="largest meshed fleet (launcher's MESH_MAX)")
+    p.add_argument("--out", type=Path, help="JSON path (default bench/results/floor_bench*.json)")
+    p.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        role, spec = args.child
+        (run_physics if role == "physics" else run_vehicle)(json.loads(spec))
+        return
+    if not args.quick and args.duration <= WARMUP_S:
+        p.error(f"--duration must exceed the {WARMUP_S:g} s warm-up")
+    try:
+        bench(args)
+    except RuntimeError as exc:  # a child failed: its stderr is in the message
+        sys.exit(f"floor_bench: {exc}")
+
+
+def bench(args: argparse.Namespace) -> None:
+    """Run both benchmarks, print the table, write the JSON."""
+    from rallypoint.runtime.launcher import MESH_MAX
+
+    mesh_max = MESH_MAX if args.mesh_max is None else args.mesh_max
+    steps = 500 if args.quick else args.lockstep_steps
+    sizes = [10] if args.quick else [int(a) for a in args.sizes.split(",")]
+    duration = 3.0 if args.quick else args.duration
+    out: dict[str, Any] = {
+        "machine": {"nproc": os.cpu_count(), "loadavg_start": os.getloadavg()},
+        "command": " ".join(["bench/floor_bench.py", *sys.argv[1:]]),
+        "mesh_max": mesh_max,
+    }
+    out["lockstep"] = lock = run_fleet("paper", 5, steps, False, mesh_max)
+    print(
+        f"lockstep paper N=5, {steps} steps: {lock['steps_per_s']:.0f} steps/s = "
+        f"{lock['x_real_time_at_10ms']:.1f}x real time at 10 ms, "
+        f"{lock['cpu_ms_per_step_total']:.3f} ms CPU/step (all processes)",
+        flush=True,
+    )
+    out["realtime"] = []
+    print(f"realtime ring at 50 Hz, {duration:g} s:")
+    print("    N  topology  miss rate  CPU/vehicle  physics  router  ready s", flush=True)
+    for n in sizes:
+        row = run_fleet("ring", n, round(duration / PERIOD_S), True, mesh_max)
+        out["realtime"].append(row)
+        router = "-" if row["cpu_router_pct"] is None else f"{row['cpu_router_pct']:.1f}%"
+        print(
+            f"{n:5d}  {row['topology']:8s}  {row['miss_rate']:9.4f}  "
+            f"{row['cpu_per_vehicle_pct_of_core']:10.2f}%  {row['cpu_physics_pct']:6.1f}%  "
+            f"{router:>6s}  {row['ready_after_s']:7.2f}",
+            flush=True,
+        )
+    out["machine"]["loadavg_end"] = os.getloadavg()
+    res = REPO / "bench" / "results"
+    path = args.out or res / ("floor_bench_quick.json" if args.quick else "floor_bench.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
