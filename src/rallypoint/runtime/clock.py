@@ -131,6 +131,20 @@ class RealtimeClock:
         now = time.monotonic_ns() if mono_ns is None else mono_ns
         return math.floor((now - self.epoch_mono_ns) / self.period_ns)
 
+    def block_until(self, k: int, cancelled: threading.Event) -> int | None:
+        """Block the calling thread (never an event loop's) until step ``k`` is due.
+
+        Returns the wake-up lateness in ns (>= 0), or None if ``cancelled`` was set first.
+        For a loop that runs on its own thread: it saves the two thread hand-overs per step
+        of :meth:`sleep_until` (to the timer thread and back to the loop), each a wake-up
+        of a sleeping thread, which costs ~50–100 µs on a VM (docs/runtime-notes.md).
+        """
+        deadline = self.deadline_mono_ns(k)
+        _block_until(deadline, cancelled)
+        if cancelled.is_set():
+            return None
+        return max(0, time.monotonic_ns() - deadline)
+
     async def sleep_until(self, k: int) -> int:
         """Sleep until step ``k`` is due; return the wake-up lateness in ns (>= 0).
 
