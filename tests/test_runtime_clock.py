@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 import time
 
 import pytest
@@ -71,6 +72,24 @@ async def test_cancelled_thread_sleep_frees_quickly() -> None:
     with pytest.raises(asyncio.CancelledError):
         await task
     assert time.perf_counter() - t0 < 1.0
+
+
+def test_block_until_waits_for_the_deadline_in_the_calling_thread() -> None:
+    clock = RealtimeClock(time.time_ns(), 0.01)
+    halt = threading.Event()
+    late = clock.block_until(5, halt)
+    assert late is not None and late >= 0
+    assert time.monotonic_ns() >= clock.deadline_mono_ns(5)
+    assert clock.block_until(2, halt) is not None  # already past: at once, lateness > 0
+
+
+def test_block_until_returns_none_at_once_when_halted() -> None:
+    clock = RealtimeClock(time.time_ns(), 0.01)
+    halt = threading.Event()
+    threading.Timer(0.05, halt.set).start()
+    t0 = time.monotonic()
+    assert clock.block_until(1000, halt) is None  # step 1000 is 10 s away
+    assert time.monotonic() - t0 < 5.0
 
 
 def test_loop_stats_arithmetic() -> None:
