@@ -4,6 +4,7 @@ web viewer rendered by a real (headless) browser."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -212,6 +213,20 @@ def _rerun_binary() -> Path | None:
     return exe if exe.exists() else None
 
 
+def _wait_for_steps(path: Path, steps: int, timeout: float) -> None:
+    """Poll a recording another process is still writing until it holds ``steps`` true
+    positions (or the time is up: the assertions then say what is missing)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(Exception):  # a chunk may be half written
+            if (
+                path.exists()
+                and Recording(path, complete=False).scalars(layout.POS_TRUE)[0].size >= steps
+            ):
+                return
+        time.sleep(0.2)
+
+
 def test_connect_streams_the_run_to_a_viewer_elsewhere(tmp_path: Path) -> None:
     exe = _rerun_binary()
     if exe is None:
@@ -238,6 +253,9 @@ def test_connect_streams_the_run_to_a_viewer_elsewhere(tmp_path: Path) -> None:
             "connect",
             url,
         )
+        # The receiver writes what it got asynchronously: give it until the whole run is on
+        # disk before stopping it (a suite run once stopped it one chunk short).
+        _wait_for_steps(received, len(run.truth()["k"]), timeout=15.0)
     finally:
         receiver.send_signal(signal.SIGINT)
         try:
