@@ -14,7 +14,6 @@ is applied late rather than lost.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import heapq
 import itertools
 import threading
@@ -382,7 +381,6 @@ class PhysicsNode:
         thread, then the event loop): measured, 25 % less physics CPU at 10 vehicles."""
         halt = threading.Event()
         stop_watch = asyncio.ensure_future(part.stopped.wait())
-        stop_watch.add_done_callback(lambda _f: halt.set())
         worker = asyncio.ensure_future(
             asyncio.to_thread(self._realtime_steps, clock, stats, part, halt)
         )
@@ -391,9 +389,9 @@ class PhysicsNode:
         finally:
             halt.set()
             stop_watch.cancel()
-            # The thread ends within one step once halted; let it, before the session closes.
-            with contextlib.suppress(Exception):
-                await asyncio.shield(worker)
+            # The thread ends within one step once halted: wait for it before the session
+            # closes, and let an error of its own propagate as the old in-loop code did.
+            await asyncio.shield(worker)
 
     def _realtime_steps(
         self, clock: RealtimeClock, stats: LoopStats, part: Participant, halt: threading.Event
