@@ -23,6 +23,7 @@ lint: setup-dev
 	$(BIN)/ruff check src agents tests bench
 	$(BIN)/ruff format --check src agents tests bench
 	$(BIN)/mypy src
+	$(BIN)/lint-imports --no-cache
 
 test: setup-dev lint
 	$(BIN)/python -m pytest -q

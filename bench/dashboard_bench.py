@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from rallypoint.fleet.launcher import program_argv
+from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
-from rallypoint.runtime.launcher import program_argv
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import ChildProcesses
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
@@ -151,7 +151,7 @@ async def one(
         predicted_stop=0.0,
         x_range=[-60.0, 60.0],
     )
-    brief = write_brief(out_dir / "dashboard-spec.json", spec)
+    brief = write_brief(out_dir / "dashboard.brief.json", spec)
     t0 = time.perf_counter()
     plan = traffic(keys, n, steps, ts, sensors)
     encode_s = time.perf_counter() - t0

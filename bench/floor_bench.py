@@ -314,7 +314,7 @@ def wait_event(
 
 def run_fleet(graph: str, n: int, steps: int, realtime: bool, mesh_max: int) -> dict[str, Any]:
     """Spawn physics + n vehicles (and a router above ``mesh_max``), run, measure, stop."""
-    from rallypoint.runtime.launcher import CHILD_ENV
+    from rallypoint.fleet.launcher import CHILD_ENV
 
     nbrs = neighbours(graph, n)
     prefix = f"rallypoint/floor-{uuid.uuid4().hex[:8]}"
@@ -420,7 +420,7 @@ def main() -> None:
 
 def bench(args: argparse.Namespace) -> None:
     """Run both benchmarks, print the table, write the JSON."""
-    from rallypoint.runtime.launcher import MESH_MAX
+    from rallypoint.fleet.launcher import MESH_MAX
 
     mesh_max = MESH_MAX if args.mesh_max is None else args.mesh_max
     steps = 500 if args.quick else args.lockstep_steps

@@ -33,7 +33,7 @@ TARGET_S = 120.0
 
 
 def _up_has_impairment_flags() -> bool:
-    from rallypoint.cli.sweep_run import up_supports
+    from rallypoint.cli.up_cmd import up_supports
 
     return all(up_supports(f) for f in ("--loss", "--delay", "--jitter", "--seed"))
 

@@ -20,8 +20,8 @@ import time
 import uuid
 from pathlib import Path
 
+from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import ChildProcesses
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 
 

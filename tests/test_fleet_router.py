@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rallypoint.fleet.procs import stop_all
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import stop_all
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
 from tests.fleet_run import config, pid_alive

@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 
+from rallypoint.fleet.assemble import build_briefs
 from rallypoint.model.sampled import zoh_blocks
-from rallypoint.runtime.briefs import RunInfo, build_briefs
+from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.runtime.physics_node import QUANTA, PhysicsNode
 from rallypoint.scenario.load import load_scenario

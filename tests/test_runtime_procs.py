@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from rallypoint.runtime.procs import ChildProcesses, alive_pids, spawn, stop_all
+from rallypoint.fleet.procs import ChildProcesses, alive_pids, spawn, stop_all
 
 pytestmark = pytest.mark.timeout(60)
 

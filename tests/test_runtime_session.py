@@ -14,11 +14,11 @@ from typing import Any
 import pytest
 import zenoh
 
+from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.runtime.bridge import call_in_loop, declare_publisher, subscribe
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import ChildProcesses
 from rallypoint.runtime.session import (
     SessionError,
     ZenohNode,

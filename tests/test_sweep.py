@@ -32,7 +32,8 @@ from matplotlib import image as mpimg
 from matplotlib.lines import Line2D
 
 from rallypoint.cli.main import main
-from rallypoint.cli.sweep_grid import (
+from rallypoint.report.heatmaps import MARGIN_GID, HeatmapSpec, margin_position, plot_heatmap
+from rallypoint.sweep.grid import (
     RunSpec,
     SweepMeta,
     expand_grid,
@@ -41,12 +42,11 @@ from rallypoint.cli.sweep_grid import (
     parse_delays,
     parse_losses,
 )
-from rallypoint.cli.sweep_loop import run_sweep
-from rallypoint.cli.sweep_margin import FixedMargin, Margin
-from rallypoint.cli.sweep_outputs import HEATMAP_FILES, write_heatmaps
-from rallypoint.cli.sweep_results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
-from rallypoint.cli.sweep_run import UpRunner
-from rallypoint.report.heatmaps import MARGIN_GID, HeatmapSpec, margin_position, plot_heatmap
+from rallypoint.sweep.loop import run_sweep
+from rallypoint.sweep.margin import FixedMargin, Margin
+from rallypoint.sweep.outputs import HEATMAP_FILES, write_heatmaps
+from rallypoint.sweep.results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
+from rallypoint.sweep.run import UpRunner
 
 REPO = Path(__file__).resolve().parents[1]
 LEADERLESS = REPO / "configs" / "paper-leaderless.toml"
@@ -554,7 +554,7 @@ def _children(pid: int) -> set[int]:
 
 
 def _alive(pids: set[int]) -> set[int]:
-    from rallypoint.runtime.procs import alive_pids
+    from rallypoint.fleet.procs import alive_pids
 
     return alive_pids(pids)
 

@@ -1,8 +1,9 @@
 """rallypoint: distributed output-feedback stationary consensus of vehicle fleets.
 
-Layers (imports point one way only):
-``model`` (pure maths) <- ``wire`` (keys, codec) <- ``runtime`` (sessions, clocks,
-mailboxes, impairment) <- ``agents/`` programs and the CLI.
+Layers (imports point one way only; pyproject.toml's import-linter contract enforces it):
+``model`` (pure maths) <- ``wire`` (keys, codec) <- ``runtime`` (transport, clocks,
+mailboxes, impairment, nodes) | ``scenario`` <- ``report`` <- ``dashboard`` <- ``fleet``
+(assembling and supervising a fleet) <- ``sweep`` <- ``cli``.
 """
 
 __version__ = "0.1.0"

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from rallypoint.runtime.programs import ROLES, add_arguments, run_role
+from rallypoint.fleet.programs import add_arguments, run_role
+from rallypoint.wire.keys import ROLES
 
 
 def add_parser(sub: Any) -> None:
@@ -14,7 +15,7 @@ def add_parser(sub: Any) -> None:
         p = sub.add_parser(
             role,
             help=f"run one {role} process (normally started by `rallypoint up`)",
-            description=f"Run one {role} process from a brief file (--spec) or from the "
+            description=f"Run one {role} process from a brief file (--brief) or from the "
             "scenario (--config with --fleet, and --id for a vehicle).",
         )
         add_arguments(p, role)

@@ -23,17 +23,18 @@ from types import FrameType
 from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
-from rallypoint.cli.sweep_grid import (
+from rallypoint.cli.up_cmd import up_supports
+from rallypoint.sweep.grid import (
     SweepMeta,
     format_delay,
     parse_delay,
     parse_delays,
     parse_losses,
 )
-from rallypoint.cli.sweep_loop import SweepResult, run_sweep
-from rallypoint.cli.sweep_margin import DesignProbe
-from rallypoint.cli.sweep_outputs import write_heatmaps
-from rallypoint.cli.sweep_run import UpRunner, up_supports
+from rallypoint.sweep.loop import SweepResult, run_sweep
+from rallypoint.sweep.margin import DesignProbe
+from rallypoint.sweep.outputs import write_heatmaps
+from rallypoint.sweep.run import UpRunner
 
 DEFAULT_LOSS = "0,0.1,0.3,0.5"
 DEFAULT_DELAY = "0,20ms,50ms,100ms"

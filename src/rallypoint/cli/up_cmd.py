@@ -15,7 +15,8 @@ from rallypoint.cli.common import (
     network_overrides,
     positive_float,
 )
-from rallypoint.runtime.launcher import ROLES, Launcher, LaunchOptions, LaunchResult
+from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
+from rallypoint.wire.keys import ROLES
 
 
 def add_parser(sub: Any) -> None:
@@ -160,3 +161,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(render_fleet_summary(result.summary, result.run_dir))
     return result.exit_code
+
+
+def up_supports(flag: str) -> bool:
+    """Whether this installation's ``rallypoint up`` has ``flag`` (e.g. ``--no-dashboard``)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="rallypoint")
+    sub = parser.add_subparsers()
+    add_parser(sub)
+    return any(flag in a.option_strings for a in sub.choices["up"]._actions)

@@ -11,10 +11,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import rerun as rr
 
+from rallypoint.dashboard.facts import dashboard_facts
 from rallypoint.dashboard.layout import LayoutFacts, blueprint
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.model.trajectory import Trajectory
-from rallypoint.runtime.briefs import dashboard_facts
 
 if TYPE_CHECKING:
     from rallypoint.scenario.resolve import Resolved

@@ -1,7 +1,8 @@
 """rallypoint.runtime: Zenoh sessions, thread->asyncio bridge, mailboxes, liveliness,
-realtime clock, child-process supervision and loopback ports.
+realtime clock and loopback ports.
 
-Imports ``wire`` and ``model`` at most; never ``scenario``, ``report`` or ``cli``.
+Imports ``wire`` and ``model`` at most; never ``scenario``, ``report``,
+``dashboard``, ``fleet``, ``sweep`` or ``cli`` (the import contract in pyproject.toml).
 """
 
 from rallypoint.runtime.bridge import (
@@ -15,7 +16,6 @@ from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
 from rallypoint.runtime.mailbox import LinkCounters, NewestMailbox, Stamped
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import ChildProcesses, alive_pids, spawn, stop_all
 from rallypoint.runtime.session import (
     SessionError,
     ZenohNode,
@@ -27,7 +27,6 @@ from rallypoint.runtime.session import (
 __all__ = [
     "AliveWatcher",
     "BridgeSubscriber",
-    "ChildProcesses",
     "LinkCounters",
     "LoopStats",
     "NewestMailbox",
@@ -37,7 +36,6 @@ __all__ = [
     "Stamped",
     "ZenohNode",
     "ZenohSettings",
-    "alive_pids",
     "build_config",
     "call_in_loop",
     "declare_publisher",
@@ -45,7 +43,5 @@ __all__ = [
     "free_tcp_port",
     "loopback_endpoint",
     "open_session",
-    "spawn",
-    "stop_all",
     "subscribe",
 ]

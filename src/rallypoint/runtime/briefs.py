@@ -1,8 +1,10 @@
-"""What each process is told at start: its own part of the scenario, nothing more.
+"""What each process is told at start (its *brief*): its own part of the scenario, no more.
 
 A vehicle gets its id, neighbours, b_i, the gains and the disturbance *shape*; only the
-physics gets the truth (initial states, disturbance amplitudes). Specs are JSON files in
-the run directory, so a process can be started by hand or on another host.
+physics gets the truth (initial states, disturbance amplitudes). Briefs are JSON files in
+the run directory, so a process can be started by hand or on another host. This module
+holds the briefs and their file format only; :mod:`rallypoint.fleet.assemble` cuts them
+out of a resolved scenario (the runtime never imports the scenario package).
 """
 
 from __future__ import annotations
@@ -18,16 +20,14 @@ from rallypoint.model.design import Controller, Gains
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.sampled import Cancellation, SampledLaw
-from rallypoint.runtime import network_plan
 from rallypoint.runtime.session import ZenohSettings
 
 if TYPE_CHECKING:  # vehicle processes import this module; keep scipy out of them
     from rallypoint.model.topology import Topology
-    from rallypoint.scenario.resolve import Resolved
 
 
-class SpecError(ValueError):
-    """A spec file that cannot be read (names the file and the problem)."""
+class BriefError(ValueError):
+    """A brief file that cannot be read (names the file and the problem)."""
 
 
 @dataclass(frozen=True)
@@ -221,128 +221,7 @@ def topology_of(spec: PhysicsBrief) -> Topology:
     return Topology.from_edges(spec.run.n, spec.edges, absolute)
 
 
-def build_briefs(
-    res: Resolved, run: RunInfo
-) -> tuple[PhysicsBrief, list[VehicleBrief], LeaderBrief | None]:
-    """Split a resolved scenario into what each process may know."""
-    gains = GainsSpec.of(res.law)
-    topo = res.topology
-    vehicles = [
-        VehicleBrief(
-            run=run,
-            id=i + 1,
-            neighbours=[(j + 1, w) for j, w in sorted(topo.neighbours(i).items())],
-            b=float(topo.b[i]) if res.design.uses_absolute else 0.0,
-            gains=gains,
-            observer0=res.initial.observer[i].tolist(),
-            impair=network_plan.vehicle_links(
-                res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
-            ),
-            staleness=res.scenario.network.staleness,
-        )
-        for i in range(topo.n)
-    ]
-    physics = PhysicsBrief(
-        run=run,
-        edges=[(i + 1, j + 1, w) for i, j, w in topo.edges],
-        b=[float(b) if res.design.uses_absolute else 0.0 for b in topo.b],
-        gains=gains,
-        plant0=res.initial.plant.tolist(),
-        impair=network_plan.control_links(res.scenario, topo.n),
-    )
-    leader = None
-    if res.profile is not None:
-        leader = LeaderBrief(
-            run=run,
-            steps=[list(s) for s in res.profile.steps],  # type: ignore[misc]
-            absolute=[i + 1 for i, b in enumerate(topo.b) if b > 0],
-        )
-    return physics, vehicles, leader
-
-
 Brief = VehicleBrief | PhysicsBrief | LeaderBrief | DashboardBrief
-
-
-def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The display facts of a scenario (the fields of :class:`DashboardBrief` after run info).
-
-    ``report`` is the launcher's design report, if computed; it adds the sampled stability
-    and delay margins to the design facts.
-    """
-    topo, des = res.topology, res.design
-    predicted = res.predicted_stop if des.controller is Controller.LEADERLESS else None
-    xs = [float(a) for a in res.initial.x]
-    if predicted is not None and np.isfinite(predicted):
-        xs.append(float(predicted))
-    else:
-        predicted = None
-    if res.profile is not None:
-        xs += [float(x) for _, x in res.profile.steps]
-    lo, hi = min(xs), max(xs)
-    if hi - lo < 1e-9:
-        lo, hi = lo - 1.0, hi + 1.0
-    design: dict[str, Any] = {
-        "k_cx": float(des.k_cx),
-        "k_cv": float(des.k_cv),
-        "alpha_v": float(des.alpha_v),
-        "K_o": ", ".join(f"{a:.5g}" for a in des.K_o),
-        "lambda2": float(des.spectra.lambda2),
-        "mu1": float(des.spectra.mu1),
-        "disturbance shape": des.shape.name,
-    }
-    if report is not None:
-        for key in (
-            "max_stable_sample_period",
-            "delay_margin_periods",
-            "predicted_agreement_continuous",
-        ):
-            value = report.get(key)
-            if value is not None:
-                design[key.replace("_", " ")] = value
-    return {
-        "edges": [(i + 1, j + 1, float(w)) for i, j, w in topo.edges],
-        "absolute": [i + 1 for i, b in enumerate(topo.b) if b > 0],
-        "controller": des.controller.value,
-        "C_d": [float(a) for a in des.shape.C_d],
-        "predicted_stop": predicted,
-        "x_range": [lo, hi],
-        "design": design,
-    }
-
-
-def build_dashboard_brief(
-    res: Resolved,
-    run: RunInfo,
-    *,
-    run_id: str,
-    sink: str,
-    rrd_path: str,
-    report_path: str,
-    url: str = "",
-    web_port: int = 9090,
-    grpc_port: int = 9876,
-    report: dict[str, Any] | None = None,
-) -> DashboardBrief:
-    """The dashboard's brief for a run (recording named after the run id).
-
-    Lockstep runs faster than real time and its recording is the deliverable, so the
-    dashboard tolerates a longer lag there before it downsamples.
-    """
-    return DashboardBrief(
-        run=run,
-        run_id=run_id,
-        title=res.scenario.name,
-        sink=sink,
-        url=url,
-        web_port=web_port,
-        grpc_port=grpc_port,
-        recording=run_id,
-        rrd_path=rrd_path,
-        report_path=report_path,
-        max_lag_s=30.0 if run.clock == "lockstep" else 1.0,
-        flush_s=1.0 if sink == "save" else 0.5,
-        **dashboard_facts(res, report),
-    )
 
 
 def write_brief(path: Path, spec: Brief) -> Path:
@@ -352,7 +231,7 @@ def write_brief(path: Path, spec: Brief) -> Path:
 
 
 def read_brief(path: str | Path) -> Brief:
-    """Read a spec file written by :func:`write_brief`; SpecError names the file on failure."""
+    """Read a brief file written by :func:`write_brief`; BriefError names the file on failure."""
     try:
         raw = json.loads(Path(path).read_text())
         kind = raw.pop("kind")
@@ -369,10 +248,10 @@ def read_brief(path: str | Path) -> Brief:
         if kind == "DashboardBrief":
             raw["edges"] = [(int(i), int(j), float(w)) for i, j, w in raw["edges"]]
             return DashboardBrief(run=run, **raw)
-        raise SpecError(
+        raise BriefError(
             f"{path}: kind: expected VehicleBrief, PhysicsBrief, LeaderBrief or DashboardBrief"
         )
-    except SpecError:
+    except BriefError:
         raise
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise SpecError(f"{path}: not a valid rallypoint spec file ({exc})") from exc
+        raise BriefError(f"{path}: not a valid rallypoint brief file ({exc})") from exc

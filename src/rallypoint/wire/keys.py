@@ -45,6 +45,11 @@ class Role(StrEnum):
     LAUNCHER = "launcher"
 
 
+#: The roles of the processes a launcher starts, in the order it starts them: the physics
+#: first (every vehicle waits for it), the dashboard last.
+ROLES: tuple[str, ...] = (Role.PHYSICS, Role.LEADER, Role.VEHICLE, Role.DASHBOARD)
+
+
 class UnknownKey(DecodeError):  # noqa: N818  # name fixed by the interface spec
     """A key that is not a concrete key of this fleet's key space."""
 

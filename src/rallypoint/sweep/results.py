@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from rallypoint.cli.sweep_grid import RunSpec
+from rallypoint.sweep.grid import RunSpec
 
 __all__ = [
     "CSV_COLUMNS",

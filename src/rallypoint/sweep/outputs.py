@@ -16,10 +16,10 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from rallypoint.cli.sweep_grid import SweepMeta
-from rallypoint.cli.sweep_margin import Margin
-from rallypoint.cli.sweep_results import CSV_COLUMNS, CellStats, RunRecord, aggregate
 from rallypoint.report.summary import json_safe, write_json
+from rallypoint.sweep.grid import SweepMeta
+from rallypoint.sweep.margin import Margin
+from rallypoint.sweep.results import CSV_COLUMNS, CellStats, RunRecord, aggregate
 
 __all__ = ["HEATMAP_FILES", "write_heatmaps", "write_outputs"]
 

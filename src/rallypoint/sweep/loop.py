@@ -2,10 +2,10 @@
 
 Up to ``jobs`` runs go at once. Everything that touches processes happens in the calling
 thread (a poll loop, no worker threads), so a Ctrl-C lands in one place and every child is
-stopped by its pid through the runner (:mod:`rallypoint.cli.sweep_run`).
+stopped by its pid through the runner (:mod:`rallypoint.sweep.run`).
 
 After every finished run ``sweep.csv`` and ``sweep.json`` are rewritten atomically
-(:mod:`rallypoint.cli.sweep_outputs`), so an interrupted sweep keeps every run that
+(:mod:`rallypoint.sweep.outputs`), so an interrupted sweep keeps every run that
 finished. The runner is a protocol: the tests drive the same loop with a fake one.
 """
 
@@ -19,12 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-from rallypoint.cli.sweep_grid import RunSpec, SweepMeta, expand_grid, format_delay
-from rallypoint.cli.sweep_margin import Margin, MarginSource
-from rallypoint.cli.sweep_outputs import write_outputs
-from rallypoint.cli.sweep_progress import Progress
-from rallypoint.cli.sweep_results import CellStats, RunRecord, aggregate, record_from_outcome
-from rallypoint.cli.sweep_run import RunHandle, Runner
+from rallypoint.sweep.grid import RunSpec, SweepMeta, expand_grid, format_delay
+from rallypoint.sweep.margin import Margin, MarginSource
+from rallypoint.sweep.outputs import write_outputs
+from rallypoint.sweep.progress import Progress
+from rallypoint.sweep.results import CellStats, RunRecord, aggregate, record_from_outcome
+from rallypoint.sweep.run import RunHandle, Runner
 
 __all__ = ["SweepAbortError", "SweepResult", "run_sweep"]
 

@@ -19,27 +19,22 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import outcome_fields, write_json
-from rallypoint.runtime.briefs import (
-    DashboardBrief,
-    RunInfo,
-    build_briefs,
-    build_dashboard_brief,
-    write_brief,
-)
-from rallypoint.runtime.fleet_report import FleetReport
+from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.procs import ChildProcesses
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import decode, encode
-from rallypoint.wire.keys import Keys
+from rallypoint.wire.keys import ROLES, Keys
 from rallypoint.wire.messages import (
     DecodeError,
     HealthMsg,
@@ -49,8 +44,6 @@ from rallypoint.wire.messages import (
     TruthMsg,
 )
 
-AGENTS_DIR = Path(__file__).resolve().parents[3] / "agents"
-ROLES = ("physics", "leader", "vehicle", "dashboard")
 #: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
 #: Measured on 2 cores (docs/benchmarks.md, session 3): from 20 vehicles on, the router costs
 #: each vehicle 25 % less CPU than the mesh's N² links and even lowers the loop latency; at
@@ -99,11 +92,9 @@ class LaunchResult:
 
 
 def program_argv(role: str, brief: Path) -> list[str]:
-    """How to start one process: ``agents/<role>.py`` from a checkout, else the CLI."""
-    script = AGENTS_DIR / f"{role}.py"
-    if script.exists():
-        return [sys.executable, str(script), "--spec", str(brief)]
-    return [sys.executable, "-m", "rallypoint.cli.main", role, "--spec", str(brief)]
+    """How to start one process: the installed package's entry point, with the current
+    interpreter (never a path into a source tree, so an installed rallypoint works too)."""
+    return [sys.executable, "-m", "rallypoint.fleet.programs", role, "--brief", str(brief)]
 
 
 def _new_run_id(name: str) -> str:
@@ -210,7 +201,7 @@ class Launcher:
         briefs: dict[str, Path] = {}
         if self.with_dashboard:  # first: every other process waits for its alive token
             briefs["dashboard"] = write_brief(
-                self.run_dir / "dashboard-spec.json", self._dashboard_brief(run, report)
+                self.run_dir / "dashboard.brief.json", self._dashboard_brief(run, report)
             )
         briefs["physics"] = write_brief(self.run_dir / "physics.json", physics)
         if leader is not None:

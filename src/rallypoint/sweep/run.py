@@ -4,7 +4,7 @@
 sweep polls. The runner is a protocol: the tests drive the sweep with a fake one. The real
 one, :class:`UpRunner`, starts every run as ``rallypoint up`` in a subprocess with its own
 ``--fleet`` name and runs folder, and stops children by pid
-(:func:`rallypoint.runtime.procs.stop_all`: SIGINT, then SIGTERM, then SIGKILL, one pid at
+(:func:`rallypoint.fleet.procs.stop_all`: SIGINT, then SIGTERM, then SIGKILL, one pid at
 a time, never a group).
 """
 
@@ -20,11 +20,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from rallypoint.cli.sweep_grid import RunSpec, format_delay
-from rallypoint.cli.sweep_results import RunOutcome
-from rallypoint.runtime.procs import stop_all
+from rallypoint.fleet.procs import stop_all
+from rallypoint.sweep.grid import RunSpec, format_delay
+from rallypoint.sweep.results import RunOutcome
 
-__all__ = ["RunHandle", "Runner", "UpRunner", "last_log_line", "up_supports"]
+__all__ = ["RunHandle", "Runner", "UpRunner", "last_log_line"]
 
 
 class RunHandle(Protocol):
@@ -193,15 +193,3 @@ class UpRunner:
                 h.stopped = True
                 procs.append(h.proc)
         stop_all(procs, grace_s=self.GRACE_S)
-
-
-def up_supports(flag: str) -> bool:
-    """Whether this installation's ``rallypoint up`` has ``flag`` (e.g. ``--no-dashboard``)."""
-    import argparse
-
-    from rallypoint.cli import up_cmd
-
-    parser = argparse.ArgumentParser(prog="rallypoint")
-    sub = parser.add_subparsers()
-    up_cmd.add_parser(sub)
-    return any(flag in a.option_strings for a in sub.choices["up"]._actions)

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from rallypoint.cli.sweep_results import finite_or_none
-from rallypoint.cli.sweep_run import last_log_line
-from rallypoint.runtime.procs import stop_all
+from rallypoint.fleet.procs import stop_all
+from rallypoint.sweep.results import finite_or_none
+from rallypoint.sweep.run import last_log_line
 
 __all__ = ["DesignProbe", "FixedMargin", "Margin", "MarginSource"]
 

@@ -1,7 +1,9 @@
-"""Entry point of the fleet's process programs (agents/*.py and `rallypoint vehicle|...`).
+"""Entry point of the fleet's process programs.
 
-A process is started either from a spec file the launcher wrote (``--spec``) or by hand
-from the scenario (``--config``, ``--fleet``, ``--id``, endpoints) — e.g. on another host.
+``python -m rallypoint.fleet.programs ROLE ...`` is how the launcher starts every process;
+``agents/<role>.py`` and ``rallypoint <role>`` call the same :func:`main`. A process is
+started either from the brief the launcher wrote (``--brief``) or by hand from the scenario
+(``--config``, ``--fleet``, ``--id``, endpoints) — e.g. on another host.
 SIGINT/SIGTERM, a StopMsg or the launcher's disappearance end it gracefully: the task is
 cancelled, so every Zenoh session is closed on the way out.
 """
@@ -18,25 +20,27 @@ from typing import Any
 
 from rallypoint.runtime.briefs import (
     Brief,
+    BriefError,
     DashboardBrief,
     LeaderBrief,
     PhysicsBrief,
     RunInfo,
-    SpecError,
     VehicleBrief,
-    build_briefs,
-    build_dashboard_brief,
     read_brief,
 )
 from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
-
-ROLES = ("vehicle", "physics", "leader", "dashboard")
+from rallypoint.wire.keys import ROLES
 
 
 def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
     """The arguments every process program takes."""
-    p.add_argument("--spec", help="spec file written by `rallypoint up` (runs/<id>/<role>.json)")
-    p.add_argument("--config", help="scenario TOML (when started by hand instead of --spec)")
+    p.add_argument(
+        "--brief",
+        "--spec",
+        dest="brief",
+        help="brief file written by `rallypoint up` (runs/<id>/<process>.json)",
+    )
+    p.add_argument("--config", help="scenario TOML (when started by hand instead of --brief)")
     p.add_argument("--fleet", help="fleet name (key prefix rallypoint/<fleet>), with --config")
     if role == "vehicle":
         p.add_argument("--id", type=int, help="vehicle id (1-based), with --config")
@@ -60,23 +64,24 @@ def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
         p.add_argument("--out", help="the .rrd to write, with --config (default <fleet>.rrd)")
 
 
-def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
-    """Read ``--spec``, or derive this process's spec from the scenario by hand."""
-    if args.spec:
-        spec = read_brief(args.spec)
+def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
+    """Read ``--brief``, or cut this process's brief out of the scenario by hand."""
+    if args.brief:
+        brief = read_brief(args.brief)
         want: type[Brief] = {
             "vehicle": VehicleBrief,
             "physics": PhysicsBrief,
             "leader": LeaderBrief,
             "dashboard": DashboardBrief,
         }[role]
-        if not isinstance(spec, want):
-            raise SpecError(f"{args.spec}: kind: expected a {want.__name__}")
-        return spec
+        if not isinstance(brief, want):
+            raise BriefError(f"{args.brief}: kind: expected a {want.__name__}")
+        return brief
     if not args.config or not args.fleet:
-        raise SpecError("expected --spec FILE, or --config SCENARIO with --fleet NAME")
-    # Imported here: a process started from a spec file needs no scenario code (and the
+        raise BriefError("expected --brief FILE, or --config SCENARIO with --fleet NAME")
+    # Imported here: a process started from a brief file needs no scenario code (and the
     # scenario package pulls in scipy, ~10 MB of resident memory per vehicle).
+    from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
     from rallypoint.scenario.errors import ConfigError
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
@@ -89,7 +94,7 @@ def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
     try:
         res = resolve(load_scenario(args.config, overrides))
     except ConfigError as exc:
-        raise SpecError(str(exc)) from None
+        raise BriefError(str(exc)) from None
     t = res.scenario.timing
     zen = res.scenario.zenoh
     mode = args.mode or env_mode() or zen.mode
@@ -136,34 +141,34 @@ def spec_from_args(role: str, args: argparse.Namespace) -> Brief:
         return physics
     if role == "leader":
         if leader is None:
-            raise SpecError(f"{args.config}: leader: this scenario has no leader")
+            raise BriefError(f"{args.config}: leader: this scenario has no leader")
         return leader
     vid: int | None = args.id
     if vid is None or not 1 <= vid <= len(vehicles):
-        raise SpecError(f"--id: expected a vehicle id in 1..{len(vehicles)}, got {vid}")
+        raise BriefError(f"--id: expected a vehicle id in 1..{len(vehicles)}, got {vid}")
     return vehicles[vid - 1]
 
 
-def _node_coro(spec: Brief, on_stop: Callable[[str], None]) -> Coroutine[Any, Any, int]:
+def _node_coro(brief: Brief, on_stop: Callable[[str], None]) -> Coroutine[Any, Any, int]:
     # Imported per role: a vehicle process never loads the physics' sparse-matrix code.
-    if isinstance(spec, VehicleBrief):
+    if isinstance(brief, VehicleBrief):
         from rallypoint.runtime.vehicle_node import VehicleNode
 
-        return VehicleNode(spec, on_stop).run_async()
-    if isinstance(spec, PhysicsBrief):
+        return VehicleNode(brief, on_stop).run_async()
+    if isinstance(brief, PhysicsBrief):
         from rallypoint.runtime.physics_node import PhysicsNode
 
-        return PhysicsNode(spec, on_stop).run_async()
-    if isinstance(spec, DashboardBrief):  # rerun is imported by the dashboard only
+        return PhysicsNode(brief, on_stop).run_async()
+    if isinstance(brief, DashboardBrief):  # rerun is imported by the dashboard only
         from rallypoint.dashboard.node import DashboardNode
 
-        return DashboardNode(spec, on_stop).run_async()
+        return DashboardNode(brief, on_stop).run_async()
     from rallypoint.runtime.leader_node import LeaderNode
 
-    return LeaderNode(spec, on_stop).run_async()
+    return LeaderNode(brief, on_stop).run_async()
 
 
-async def _supervise(spec: Brief) -> int:
+async def _supervise(brief: Brief) -> int:
     loop = asyncio.get_running_loop()
     reason: list[str] = []
 
@@ -171,7 +176,7 @@ async def _supervise(spec: Brief) -> int:
         reason.append(why)
         task.cancel()
 
-    task = asyncio.ensure_future(_node_coro(spec, stop))
+    task = asyncio.ensure_future(_node_coro(brief, stop))
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop, sig.name)
@@ -183,7 +188,7 @@ async def _supervise(spec: Brief) -> int:
 
 
 def main(role: str, argv: Sequence[str] | None = None) -> int:
-    """Parse, build the spec, run the node; exit 2 with one line on bad input."""
+    """Parse, read or cut the brief, run the node; exit 2 with one line on bad input."""
     p = argparse.ArgumentParser(prog=f"rallypoint {role}", description=f"Run one {role} process.")
     add_arguments(p, role)
     args = p.parse_args(argv)
@@ -193,9 +198,17 @@ def main(role: str, argv: Sequence[str] | None = None) -> int:
 def run_role(role: str, args: argparse.Namespace) -> int:
     """Run a process from parsed arguments."""
     try:
-        spec = spec_from_args(role, args)
-    except SpecError as exc:
+        brief = brief_from_args(role, args)
+    except BriefError as exc:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
     use_fleet_zenoh_runtime()
-    return asyncio.run(_supervise(spec))
+    return asyncio.run(_supervise(brief))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2 or sys.argv[1] not in ROLES:
+        roles = "|".join(ROLES)
+        print(f"usage: python -m rallypoint.fleet.programs {{{roles}}} ...", file=sys.stderr)
+        sys.exit(2)
+    sys.exit(main(sys.argv[1], sys.argv[2:]))

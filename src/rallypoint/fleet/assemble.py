@@ -1,0 +1,98 @@
+"""Cut a resolved scenario into the brief of every process of a fleet.
+
+Each process is told only what it may know (:mod:`rallypoint.runtime.briefs`): a vehicle
+its id, neighbours, b_i, gains and disturbance shape; the physics the truth; the leader the
+rally-point profile; the dashboard what it draws.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rallypoint.dashboard.facts import dashboard_facts
+from rallypoint.fleet import network_plan
+from rallypoint.runtime.briefs import (
+    DashboardBrief,
+    GainsSpec,
+    LeaderBrief,
+    PhysicsBrief,
+    RunInfo,
+    VehicleBrief,
+)
+from rallypoint.scenario.resolve import Resolved
+
+__all__ = ["build_briefs", "build_dashboard_brief"]
+
+
+def build_briefs(
+    res: Resolved, run: RunInfo
+) -> tuple[PhysicsBrief, list[VehicleBrief], LeaderBrief | None]:
+    """Split a resolved scenario into what each process may know."""
+    gains = GainsSpec.of(res.law)
+    topo = res.topology
+    vehicles = [
+        VehicleBrief(
+            run=run,
+            id=i + 1,
+            neighbours=[(j + 1, w) for j, w in sorted(topo.neighbours(i).items())],
+            b=float(topo.b[i]) if res.design.uses_absolute else 0.0,
+            gains=gains,
+            observer0=res.initial.observer[i].tolist(),
+            impair=network_plan.vehicle_links(
+                res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
+            ),
+            staleness=res.scenario.network.staleness,
+        )
+        for i in range(topo.n)
+    ]
+    physics = PhysicsBrief(
+        run=run,
+        edges=[(i + 1, j + 1, w) for i, j, w in topo.edges],
+        b=[float(b) if res.design.uses_absolute else 0.0 for b in topo.b],
+        gains=gains,
+        plant0=res.initial.plant.tolist(),
+        impair=network_plan.control_links(res.scenario, topo.n),
+    )
+    leader = None
+    if res.profile is not None:
+        leader = LeaderBrief(
+            run=run,
+            steps=[list(s) for s in res.profile.steps],  # type: ignore[misc]
+            absolute=[i + 1 for i, b in enumerate(topo.b) if b > 0],
+        )
+    return physics, vehicles, leader
+
+
+def build_dashboard_brief(
+    res: Resolved,
+    run: RunInfo,
+    *,
+    run_id: str,
+    sink: str,
+    rrd_path: str,
+    report_path: str,
+    url: str = "",
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    report: dict[str, Any] | None = None,
+) -> DashboardBrief:
+    """The dashboard's brief for a run (recording named after the run id).
+
+    Lockstep runs faster than real time and its recording is the deliverable, so the
+    dashboard tolerates a longer lag there before it downsamples.
+    """
+    return DashboardBrief(
+        run=run,
+        run_id=run_id,
+        title=res.scenario.name,
+        sink=sink,
+        url=url,
+        web_port=web_port,
+        grpc_port=grpc_port,
+        recording=run_id,
+        rrd_path=rrd_path,
+        report_path=report_path,
+        max_lag_s=30.0 if run.clock == "lockstep" else 1.0,
+        flush_s=1.0 if sink == "save" else 0.5,
+        **dashboard_facts(res, report),
+    )
