@@ -28,6 +28,7 @@ from rallypoint.runtime.briefs import (
     VehicleBrief,
     read_brief,
 )
+from rallypoint.runtime.participant import ERROR_PREFIX
 from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
 from rallypoint.wire.keys import ROLES
 
@@ -183,8 +184,11 @@ async def _supervise(brief: Brief) -> int:
     try:
         return await task
     except asyncio.CancelledError:
-        print(f"stopped: {reason[0] if reason else 'cancelled'}", flush=True)
-        return 0 if reason and not reason[0].startswith("SIG") else 130
+        why = reason[0] if reason else "cancelled"
+        print(f"stopped: {why}", flush=True)
+        if why.startswith(ERROR_PREFIX):
+            return 1  # a handler raised: the traceback is in this process's log
+        return 0 if reason and not why.startswith("SIG") else 130
 
 
 def main(role: str, argv: Sequence[str] | None = None) -> int:

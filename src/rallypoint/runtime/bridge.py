@@ -1,19 +1,26 @@
-"""Hand Zenoh samples from zenoh threads to an asyncio loop; reliable publishers.
+"""Zenoh subscribers in two flavours, and reliable publishers.
 
-Zenoh runs subscriber callbacks on its own threads. Everything rallypoint does with a
-sample (decode, mailbox, control step) happens on the asyncio loop thread, so the
-callback only copies the key and payload out of the sample and schedules the user's
-handler with ``loop.call_soon_threadsafe`` (~7 µs). Once the loop is closed that call
-raises ``RuntimeError``; the callback swallows it, because an exception escaping into a
-zenoh thread would only be logged by Zenoh and the sample is unwanted anyway.
+Zenoh runs subscriber callbacks on its own receive threads. Two ways on from there:
+
+- :class:`BridgeSubscriber` copies the key and payload out of the sample and schedules the
+  handler on an asyncio loop with ``loop.call_soon_threadsafe`` (~7 µs): for everything
+  that is not on the control loop's critical path (launcher, dashboard, start and stop).
+  Once the loop is closed that call raises ``RuntimeError``; the callback swallows it,
+  because the sample is unwanted then anyway.
+- :class:`DirectSubscriber` runs the handler on the zenoh thread itself, no hand-over: the
+  control loop's inputs (sensor, estimates, controls), whose handlers take a lock. An
+  exception escaping into a zenoh thread would only be logged by Zenoh at trace level, so
+  it is printed here with its traceback (the participant above also stops the process).
 """
 
 from __future__ import annotations
 
 import asyncio
 import ctypes
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -176,8 +183,8 @@ class DirectSubscriber:
     receive thread itself — no hand-over to asyncio.
 
     For the latency-bound control loop: the handler must be thread-safe (take a lock) and
-    quick. Exceptions never reach Zenoh: they are counted in ``errors`` and the last one is
-    kept in ``last_error``.
+    quick. Exceptions never reach Zenoh (which would bury them in a trace log): they are
+    printed with their traceback.
     """
 
     def __init__(
@@ -185,8 +192,6 @@ class DirectSubscriber:
     ) -> None:
         self.key_expr = key_expr
         self.received = 0
-        self.errors = 0
-        self.last_error: BaseException | None = None
         self._on_sample = on_sample
         self._sub: Any = session.declare_subscriber(key_expr, zenoh_callback(self._on_zenoh_thread))
 
@@ -195,9 +200,9 @@ class DirectSubscriber:
         self.received += 1
         try:
             self._on_sample(str(sample.key_expr), sample.payload.to_bytes(), now)
-        except Exception as exc:
-            self.errors += 1
-            self.last_error = exc
+        except Exception:
+            print(f"rallypoint: handler for {self.key_expr} raised:", file=sys.stderr)
+            traceback.print_exc(file=sys.stderr)
 
     def undeclare(self) -> None:
         """Stop receiving."""

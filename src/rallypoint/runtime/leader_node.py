@@ -14,13 +14,21 @@ from collections.abc import Callable
 from rallypoint.runtime.briefs import LeaderBrief
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import CommandMsg, ReferenceMsg, TruthMsg
 
 
 class LeaderNode:
     """The rally-point source."""
 
-    def __init__(self, spec: LeaderBrief, on_stop: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        spec: LeaderBrief,
+        on_stop: Callable[[str], None] | None = None,
+        transport: Transport | None = None,
+    ) -> None:
+        #: the network (a Zenoh session from the brief's settings unless given one)
+        self.transport = transport
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
@@ -46,7 +54,7 @@ class LeaderNode:
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         run, ts = self.run, self.run.sample_period
-        async with Participant(run, "leader", 0, self.on_stop) as part:
+        async with Participant(run, "leader", 0, self.on_stop, self.transport) as part:
             keys = part.keys
             part.on(keys.command, CommandMsg, self._on_command)
             if run.clock == "lockstep":

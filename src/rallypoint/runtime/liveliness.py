@@ -5,6 +5,10 @@ dashboard and vehicles watch them. A killed process's token disappears within a 
 milliseconds (its TCP link closes); a hung one only after its transport lease
 (``ZenohSettings.lease_s``). The watcher's subscriber uses ``history=True`` so tokens
 that were already alive when it was declared are reported too.
+
+:class:`AliveSet` is the part that does not depend on Zenoh (the set, its waits and
+callbacks), fed by whatever transport watches the tokens: :class:`AliveWatcher` by a Zenoh
+liveliness subscriber, :class:`rallypoint.runtime.memory_bus.MemoryBus` by its own tokens.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import zenoh
 
 from rallypoint.runtime.bridge import call_in_loop, zenoh_callback
 
-__all__ = ["AliveWatcher", "declare_token"]
+__all__ = ["AliveSet", "AliveWatcher", "declare_token"]
 
 
 def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
@@ -26,8 +30,8 @@ def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
     return session.liveliness().declare_token(key)
 
 
-class AliveWatcher:
-    """Track the set of alive liveliness keys matching ``selector``.
+class AliveSet:
+    """The set of alive liveliness keys matching ``selector``, fed through :meth:`apply`.
 
     State is only touched on ``loop``'s thread. ``on_alive(key)`` / ``on_lost(key)`` run
     there too, after the set is updated. ``alive_since_ns`` / ``lost_at_ns`` record
@@ -36,7 +40,6 @@ class AliveWatcher:
 
     def __init__(
         self,
-        session: zenoh.Session,
         selector: str,
         loop: asyncio.AbstractEventLoop,
         *,
@@ -51,10 +54,7 @@ class AliveWatcher:
         self._on_alive: list[Callable[[str], None]] = [on_alive] if on_alive else []
         self._on_lost: list[Callable[[str], None]] = [on_lost] if on_lost else []
         self._changed = asyncio.Event()
-        # Any: zenoh's stubs leave undeclare() untyped, which mypy strict rejects.
-        self._sub: Any = session.liveliness().declare_subscriber(
-            selector, zenoh_callback(self._on_zenoh_thread), history=True
-        )
+        self._undeclare: Callable[[], None] | None = None
 
     def add_listener(
         self,
@@ -68,12 +68,8 @@ class AliveWatcher:
         if on_lost is not None:
             self._on_lost.append(on_lost)
 
-    def _on_zenoh_thread(self, sample: zenoh.Sample) -> None:
-        call_in_loop(
-            self._loop, self._apply, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
-        )
-
-    def _apply(self, key: str, alive: bool) -> None:
+    def apply(self, key: str, alive: bool) -> None:
+        """On the loop thread: the token at ``key`` appeared (``alive``) or vanished."""
         now = time.monotonic_ns()
         if alive:
             if key in self.alive:
@@ -122,5 +118,31 @@ class AliveWatcher:
         return await self._wait(lambda: not (wanted & self.alive), timeout)
 
     def undeclare(self) -> None:
-        """Stop watching. Safe to call twice or after the session closed."""
-        self._sub.undeclare()
+        """Stop watching. Safe to call twice or after the transport closed."""
+        if self._undeclare is not None:
+            self._undeclare()
+
+
+class AliveWatcher(AliveSet):
+    """An :class:`AliveSet` fed by a Zenoh liveliness subscriber on ``session``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        selector: str,
+        loop: asyncio.AbstractEventLoop,
+        *,
+        on_alive: Callable[[str], None] | None = None,
+        on_lost: Callable[[str], None] | None = None,
+    ) -> None:
+        super().__init__(selector, loop, on_alive=on_alive, on_lost=on_lost)
+        # Any: zenoh's stubs leave undeclare() untyped, which mypy strict rejects.
+        sub: Any = session.liveliness().declare_subscriber(
+            selector, zenoh_callback(self._on_zenoh_thread), history=True
+        )
+        self._undeclare = sub.undeclare
+
+    def _on_zenoh_thread(self, sample: zenoh.Sample) -> None:
+        call_in_loop(
+            self._loop, self.apply, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+        )

@@ -4,23 +4,38 @@ safely, get ready, wait for the launcher's start, and hear a stop.
 Readiness: a process declares ``ready/<role>/<i>`` only after its subscriptions exist and
 it has seen the ``alive`` token of every peer it exchanges data with — a peer's token
 arriving means that peer's declarations reached us, so our first puts are not lost.
+
+The network is a :class:`~rallypoint.runtime.transport.Transport`: a Zenoh session built
+from the run's settings unless the caller passes another (the in-memory bus in tests).
+
+Failures are loud: a payload that does not decode (or that a handler rejects with a
+:class:`DecodeError`) is counted and dropped — the wire is untrusted — but any other
+exception inside a handler is a bug: its traceback is printed once, it is counted in
+``handler_errors``, and the process stops with reason ``error: ...`` (exit code 1).
 """
 
 from __future__ import annotations
 
 import asyncio
 import gc
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from typing import Self, TypeVar
 
+from rallypoint.runtime.bridge import call_in_loop
 from rallypoint.runtime.briefs import RunInfo
-from rallypoint.runtime.liveliness import AliveWatcher
+from rallypoint.runtime.liveliness import AliveSet
 from rallypoint.runtime.session import ZenohNode
+from rallypoint.runtime.transport import KeyPublisher, Transport
 from rallypoint.wire.codec import RejectCounter, decode, encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
+
+#: the reason a process stops when one of its handlers raised (exit code 1)
+ERROR_PREFIX = "error: "
 
 M = TypeVar("M", bound=Message)
 
@@ -34,24 +49,30 @@ class Participant:
         role: str,
         index: int = 0,
         on_stop: Callable[[str], None] | None = None,
+        transport: Transport | None = None,
     ) -> None:
         self.run = run
         self.role = role
         self.index = index
         self.keys = Keys(run.fleet)
         self.rejects = RejectCounter()
+        #: exceptions raised inside handlers (each one stops the process)
+        self.handler_errors = 0
         #: guards state touched from zenoh threads (direct handlers) and the loop
         self.lock = threading.RLock()
-        self.node = ZenohNode(run.zenoh_settings())
+        self.node: Transport = (
+            transport if transport is not None else ZenohNode(run.zenoh_settings())
+        )
         self.start_msg: StartMsg | None = None
-        self.stop_msg: StopMsg | None = None
         self._started = asyncio.Event()
         self.stopped = asyncio.Event()
-        self._watcher: AliveWatcher | None = None
+        self._watcher: AliveSet | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         #: called (on the loop thread) when the launcher says stop or disappears
         self.on_stop = on_stop
 
     async def __aenter__(self) -> Self:
+        self._loop = asyncio.get_running_loop()
         await self.node.__aenter__()
         self.on(self.keys.start, StartMsg, self._on_start)
         self.on(self.keys.stop, StopMsg, self._on_stop)
@@ -79,6 +100,8 @@ class Participant:
             except DecodeError as err:  # bad payload, or a handler's own consistency check
                 with self.lock:
                     self.rejects.add(err)
+            except Exception as exc:
+                self._handler_failed(key, exc)
 
         self.node.subscribe(key_expr, deliver)
 
@@ -98,8 +121,33 @@ class Participant:
             except DecodeError as err:
                 with self.lock:
                     self.rejects.add(err)
+            except Exception as exc:
+                self._handler_failed(key, exc)
 
         self.node.subscribe_direct(key_expr, deliver)
+
+    def _handler_failed(self, key: str, exc: Exception) -> None:
+        """A handler raised (any thread): print the first traceback, count, stop the process.
+
+        A bug in a step must not look like a missed deadline or a stall: it ends the process
+        with exit code 1 and the cause in its log, where the launcher reports it.
+        """
+        with self.lock:
+            self.handler_errors += 1
+            first = self.handler_errors == 1
+        if not first:
+            return
+        print(f"{self.role} {self.index}: handler for {key} raised:", file=sys.stderr)
+        traceback.print_exception(exc, file=sys.stderr)
+        sys.stderr.flush()
+        reason = f"{ERROR_PREFIX}{type(exc).__name__}: {exc} (handling {key})"
+        if self._loop is not None:
+            call_in_loop(self._loop, self._fail, reason)
+
+    def _fail(self, reason: str) -> None:
+        self.stopped.set()
+        if self.on_stop is not None:
+            self.on_stop(reason)
 
     def publisher(self, key: str, *, express: bool = True) -> Callable[[Message], None]:
         """A reliable (congestion BLOCK) publisher; returns ``put(msg)``.
@@ -108,7 +156,7 @@ class Participant:
         loop is latency-bound, and with BLOCK nothing is dropped (only express + DROP lost
         messages in our measurements).
         """
-        pub = self.node.publisher(key, reliable=True, express=express)
+        pub: KeyPublisher = self.node.publisher(key, reliable=True, express=express)
 
         def put(msg: Message) -> None:
             pub.put(encode(msg))
@@ -139,7 +187,6 @@ class Participant:
             self._started.set()
 
     def _on_stop(self, msg: StopMsg, _key: str, _now: int) -> None:
-        self.stop_msg = msg
         self.stopped.set()
         if self.on_stop is not None:
             self.on_stop(msg.reason)

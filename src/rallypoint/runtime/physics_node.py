@@ -30,6 +30,7 @@ from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
@@ -47,7 +48,14 @@ LEADER = -1
 class PhysicsNode:
     """The plant of all N vehicles."""
 
-    def __init__(self, spec: PhysicsBrief, on_stop: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        spec: PhysicsBrief,
+        on_stop: Callable[[str], None] | None = None,
+        transport: Transport | None = None,
+    ) -> None:
+        #: the network (a Zenoh session from the brief's settings unless given one)
+        self.transport = transport
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
@@ -286,7 +294,7 @@ class PhysicsNode:
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         run = self.run
-        async with Participant(run, "physics", 0, self.on_stop) as part:
+        async with Participant(run, "physics", 0, self.on_stop, self.transport) as part:
             self._part = part
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()

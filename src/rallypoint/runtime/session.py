@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol, Self, TypeVar
+from typing import Any, Self, TypeVar
 
 import zenoh
 
@@ -33,6 +33,7 @@ from rallypoint.runtime.bridge import (
     subscribe_direct,
 )
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
+from rallypoint.runtime.transport import Undeclarable
 
 __all__ = [
     "FLEET_ZENOH_RUNTIME",
@@ -49,13 +50,6 @@ _MODES = ("peer", "router", "client")
 
 class SessionError(RuntimeError):
     """A Zenoh session could not be configured or opened (message names the cause)."""
-
-
-class Undeclarable(Protocol):
-    """Anything a session declared that must be undeclared before the session closes."""
-
-    def undeclare(self) -> None:
-        """Release the declaration."""
 
 
 _U = TypeVar("_U", bound=Undeclarable)
@@ -182,7 +176,8 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
 
 class ZenohNode:
-    """Async scope owning one Zenoh session and everything declared through it.
+    """Async scope owning one Zenoh session and everything declared through it: the
+    :class:`~rallypoint.runtime.transport.Transport` of a real process.
 
     ``async with ZenohNode(settings) as node:`` opens the session; on exit every handle
     registered with :meth:`own` (including those made by the convenience methods) is

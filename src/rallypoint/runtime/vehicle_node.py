@@ -41,6 +41,7 @@ from rallypoint.runtime.clock import (
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
@@ -72,7 +73,14 @@ def _finite_or_zero(x: float) -> float:
 class VehicleNode:
     """One vehicle process."""
 
-    def __init__(self, spec: VehicleBrief, on_stop: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        spec: VehicleBrief,
+        on_stop: Callable[[str], None] | None = None,
+        transport: Transport | None = None,
+    ) -> None:
+        #: the network (a Zenoh session from the brief's settings unless given one)
+        self.transport = transport
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
@@ -313,7 +321,7 @@ class VehicleNode:
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         spec, run = self.spec, self.run
-        async with Participant(run, "vehicle", spec.id, self.on_stop) as part:
+        async with Participant(run, "vehicle", spec.id, self.on_stop, self.transport) as part:
             self._part = part
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()
