@@ -34,7 +34,7 @@ LEADERLESS = CONFIGS / "paper-leaderless.toml"
 LEADER_FOLLOWER = CONFIGS / "paper-leader-follower.toml"
 CONVENTIONAL = CONFIGS / "paper-conventional.toml"
 
-# ALGORITHM.md §7, the worked example.
+# docs/algorithm.md §7, the worked example.
 LAMBDA = [0.0, 0.82991, 2.0, 2.68889, 4.48119]
 MU = [0.24996, 1.10023, 2.54035, 3.22045, 4.889]
 STOP_SAMPLED = 40.18578

@@ -2,7 +2,7 @@
 
 Rate bounds: a measured loss over n messages must lie within 5 binomial standard deviations
 of the configured p. The fleet verdict ("converged") is stationary consensus — at rest at
-one common point — which delays move but do not prevent (ALGORITHM.md §6).
+one common point — which delays move but do not prevent (docs/algorithm.md §6).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Every vehicle is its own OS process; the physics process holds the truth; the launcher
 records the truth it hears over Zenoh into truth.npz, which is compared here with the
-centralised sampled reference of the same scenario (ALGORITHM.md §6) at every step.
+centralised sampled reference of the same scenario (docs/algorithm.md §6) at every step.
 """
 
 from __future__ import annotations

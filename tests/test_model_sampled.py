@@ -1,4 +1,4 @@
-"""Sampled-loop limits (ALGORITHM.md §6), the conventional drift (§5) and the continuous path."""
+"""Sampled-loop limits (docs/algorithm.md §6), the conventional drift (§5), the continuous path."""
 
 from __future__ import annotations
 

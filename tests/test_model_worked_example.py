@@ -1,4 +1,4 @@
-"""ALGORITHM.md §7: every number of the worked example, to 1e-5."""
+"""docs/algorithm.md §7: every number of the worked example, to 1e-5."""
 
 from __future__ import annotations
 

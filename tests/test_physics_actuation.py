@@ -1,4 +1,4 @@
-"""The realtime physics' actuation arithmetic, without processes (ALGORITHM.md §6).
+"""The realtime physics' actuation arithmetic, without processes (docs/algorithm.md §6).
 
 A control that arrives part-way through a period is applied from its arrival instant: the
 plant is the old control held for τ, then the new one for T_s − τ, exactly. The vectorised

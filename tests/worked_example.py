@@ -1,4 +1,4 @@
-"""The ALGORITHM.md §7 worked example, built directly on the model (shared by tests)."""
+"""The docs/algorithm.md §7 worked example, built directly on the model (shared by tests)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Where the fleet stops: Corollary 1 and Lemma 1 (ALGORITHM.md §3), continuous and sampled."""
+"""Where the fleet stops: Corollary 1 and Lemma 1 (docs/algorithm.md §3), continuous and sampled."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def predicted_agreement(design: Design, topology: Topology, initial: InitialStat
 def predicted_agreement_sampled(
     law: SampledLaw, topology: Topology, initial: InitialState
 ) -> float | None:
-    """The discrete-time Lemma 1 for the sampled loop of ALGORITHM.md §6.
+    """The discrete-time Lemma 1 for the sampled loop of docs/algorithm.md §6.
 
     With e[k+1] = M_e e[k], M_e = I⊗Φ + H⊗Γ_ε C_o (separation holds exactly after ZOH) the
     average mode obeys x̄[∞] = x̄[0] + (1/α_v − T_s/2)·v̄[0] + (T_s/α_v)·avg(c·Σ_k e[k]),

@@ -1,4 +1,4 @@
-"""Continuous-time closed loop (ALGORITHM.md §3 (4)–(5), §4, §5): exact LTI propagation and
+"""Continuous-time closed loop (docs/algorithm.md §3 (4)–(5), §4, §5): exact LTI propagation and
 a scipy ``solve_ivp`` path to cross-check it.
 
 State per vehicle, vehicle-major: q_i = (x, v, z, x̂, v̂, ẑ) — plant then observer — so the
@@ -52,7 +52,7 @@ class ClosedLoop:
 
 
 def closed_loop(design: Design, topology: Topology) -> ClosedLoop:
-    """Assemble M, m (ALGORITHM.md §3 (4)–(5), §4, §5) with K_cd = −C_d (the
+    """Assemble M, m (docs/algorithm.md §3 (4)–(5), §4, §5) with K_cd = −C_d (the
     continuous-time law cancels exactly)."""
     fm = FleetMatrices.build(design, topology)
     n, no = topology.n, design.n_obs
@@ -105,7 +105,7 @@ def propagate_exact(
     profile: RallyProfile | None = None,
 ) -> FloatArray:
     """q(t) at the (increasing) ``times``, exact, piecewise over the rally point's steps
-    (ALGORITHM.md §3–§5).
+    (docs/algorithm.md §3–§5).
 
     The modal path (:func:`rallypoint.model.modal.modal_form`) is taken whenever it applies.
     It propagates N independent per-mode blocks, for leaderless loops too, where L and H

@@ -1,6 +1,6 @@
 """The sampled reference with every neighbour estimate d periods old (hold-last delay).
 
-ALGORITHM.md §6: vehicle i uses its own estimate from step k but its neighbours' from step
+docs/algorithm.md §6: vehicle i uses its own estimate from step k but its neighbours' from step
 k − d, in the controller and in the innovation; its sensor reading is current. Before step
 d no neighbour estimate has arrived, so the neighbour terms are left out (what a vehicle
 process does when it has never heard from a neighbour). This is the system whose stability

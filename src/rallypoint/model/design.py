@@ -1,4 +1,4 @@
-"""Gain design and certification (ALGORITHM.md §3 Design procedure 1, §4 Design procedure 2, §5).
+"""Gain design and certification (docs/algorithm.md §3–§5: Design procedures 1 and 2).
 
 One design serves every vehicle: it needs only λ2 (or μ1) of the graph; every mode is
 then checked explicitly, and a design that fails the check is an error.
@@ -41,7 +41,7 @@ class DesignError(ValueError):
 
 @dataclass(frozen=True)
 class Weights:
-    """LQR weights and damping (ALGORITHM.md §3 steps 2–3)."""
+    """LQR weights and damping (docs/algorithm.md §3 steps 2–3)."""
 
     alpha_v: float = 1.0
     Q_c: FloatArray = field(default_factory=lambda: np.eye(2))
@@ -52,7 +52,7 @@ class Weights:
 
 @dataclass(frozen=True)
 class Certification:
-    """Per-mode stability evidence (ALGORITHM.md §3, "Checking all λ_i, μ_i")."""
+    """Per-mode stability evidence (docs/algorithm.md §3, "Checking all λ_i, μ_i")."""
 
     controller_max_real: float
     observer_max_real: float
@@ -67,7 +67,7 @@ class Certification:
 class Gains:
     """What every vehicle runs: the shape it knows and the six-odd numbers of the design.
 
-    Control law (ALGORITHM.md §3 (4), §4): u = −α_v v̂ + k_cx·Σa(x̂_i−x̂_j) + k_cv·Σa(v̂_i−v̂_j)
+    The law (docs/algorithm.md §3 (4), §4): u = −α_v v̂ + k_cx·Σa(x̂_i−x̂_j) + k_cv·Σa(v̂_i−v̂_j)
     + K_cd ẑ (with the leader terms for leader-follower). Observer (5): gains K_o on the
     innovation ε = ŷ_r − y_r.
     """
@@ -94,7 +94,7 @@ class Gains:
 
     @property
     def A_o(self) -> FloatArray:
-        """Augmented vehicle + exosystem matrix (ALGORITHM.md §3)."""
+        """Augmented vehicle + exosystem matrix (docs/algorithm.md §3)."""
         return observer_matrices(self.shape, self.g1, self.g2)[0]
 
     @property
@@ -146,7 +146,7 @@ class Design(Gains):
 def observer_matrices(
     shape: DisturbanceShape, g1: float, g2: float
 ) -> tuple[FloatArray, FloatArray]:
-    """(A_o, C_o) of ALGORITHM.md §3."""
+    """(A_o, C_o) of docs/algorithm.md §3."""
     nz = shape.nz
     a = np.zeros((2 + nz, 2 + nz))
     a[0, 1] = 1.0
@@ -166,7 +166,7 @@ def _lqr_gain(a: FloatArray, b: FloatArray, q: FloatArray, r: float) -> FloatArr
 
 
 def leader_follower_closed_form(mu1: float, q11: float, q22: float, r_c: float) -> FloatArray:
-    """Theorem 3's closed-form K_c for diagonal Q_c (ALGORITHM.md §4)."""
+    """Theorem 3's closed-form K_c for diagonal Q_c (docs/algorithm.md §4)."""
     k_cx = -math.sqrt(q11 / r_c)
     k_cv = -math.sqrt(q22 / r_c + 2.0 * math.sqrt(q11) / (mu1 * math.sqrt(r_c)))
     return np.array([k_cx, k_cv])
@@ -203,7 +203,7 @@ def design(
     g2: float = 0.0,
     weights: Weights | None = None,
 ) -> Design:
-    """Design and certify the gains (ALGORITHM.md §3 Design procedure 1, §4, §5).
+    """Design and certify the gains (docs/algorithm.md §3 Design procedure 1, §4, §5).
 
     Raises TopologyError for a graph that cannot work (disconnected; a component without
     an absolute measurement) and DesignError for weights or a design that fail.

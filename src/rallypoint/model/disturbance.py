@@ -1,4 +1,4 @@
-"""Disturbance exosystems ż = S_d z, d = C_d z (ALGORITHM.md §2)."""
+"""Disturbance exosystems ż = S_d z, d = C_d z (docs/algorithm.md §2)."""
 
 from __future__ import annotations
 

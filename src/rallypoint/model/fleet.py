@@ -1,7 +1,7 @@
 """Fleet-wide (vectorised over vehicles) sensor model and relative sums.
 
 These are the matrix forms of :func:`rallypoint.model.sampled.relative_terms` and of the
-relative output y_r (ALGORITHM.md §1): the physics process and the reference simulator
+relative output y_r (docs/algorithm.md §1): the physics process and the reference simulator
 use them for all N vehicles at once.
 """
 
@@ -21,7 +21,7 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class FleetMatrices:
-    """The graph operators the algorithm variant needs (ALGORITHM.md §1, §4, §5).
+    """The graph operators the algorithm variant needs (docs/algorithm.md §1, §4, §5).
 
     ``sense`` maps outputs y to relative outputs: H for leaderless and leader-follower,
     L for the conventional baseline (no absolute measurement). ``consensus`` acts on

@@ -1,6 +1,6 @@
 """Sampled-loop stability: per-mode spectral radius, largest stable T_s, delay margin.
 
-ALGORITHM.md §6. The sampled closed loop is block triangular in (state, estimation error):
+docs/algorithm.md §6. The sampled closed loop is block triangular in (state, estimation error):
 its spectral radius is the max over per-mode problems — modes of L (or H) for the
 controller, modes of H (or L) for the observer. The delay margin needs the whole
 augmented system, because hold-last neighbour delays break the modal decomposition.
@@ -29,7 +29,7 @@ MAX_DELAY_PERIODS = 1024
 
 @dataclass(frozen=True)
 class SampledStability:
-    """Spectral radii of the sampled loop at one T_s (ALGORITHM.md §6)."""
+    """Spectral radii of the sampled loop at one T_s (docs/algorithm.md §6)."""
 
     sample_period: float
     controller_radius: float  # disagreement modes (leader-follower: all modes of H)
@@ -208,7 +208,7 @@ def delay_margin_periods(
     design: Design, topology: Topology, sample_period: float, *, max_n: int = 200
 ) -> int | None:
     """Largest whole number of periods d such that d-period-old neighbour estimates keep
-    the loop stable (hold-last, ALGORITHM.md §6), or None when not computed.
+    the loop stable (hold-last, docs/algorithm.md §6), or None when not computed.
 
     Exponential search then bisection (stability is assumed to be lost once, as d grows).
     Not computed for N > ``max_n`` or the conventional baseline (never stationary).

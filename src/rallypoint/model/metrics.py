@@ -1,4 +1,4 @@
-"""Did the fleet reach stationary consensus, where, and when (ALGORITHM.md §3 goal, §4 goal)."""
+"""Did the fleet reach stationary consensus, where, and when (docs/algorithm.md §3, §4 goals)."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def assess(traj: Trajectory, tol: Tolerances, predicted: float | None = None) ->
 
     Where the fleet stopped relative to a prediction is reported (``stop_error``) but is not
     part of the verdict: delays, for instance, legitimately move the stop point
-    (ALGORITHM.md §6), and the fleet is still at rest at one common point.
+    (docs/algorithm.md §6), and the fleet is still at rest at one common point.
     """
     x, v = traj.x[-1], traj.v[-1]
     mean = float(x.mean())

@@ -1,4 +1,4 @@
-"""Exact per-mode propagation of the continuous closed loop (ALGORITHM.md §3–§5).
+"""Exact per-mode propagation of the continuous closed loop (docs/algorithm.md §3–§5).
 
 The fleet loop q̇ = M q + m·x_0 of :mod:`rallypoint.model.continuous` is assembled from
 per-vehicle matrices and two symmetric graph matrices: C (``consensus``, in the control law
@@ -53,7 +53,7 @@ _CONTROLLED = 2
 
 @dataclass(frozen=True)
 class LoopParts:
-    """The factors the closed loop is assembled from (ALGORITHM.md §3 (4)–(5), §4, §5).
+    """The factors the closed loop is assembled from (docs/algorithm.md §3 (4)–(5), §4, §5).
 
     Vehicle i applies u_i = f_self·ê_i + f_nbr·Σ_j C_ij ê_j + x0_gain_i·x_0, with
     C = ``consensus``. Its observer's innovation is ε = (S ⊗ C_o)(ê − s), with S = ``sense``.
@@ -116,7 +116,7 @@ class ModalForm:
 
 
 def modal_form(parts: LoopParts, M: FloatArray, m: FloatArray) -> ModalForm | None:
-    """The per-mode form of q̇ = M q + m·x_0 (ALGORITHM.md §3, §4, §5), or ``None`` when
+    """The per-mode form of q̇ = M q + m·x_0 (docs/algorithm.md §3, §4, §5), or ``None`` when
     the fast path does not apply, i.e. when one of these holds:
 
     * the input reaches the exosystem rows, or those rows depend on x, v (not the A_o, B_u
@@ -222,7 +222,7 @@ def _reproduces(form: ModalForm, M: FloatArray, m: FloatArray) -> bool:
 def propagate_modal(
     form: ModalForm, q0: FloatArray, times: FloatArray, profile: RallyProfile | None = None
 ) -> FloatArray:
-    """q(t) at the (increasing) ``times`` through the independent blocks (ALGORITHM.md
+    """q(t) at the (increasing) ``times`` through the independent blocks (docs/algorithm.md
     §3–§5), exact, piecewise over the rally point's steps (§4)."""
     x0 = profile.value(0.0) if profile else 0.0
     return propagate_blocks(form.blocks, form.to_modal(q0, x0), times, profile, form.from_modal)
@@ -238,7 +238,7 @@ def propagate_blocks(
     """Exact propagation of independent blocks ż_b = A_b z_b whose last state is x_0.
 
     ``blocks`` (B, d, d), ``z0`` (B, d); ``read`` maps the block states to one output row.
-    x_0 is constant between the profile's steps (ALGORITHM.md §4) and is reset at each,
+    x_0 is constant between the profile's steps (docs/algorithm.md §4) and is reset at each,
     so every piece is one exponential per block. A uniform grid reuses them:
     z(t+h) = e^{A h} z(t).
     """

@@ -1,4 +1,4 @@
-"""The leader's rally point x_0(t): piecewise constant (ALGORITHM.md §4)."""
+"""The leader's rally point x_0(t): piecewise constant (docs/algorithm.md §4)."""
 
 from __future__ import annotations
 

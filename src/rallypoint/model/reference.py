@@ -1,4 +1,4 @@
-"""Reference simulator: the whole fleet in one process, sampled exactly as ALGORITHM.md §6.
+"""Reference simulator: the whole fleet in one process, sampled exactly as docs/algorithm.md §6.
 
 Vectorised over vehicles (no Python loop over vehicles): per step the plant is propagated
 exactly, each observer by ZOH, and every vehicle uses its neighbours' estimates from the
@@ -58,7 +58,7 @@ def simulate_sampled(
     profile: RallyProfile | None = None,
     record_every: int = 1,
 ) -> SimResult:
-    """Run the sampled fleet for ``round(duration / T_s)`` steps (ALGORITHM.md §6 steps 1–4).
+    """Run the sampled fleet for ``round(duration / T_s)`` steps (docs/algorithm.md §6 steps 1–4).
 
     Samples k = 0, m, 2m, … (m = ``record_every``) and the final step are recorded.
     """

@@ -1,4 +1,4 @@
-"""Sampled-data implementation: exact ZOH matrices and the per-vehicle step (ALGORITHM.md §6).
+"""Sampled-data implementation: exact ZOH matrices and the per-vehicle step (docs/algorithm.md §6).
 
 This is the one implementation of the vehicle's arithmetic: the reference simulator calls
 it on arrays of all N vehicles, a vehicle process calls it on its own scalars.
@@ -48,7 +48,7 @@ class SampledLaw:
     """One vehicle's sampled controller + observer + the exact plant step, for period T_s.
 
     ``Phi`` = e^{A_o T_s}; ``Gamma_u`` = ∫e^{A_o s}ds·B_u; ``Gamma_eps`` = ∫e^{A_o s}ds·K_o
-    (ALGORITHM.md §6 step 3). The augmented plant (x, v, z) has the same matrix A_o, so
+    (docs/algorithm.md §6 step 3). The augmented plant (x, v, z) has the same matrix A_o, so
     ``plant_step`` with the same Φ, Γ_u is exact for any T_s.
     """
 
@@ -92,7 +92,7 @@ class SampledLaw:
         sx: FloatArray | float,
         sv: FloatArray | float,
     ) -> FloatArray:
-        """u = −α_v v̂ + k_cx·sx + k_cv·sv + K_cd ẑ (ALGORITHM.md §3 (4), §4).
+        """u = −α_v v̂ + k_cx·sx + k_cv·sv + K_cd ẑ (docs/algorithm.md §3 (4), §4).
 
         ``sx``, ``sv`` are the relative sums of :func:`relative_terms` (leader terms included).
         ``z_hat`` has shape (..., nz).
@@ -109,7 +109,7 @@ class SampledLaw:
     def observer_step(
         self, e_hat: FloatArray, u: FloatArray | float, eps: FloatArray | float
     ) -> FloatArray:
-        """ê[k+1] = Φ ê[k] + Γ_u u[k] + Γ_ε ε[k] (ALGORITHM.md §6 step 3); ê shape (..., 2+nz)."""
+        """ê[k+1] = Φ ê[k] + Γ_u u[k] + Γ_ε ε[k] (docs/algorithm.md §6 step 3); ê: (..., 2+nz)."""
         u_a = np.asarray(u, dtype=np.float64)[..., None]
         e_a = np.asarray(eps, dtype=np.float64)[..., None]
         return np.asarray(
@@ -117,7 +117,7 @@ class SampledLaw:
         )
 
     def plant_step(self, state: FloatArray, u: FloatArray | float) -> FloatArray:
-        """Exact (x, v, z)[k+1] with u held over the period (ALGORITHM.md §6, physics)."""
+        """Exact (x, v, z)[k+1] with u held over the period (docs/algorithm.md §6, physics)."""
         u_a = np.asarray(u, dtype=np.float64)[..., None]
         return np.asarray(state @ self.Phi.T + u_a * self.Gamma_u, dtype=np.float64)
 
@@ -133,7 +133,7 @@ def relative_terms(
     """One vehicle's relative sums from its neighbours' (a_ij, x̂_j, v̂_j).
 
     Returns ``(sx, sv, ŷ_r)`` with sx = Σa(x̂_i − x̂_j) [+ b(x̂_i − x_0)], sv = Σa(v̂_i − v̂_j)
-    [+ b v̂_i] (leader terms for leader-follower only, ALGORITHM.md §4) and
+    [+ b v̂_i] (leader terms for leader-follower only, docs/algorithm.md §4) and
     ŷ_r = Σa(ŷ_i − ŷ_j) + b(ŷ_i − y_0) (§3 (5); y_0 = g1 x_0 for leader-follower, 0 for
     leaderless; b = 0 for the conventional baseline, §5).
     """

@@ -1,6 +1,6 @@
 """Communication graph: Laplacian L, reduced-order Laplacian H = L + B, spectra, checks.
 
-ALGORITHM.md §1. Vehicle ids are 1-based at the edges of the API (configs, messages)
+docs/algorithm.md §1. Vehicle ids are 1-based at the edges of the API (configs, messages)
 and 0-based inside the matrices.
 """
 
@@ -28,7 +28,7 @@ class TopologyError(ValueError):
 
 @dataclass(frozen=True)
 class Spectra:
-    """Eigenvalues of L and H (ALGORITHM.md §1).
+    """Eigenvalues of L and H (docs/algorithm.md §1).
 
     ``lam`` and ``mu`` hold the full ascending spectra when they were computed densely,
     or only the extremes ``(λ1, λ2, λN)`` / ``(μ1, μN)`` for large sparse graphs.

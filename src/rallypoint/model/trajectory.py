@@ -16,7 +16,7 @@ class Trajectory:
 
     Shapes: ``t`` (K,), per-vehicle arrays (K, N), ``z``/``z_hat`` (K, N, nz).
     ``d`` is the true disturbance ``C_d z_i`` and ``d_hat`` its estimate ``C_d ẑ_i``
-    (ALGORITHM.md §2). ``x0`` is the leader's rally point (leader-follower only).
+    (docs/algorithm.md §2). ``x0`` is the leader's rally point (leader-follower only).
     """
 
     t: FloatArray

@@ -1,4 +1,4 @@
-"""The leader process: publishes the rally point x_0 for every step (ALGORITHM.md §4).
+"""The leader process: publishes the rally point x_0 for every step (docs/algorithm.md §4).
 
 It follows its profile (square wave, steps, constant) until a command arrives on
 ``leader/command``; from then on it holds the commanded point. Lockstep: reference[k+1]

@@ -163,7 +163,7 @@ class NewestMailbox(Generic[T]):
     def take(self, source: Hashable, k: int, now_ns: int | None = None) -> Stamped[T] | None:
         """The value to use at step ``k``: stamped exactly ``k``, else the newest older one.
 
-        Never returns a value stamped after ``k`` (hold-last, ALGORITHM.md §6). Updates the
+        Never returns a value stamped after ``k`` (hold-last, docs/algorithm.md §6). Updates the
         ``used`` / ``used_stale`` / age-of-information counters. ``None`` if nothing usable.
         """
         best: Stamped[T] | None = None

@@ -1,8 +1,8 @@
 """The physics process: the only holder of the truth (states, disturbances).
 
-Each step it publishes every vehicle's relative output y_ri[k] (ALGORITHM.md §1) and the
+Each step it publishes every vehicle's relative output y_ri[k] (docs/algorithm.md §1) and the
 truth (for the dashboard and the launcher), then advances the plant exactly
-(ALGORITHM.md §6: the augmented plant is linear, so e^{A_o τ} with u held is exact).
+(docs/algorithm.md §6: the augmented plant is linear, so e^{A_o τ} with u held is exact).
 
 Lockstep: after sensor[k] it waits for all controls[k] (and the leader's reference for
 k+1), then steps by T_s — the sampled reference, bit for bit. Realtime: at every sample

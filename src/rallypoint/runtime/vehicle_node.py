@@ -1,6 +1,6 @@
 """Vehicle i as a process: sense, read neighbours, compute, publish — every sample period.
 
-Step k (ALGORITHM.md §6): take sensor[k] and every neighbour's estimate stamped k (and the
+Step k (docs/algorithm.md §6): take sensor[k] and every neighbour's estimate stamped k (and the
 leader's reference for step k if b_i = 1 in leader-follower), compute the innovation and
 u_i[k] with :class:`rallypoint.model.sampled.SampledLaw` (the same arithmetic the reference
 simulator runs), publish control[k], propagate the observer, publish estimate[k+1].

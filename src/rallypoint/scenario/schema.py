@@ -30,7 +30,7 @@ RERUN_SINKS = ("save", "spawn", "serve", "connect", "none")
 
 
 def disturbance_matrices(shape: str, omega: float | None) -> tuple[Matrix, Vector]:
-    """``(S_d, C_d)`` of a preset exosystem (ALGORITHM.md §2); not for ``custom``."""
+    """``(S_d, C_d)`` of a preset exosystem (docs/algorithm.md §2); not for ``custom``."""
     w = 0.0 if omega is None else omega
     if shape == "constant":
         ds = DisturbanceShape.constant()
@@ -99,7 +99,7 @@ class InitialSpec:
 
 @dataclass(frozen=True)
 class DesignSpec:
-    """Gain-design weights (ALGORITHM.md §3-§4); ``alpha_v`` is ``None`` unless leaderless."""
+    """Gain-design weights (docs/algorithm.md §3-§4); ``alpha_v`` is ``None`` unless leaderless."""
 
     Q_c: Matrix
     r_c: float
