@@ -14,8 +14,6 @@ is applied late rather than lost.
 from __future__ import annotations
 
 import asyncio
-import heapq
-import itertools
 import threading
 import time
 from collections.abc import Callable
@@ -27,7 +25,8 @@ from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
 from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
-from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
+from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
+from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.runtime.transport import Transport
@@ -86,9 +85,12 @@ class PhysicsNode:
             i = int(name.partition(":")[2])
             seed = link_seed(spec.run.seed, "control", i, 0)
             self.imp[i] = LinkImpairment(params_from_dict(prm), seed, spec.run.sample_period)
-        self.arrived: dict[int, int] = {}
-        self._pending: list[tuple[int, int, int, int, float, int]] = []
-        self._seq = itertools.count()
+        # Lockstep inputs (every control link, and the leader's reference), in stamp order.
+        sources = [*self._vehicle_ids, *([LEADER] if self.run.has_leader else [])]
+        ts = spec.run.sample_period
+        self.links: dict[int, LockstepLink[float]] = {
+            s: LockstepLink(ts, self.imp.get(s)) for s in sources
+        }
         self._part: Participant | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._finished: asyncio.Event | None = None
@@ -246,21 +248,20 @@ class PhysicsNode:
     def _lockstep_input(self, source: int, k: int, value: float, now: int) -> None:
         assert self._part is not None
         with self._part.lock:
-            imp = self.imp.get(source)
-            if imp is None:
-                self.box.put(source, k, value, now)
-            else:  # faults in whole periods: deterministic for a seed
-                self.arrived[source] = max(self.arrived.get(source, -1), k)
-                for d in imp.decide(k * self.run.sample_period):
-                    avail = k + periods(d, self.run.sample_period)
-                    heapq.heappush(self._pending, (avail, next(self._seq), source, k, value, now))
+            if not self.links[source].arrive(k, value, now):
+                counters = self.box.counters(source)
+                counters.received += 1
+                counters.duplicates += 1
             self._lockstep_advance()
 
+    def _release(self, k: int) -> None:
+        """Lockstep, lock held: inputs whose (virtual) delivery step has come join the box."""
+        for source, link in self.links.items():
+            for stamp, value, now in link.release(k):
+                self.box.put(source, stamp, value, now)
+
     def _have(self, source: int, k: int) -> bool:
-        if source in self.imp:
-            return self.arrived.get(source, -1) >= k
-        newest = self.box.newest_k(source)
-        return newest is not None and newest >= k
+        return self.links[source].complete(k)
 
     def _lockstep_advance(self) -> None:
         """Publish step 0, then step the plant whenever every control[k] is in (lock held)."""
@@ -273,9 +274,7 @@ class PhysicsNode:
                 if run.has_leader and not self._have(LEADER, k + 1):
                     return
                 t0 = time.monotonic_ns()
-                while self._pending and self._pending[0][0] <= k:
-                    _, _, src, stamp, val, when = heapq.heappop(self._pending)
-                    self.box.put(src, stamp, val, when)
+                self._release(k)
                 for i in self._vehicle_ids:
                     got = self.box.take(i, k)  # newest delivered by now (hold-last)
                     self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
@@ -284,6 +283,7 @@ class PhysicsNode:
             elif run.has_leader and not self._have(LEADER, 0):
                 return
             if run.has_leader:
+                self._release(k + 1)
                 ref = self.box.take(LEADER, k + 1)
                 self.x0 = float(ref.value) if ref is not None else self.x0
             self._publish(k + 1)

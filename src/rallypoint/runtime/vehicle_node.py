@@ -19,8 +19,6 @@ Lockstep: the step waits for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
-import heapq
-import itertools
 import math
 import time
 from collections import deque
@@ -38,7 +36,8 @@ from rallypoint.runtime.clock import (
     process_usage,
     sorted_tail,
 )
-from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
+from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
+from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant
 from rallypoint.runtime.transport import Transport
@@ -107,9 +106,11 @@ class VehicleNode:
             src = SENSOR if kind == "sensor" else int(peer)
             seed = link_seed(spec.run.seed, kind, 0 if src == SENSOR else src, spec.id)
             self.imp[src] = LinkImpairment(params_from_dict(prm), seed, reorder_extra=ts)
-        self.arrived: dict[int, int] = {}  # lockstep: newest stamp physically received
-        self._pending: list[tuple[int, int, int, int, float | EstimateMsg, int]] = []
-        self._seq = itertools.count()
+        # Lockstep: every input goes through a link that admits stamps in order and applies
+        # its faults per stamp, so the run is the same whatever order the transport kept.
+        self.links: dict[int, LockstepLink[float | EstimateMsg]] = (
+            {s: LockstepLink(ts, self.imp.get(s)) for s in self.sources} if self.lockstep else {}
+        )
         self.est = np.array(spec.observer0, dtype=np.float64)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
@@ -144,6 +145,13 @@ class VehicleNode:
         if k >= self.run.steps:
             return  # the run's last stamps feed no step: ignore them (and count nothing)
         with self._part.lock:
+            if self.lockstep:
+                if not self.links[source].arrive(k, value, now):
+                    counters = self.box.counters(source)
+                    counters.received += 1
+                    counters.duplicates += 1
+                self._advance()
+                return
             imp = self.imp.get(source)
             if imp is None:
                 self.box.put(source, k, value, now)
@@ -163,16 +171,9 @@ class VehicleNode:
     def _impaired(
         self, imp: LinkImpairment, source: int, k: int, value: float | EstimateMsg, now: int
     ) -> None:
-        """Apply the link's faults (lock held): lockstep in whole periods, realtime by timers."""
-        ts = self.run.sample_period
-        copies = imp.decide(k * ts)
-        if self.lockstep:
-            self.arrived[source] = max(self.arrived.get(source, -1), k)
-            for d in copies:
-                avail = k + periods(d, ts)
-                heapq.heappush(self._pending, (avail, next(self._seq), source, k, value, now))
-            return
-        for d in copies:
+        """Realtime, lock held: apply the link's faults, delays by timers (lockstep has its
+        :class:`LockstepLink` per input)."""
+        for d in imp.decide(k * self.run.sample_period):
             if d <= 0.0:
                 self.box.put(source, k, value, now)
             elif self._loop is not None:
@@ -190,18 +191,16 @@ class VehicleNode:
 
     def _release(self, k: int) -> None:
         """Lockstep: messages whose (virtual) delivery step has come join the mailbox."""
-        while self._pending and self._pending[0][0] <= k:
-            _, _, source, stamp, value, now = heapq.heappop(self._pending)
-            self.box.put(source, stamp, value, now)
+        for source, link in self.links.items():
+            for stamp, value, now in link.release(k):
+                self.box.put(source, stamp, value, now)
 
     # --- the control loop ---------------------------------------------------------------
 
     def _ready(self, k: int) -> bool:
+        if self.lockstep:
+            return all(link.complete(k) for link in self.links.values())
         for s in self.sources:
-            if self.lockstep and s in self.imp:
-                if self.arrived.get(s, -1) < k:
-                    return False
-                continue
             newest = self.box.newest_k(s)
             if newest is None or newest < k:
                 return False

@@ -1,0 +1,187 @@
+"""A whole lockstep fleet in one process: the real nodes on an in-memory bus.
+
+The physics, the leader and every vehicle run as the same :mod:`rallypoint.runtime` node
+objects a fleet process runs — same participant, codec, mailboxes, impairment and step
+code — but as tasks of one asyncio loop, each with its own endpoint of a
+:class:`~rallypoint.runtime.memory_bus.MemoryBus` instead of a Zenoh session. A small
+launcher does what ``rallypoint up``'s does for a run: it waits for every ``ready`` token,
+publishes the start, follows the truth to the last step and stops what is left.
+
+What it is for: tests of the nodes' logic (lockstep equality with the reference, faults
+scripted at the transport) in seconds, without sockets or subprocesses. What it is not:
+the product (no OS processes, no Zenoh, no realtime clock — realtime nodes need a wall
+clock per process and the physics' stepping thread; ``rallypoint up`` runs those).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Coroutine
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rallypoint.fleet.assemble import build_briefs
+from rallypoint.runtime.briefs import RunInfo
+from rallypoint.runtime.leader_node import LeaderNode
+from rallypoint.runtime.memory_bus import Fault, MemoryBus
+from rallypoint.runtime.physics_node import PhysicsNode
+from rallypoint.runtime.vehicle_node import VehicleNode
+from rallypoint.scenario.resolve import Resolved
+from rallypoint.wire.codec import decode, encode
+from rallypoint.wire.keys import Keys
+from rallypoint.wire.messages import StartMsg, StopMsg, TruthMsg
+
+__all__ = ["InProcessRun", "run_in_process"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class InProcessRun:
+    """What an in-process run ends with."""
+
+    k: NDArray[np.int64]  # the steps seen, 0..steps
+    x: FloatArray  # (steps + 1, N) true positions
+    v: FloatArray  # (steps + 1, N) true velocities
+    exit_codes: dict[str, int | None]  # per node; None: had to be cancelled
+    stop_reasons: dict[str, str] = field(default_factory=dict)
+    bus: MemoryBus | None = None
+    vehicles: list[VehicleNode] = field(default_factory=list)
+    physics: PhysicsNode | None = None
+
+
+async def run_in_process(
+    res: Resolved,
+    *,
+    fault: Fault | None = None,
+    fleet: str = "in-process",
+    lockstep_timeout_s: float = 20.0,
+    timeout_s: float = 600.0,
+) -> InProcessRun:
+    """Run ``res`` as a lockstep fleet on a :class:`MemoryBus` with ``fault`` scripted on it.
+
+    Raises ``ValueError`` for a realtime scenario and ``TimeoutError`` if the run is not
+    over within ``timeout_s`` wall seconds.
+    """
+    t = res.scenario.timing
+    if t.clock != "lockstep":
+        raise ValueError("run_in_process: lockstep scenarios only (timing.clock)")
+    run = RunInfo(
+        fleet=fleet,
+        n=res.topology.n,
+        sample_period=t.sample_period,
+        steps=t.steps,
+        clock="lockstep",
+        time_scale=t.time_scale,
+        zenoh={},
+        has_leader=res.profile is not None,
+        lockstep_timeout_s=lockstep_timeout_s,
+        seed=res.scenario.seed,
+    )
+    physics_brief, vehicle_briefs, leader_brief = build_briefs(res, run)
+    bus = MemoryBus(fault=fault)
+    keys = Keys(fleet)
+    reasons: dict[str, str] = {}
+    tasks: dict[str, asyncio.Task[int]] = {}
+
+    def stopper(name: str) -> Any:
+        def on_stop(why: str) -> None:
+            reasons[name] = why
+            tasks[name].cancel()
+
+        return on_stop
+
+    physics = PhysicsNode(physics_brief, stopper("physics"), bus.transport("physics"))
+    vehicles = [
+        VehicleNode(b, stopper(f"vehicle-{b.id}"), bus.transport(f"vehicle-{b.id}"))
+        for b in vehicle_briefs
+    ]
+    coros: dict[str, Coroutine[Any, Any, int]] = {"physics": physics.run_async()}
+    if leader_brief is not None:
+        leader = LeaderNode(leader_brief, stopper("leader"), bus.transport("leader"))
+        coros["leader"] = leader.run_async()
+    for v in vehicles:
+        coros[f"vehicle-{v.spec.id}"] = v.run_async()
+
+    truth: dict[int, TruthMsg] = {}
+    done = asyncio.Event()
+
+    def on_truth(_key: str, payload: bytes) -> None:
+        msg = decode(payload, TruthMsg)
+        truth.setdefault(msg.k, msg)
+        if msg.k >= run.steps:
+            done.set()
+
+    launcher = bus.transport("launcher")
+    async with launcher:
+        launcher.subscribe(keys.truth, on_truth)
+        ready = launcher.alive_watcher(keys.ready_all)
+        launcher.token(keys.alive("launcher"))
+        put_start = launcher.publisher(keys.start)
+        put_stop = launcher.publisher(keys.stop)
+        for name, coro in coros.items():
+            tasks[name] = asyncio.ensure_future(coro)
+        expected = [keys.ready("physics")] + [keys.ready("vehicle", i + 1) for i in range(run.n)]
+        if leader_brief is not None:
+            expected.append(keys.ready("leader"))
+        all_tasks = list(tasks.values())
+        try:
+            async with asyncio.timeout(timeout_s):
+                await _until(ready.wait_for(expected, None), all_tasks)
+                put_start.put(encode(StartMsg(time.time_ns(), run.time_scale, run.sample_period)))
+                await _until(done.wait(), all_tasks)
+                # Every node ends by itself after the last step; a stop covers the rest.
+                await asyncio.wait(all_tasks, timeout=5.0)
+        finally:
+            if not all(task.done() for task in all_tasks):
+                put_stop.put(encode(StopMsg("in-process run over")))
+                await asyncio.wait(all_tasks, timeout=2.0)
+            for task in all_tasks:
+                task.cancel()
+            await asyncio.gather(*all_tasks, return_exceptions=True)
+    codes = {
+        name: (None if task.cancelled() or task.exception() else task.result())
+        for name, task in tasks.items()
+    }
+    ks = sorted(truth)
+    return InProcessRun(
+        k=np.array(ks, dtype=np.int64),
+        x=np.array([truth[k].x for k in ks], dtype=np.float64),
+        v=np.array([truth[k].v for k in ks], dtype=np.float64),
+        exit_codes=codes,
+        stop_reasons=reasons,
+        bus=bus,
+        vehicles=vehicles,
+        physics=physics,
+    )
+
+
+async def _until(wait: Coroutine[Any, Any, Any], tasks: list[asyncio.Task[int]]) -> None:
+    """Await ``wait``, unless a node fails first (a node may end cleanly before the last
+    truth arrives: a vehicle is done after its last step)."""
+    waiter = asyncio.ensure_future(wait)
+    pending = set(tasks)
+    while not waiter.done():
+        await asyncio.wait([waiter, *pending], return_when=asyncio.FIRST_COMPLETED)
+        ended = [t for t in pending if t.done()]
+        pending -= set(ended)
+        failed = [t for t in ended if t.cancelled() or t.exception() or t.result() != 0]
+        if failed and not waiter.done():
+            waiter.cancel()
+            raise RuntimeError(f"in-process fleet: a node failed ({_describe(failed)})")
+
+
+def _describe(tasks: list[asyncio.Task[int]]) -> str:
+    out = []
+    for t in tasks:
+        if t.cancelled():
+            out.append("cancelled")
+        elif t.exception() is not None:
+            out.append(repr(t.exception()))
+        else:
+            out.append(f"exit {t.result()}")
+    return ", ".join(out)
