@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +10,10 @@ import pytest
 from matplotlib import image as mpimg
 from matplotlib.axes import Axes
 from matplotlib.colors import to_rgba
+from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from rallypoint.model.metrics import Tolerances, settling_time
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report import (
     plot_compare,
@@ -19,12 +22,20 @@ from rallypoint.report import (
     plot_summary_metrics,
     write_run_figures,
 )
+from rallypoint.report.convergence_figure import (
+    SETTLING_GID,
+    SPEED_TOLERANCE_GID,
+    SPREAD_TOLERANCE_GID,
+)
+from rallypoint.report.convergence_figure import convergence_figure as _convergence_figure
 from rallypoint.report.figures import (
     MAX_PLOT_SAMPLES,
+    PREDICTED_STOP_GID,
+    TRUE_VALUE_GID,
     _compare_figure,
-    _convergence_figure,
     _disturbances_figure,
     _states_figure,
+    predicted_stop_label,
 )
 
 STOP = 40.0
@@ -66,6 +77,30 @@ def non_white_fraction(img: np.ndarray) -> float:
 
 def lines_with_label(ax: Axes, label: str) -> list[Line2D]:
     return [ln for ln in ax.get_lines() if ln.get_label() == label]
+
+
+def lines_with_gid(ax: Axes, gid: str) -> list[Line2D]:
+    return [ln for ln in ax.get_lines() if ln.get_gid() == gid]
+
+
+# A unit in brackets at the end, or before a trailing remark: "speed [m/s], log scale".
+UNIT = re.compile(r"\[[^\]]+\]")
+
+
+def assert_units_on_every_axis(fig: Figure) -> None:
+    """Every visible panel: a y label with a unit; an x label with a unit where time is
+    labelled (shared-x panels label the bottom row only, which must exist)."""
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert visible
+    for ax in visible:
+        assert UNIT.search(ax.get_ylabel()), f"y label {ax.get_ylabel()!r} has no [unit]"
+        if ax.get_xlabel():
+            assert UNIT.search(ax.get_xlabel()), f"x label {ax.get_xlabel()!r} has no [unit]"
+    assert any(ax.get_xlabel() == "time [s]" for ax in visible)
+    # Every panel shows time ticks or shares them with a labelled panel of its column.
+    for ax in visible:
+        shared = ax.get_shared_x_axes().get_siblings(ax)
+        assert any(o.get_xlabel() == "time [s]" for o in shared if o.get_visible())
 
 
 # ---------------------------------------------------------------- files on disk
@@ -125,7 +160,8 @@ def test_states_figure_lines_and_predicted_stop() -> None:
     ax_x, ax_v = fig.axes
     assert len(ax_x.get_lines()) == 2 * n + 1
     assert len(ax_v.get_lines()) == 2 * n
-    (stop,) = lines_with_label(ax_x, "predicted stop point")
+    (stop,) = lines_with_gid(ax_x, PREDICTED_STOP_GID)
+    assert stop.get_label() == "predicted stop point 40.000 m"
     assert np.allclose(np.asarray(stop.get_ydata(), dtype=float), STOP)
     assert stop.get_linestyle() == "--"
     assert to_rgba(stop.get_color()) == to_rgba("black")
@@ -143,7 +179,7 @@ def test_states_figure_lines_and_predicted_stop() -> None:
     assert legend is not None
     texts = [t.get_text() for t in legend.get_texts()]
     assert [f"vehicle {i}" for i in range(1, n + 1)] == texts[:n]
-    assert "predicted stop point" in texts
+    assert predicted_stop_label(STOP) in texts
     assert ax_x.get_ylabel() == "position [m]"
     assert ax_v.get_ylabel() == "velocity [m/s]"
     assert ax_v.get_xlabel() == "time [s]"
@@ -159,7 +195,7 @@ def test_rally_point_is_a_dashed_black_step_line_at_change_points() -> None:
     traj = make_trajectory(k=4001, t_end=20.0, rally=True)
     fig = _states_figure(traj, title="Fig. 10")
     ax_x = fig.axes[0]
-    (rally,) = lines_with_label(ax_x, "rally point")
+    (rally,) = lines_with_label(ax_x, "rally point $x_0$")
     assert rally.get_drawstyle() == "steps-post"
     assert rally.get_linestyle() == "--"
     assert to_rgba(rally.get_color()) == to_rgba("black")
@@ -185,7 +221,7 @@ def test_many_vehicles_draw_fifty_without_vehicle_legend_and_say_so() -> None:
     assert legend is not None
     texts = [t.get_text() for t in legend.get_texts()]
     assert not any(t.startswith("vehicle") for t in texts)
-    assert "predicted stop point" in texts
+    assert predicted_stop_label(STOP) in texts
     notes = [t.get_text() for ax in fig.axes for t in ax.texts]
     assert any("50 of 120" in s for s in notes)
 
@@ -303,30 +339,180 @@ def test_compare_rejects_a_bad_second_run_naming_it() -> None:
 # ---------------------------------------------------------------- convergence figure
 
 
-def test_convergence_plots_spread_and_speed_on_log_axis() -> None:
+def test_convergence_plots_spread_and_speed_on_log_axes_with_units() -> None:
     traj = make_trajectory()
     fig = _convergence_figure(traj, title="conv")
-    (ax,) = fig.axes
-    assert ax.get_yscale() == "log"
-    spread, speed = ax.get_lines()
+    ax_x, ax_v = fig.axes
+    assert ax_x.get_yscale() == ax_v.get_yscale() == "log"
+    assert ax_x.get_shared_x_axes().joined(ax_x, ax_v)
+    (spread,) = lines_with_label(ax_x, r"spread $\mathrm{max}_i\,x_i - \mathrm{min}_i\,x_i$")
     np.testing.assert_allclose(np.asarray(spread.get_ydata()), np.maximum(traj.spread, 1e-12))
+    speed = ax_v.get_lines()[0]
     np.testing.assert_allclose(np.asarray(speed.get_ydata()), np.maximum(traj.max_speed, 1e-12))
-    assert ax.get_xlabel() == "time [s]"
+    # One unit per axis, not "metric" over metres and metres per second.
+    assert "[m]" in ax_x.get_ylabel() and "[m/s]" not in ax_x.get_ylabel()
+    assert "[m/s]" in ax_v.get_ylabel()
+    assert ax_v.get_xlabel() == "time [s]"
+
+
+@pytest.mark.parametrize(
+    "tol", [Tolerances(), Tolerances(spread=0.2, speed=3e-2, stop_error=1.0)], ids=str
+)
+def test_convergence_draws_the_tolerances_at_their_values(tol: Tolerances) -> None:
+    fig = _convergence_figure(make_trajectory(), title="conv", tolerances=tol)
+    ax_x, ax_v = fig.axes
+    (spread_tol,) = lines_with_gid(ax_x, SPREAD_TOLERANCE_GID)
+    (speed_tol,) = lines_with_gid(ax_v, SPEED_TOLERANCE_GID)
+    assert list(spread_tol.get_ydata()) == pytest.approx([tol.spread] * 2)
+    assert list(speed_tol.get_ydata()) == pytest.approx([tol.speed] * 2)
+    assert f"{tol.spread:g} m" in str(spread_tol.get_label())
+    assert f"{tol.speed:g} m/s" in str(speed_tol.get_label())
+    # Both thresholds are inside the visible range (a line off the axis shows nothing).
+    assert ax_x.get_ylim()[0] < tol.spread < ax_x.get_ylim()[1]
+    assert ax_v.get_ylim()[0] < tol.speed < ax_v.get_ylim()[1]
+    legend_texts = [t.get_text() for ax in (ax_x, ax_v) for t in ax.get_legend().get_texts()]
+    assert str(spread_tol.get_label()) in legend_texts
+    assert str(speed_tol.get_label()) in legend_texts
+
+
+def test_convergence_marks_the_settling_time_of_the_metrics() -> None:
+    traj = make_trajectory(t_end=40.0, k=4000)
+    tol = Tolerances(spread=0.05, speed=0.05)
+    expected = settling_time(traj, tol)
+    assert expected is not None and 5.0 < expected < 35.0  # a real crossing, not t0 or the end
+    fig = _convergence_figure(traj, title="conv", tolerances=tol)
+    for ax in fig.axes:
+        (mark,) = lines_with_gid(ax, SETTLING_GID)
+        assert list(mark.get_xdata()) == pytest.approx([expected] * 2)
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert f"settled at {expected:.2f} s" in texts
+    # Tighter criteria settle later, and the mark moves with them.
+    tight = Tolerances(spread=1e-4, speed=1e-4)
+    later = settling_time(traj, tight)
+    assert later is not None and later > expected
+    fig = _convergence_figure(traj, title="conv", tolerances=tight)
+    (mark,) = lines_with_gid(fig.axes[1], SETTLING_GID)
+    assert float(np.asarray(mark.get_xdata())[0]) == pytest.approx(later)
+
+
+def test_convergence_without_settling_says_so_and_draws_no_mark() -> None:
+    traj = make_trajectory(drift=0.5)
+    fig = _convergence_figure(traj, title="conv")
+    assert not any(lines_with_gid(ax, SETTLING_GID) for ax in fig.axes)
+    assert any("not settled" in t.get_text() for t in fig.axes[1].texts)
 
 
 def test_convergence_adds_tracking_error_for_leader_follower() -> None:
     traj = make_trajectory(rally=True)
     assert traj.x0 is not None
-    (ax,) = _convergence_figure(traj, title="conv").axes
-    assert len(ax.get_lines()) == 3
-    err = np.asarray(ax.get_lines()[2].get_ydata(), dtype=float)
-    np.testing.assert_allclose(err, np.abs(traj.x - traj.x0[:, None]).max(axis=1))
+    ax_x, _ = _convergence_figure(traj, title="conv").axes
+    (err,) = lines_with_label(ax_x, r"tracking error $\mathrm{max}_i\,|x_i - x_0|$")
+    np.testing.assert_allclose(
+        np.asarray(err.get_ydata(), dtype=float), np.abs(traj.x - traj.x0[:, None]).max(axis=1)
+    )
+    assert "tracking error" in ax_x.get_ylabel()
 
 
 def test_identical_vehicles_have_zero_spread_drawn_at_floor() -> None:
     traj = make_trajectory(k=100, n=1)
-    (ax,) = _convergence_figure(traj, title="one").axes
-    assert np.all(np.asarray(ax.get_lines()[0].get_ydata()) == 1e-12)
+    ax_x, _ = _convergence_figure(traj, title="one").axes
+    assert np.all(np.asarray(ax_x.get_lines()[0].get_ydata()) == 1e-12)
+
+
+# ---------------------------------------------------------------- every figure
+
+
+def test_every_panel_of_every_figure_has_units_on_both_axes() -> None:
+    lf = make_trajectory(rally=True)
+    figs = [
+        _states_figure(make_trajectory(), title="s", predicted_stop=STOP),
+        _states_figure(lf, title="s"),
+        _disturbances_figure(make_trajectory(n=7), title="d"),
+        _compare_figure(make_trajectory(), make_trajectory(drift=0.5), title="c"),
+        _convergence_figure(make_trajectory(), title="c"),
+        _convergence_figure(lf, title="c"),
+    ]
+    for fig in figs:
+        assert_units_on_every_axis(fig)
+        assert fig.get_suptitle()
+
+
+def test_compare_draws_the_predicted_stop_in_the_stationary_column_only() -> None:
+    a = make_trajectory()
+    b = make_trajectory(drift=0.5)
+    fig = _compare_figure(a, b, title="c", predicted_stop=STOP)
+    ax_xa, ax_xb, _, ax_vb = fig.axes
+    (stop,) = lines_with_gid(ax_xa, PREDICTED_STOP_GID)
+    assert list(stop.get_ydata()) == pytest.approx([STOP, STOP])
+    assert stop.get_linestyle() == "--"
+    assert stop.get_label() == predicted_stop_label(STOP)
+    assert not lines_with_gid(ax_xb, PREDICTED_STOP_GID)
+    # Labelled on the line, since the legend sits beside the other column.
+    assert predicted_stop_label(STOP) in [t.get_text() for t in ax_xa.texts]
+    legend = ax_xb.get_legend()
+    assert legend is not None
+    assert predicted_stop_label(STOP) in [t.get_text() for t in legend.get_texts()]
+    # Independent y ranges, so each column names its own axes.
+    assert ax_xb.get_ylabel() == "position [m]" and ax_vb.get_ylabel() == "velocity [m/s]"
+    with pytest.raises(ValueError, match="predicted_stop is inf"):
+        _compare_figure(a, b, title="c", predicted_stop=float("inf"))
+
+
+def test_write_run_figures_passes_the_stop_point_to_compare_and_tolerances_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import rallypoint.report.figures as figures
+
+    seen: dict[str, object] = {}
+    real_compare, real_conv = figures._compare_figure, figures.plot_summary_metrics
+
+    def spy_compare(*args: object, **kw: object) -> Figure:
+        seen["compare"] = kw.get("predicted_stop")
+        return real_compare(*args, **kw)  # type: ignore[arg-type]
+
+    def spy_conv(*args: object, **kw: object) -> Path:
+        seen["tolerances"] = kw.get("tolerances")
+        return real_conv(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(figures, "_compare_figure", spy_compare)
+    monkeypatch.setattr(figures, "plot_summary_metrics", spy_conv)
+    tol = Tolerances(spread=0.3)
+    figures.write_run_figures(
+        make_trajectory(k=300),
+        tmp_path,
+        name="n",
+        predicted_stop=STOP,
+        compare=make_trajectory(k=300, drift=0.5),
+        tolerances=tol,
+    )
+    assert seen == {"compare": STOP, "tolerances": tol}
+
+
+# ---------------------------------------------------------------- disturbances: off the border
+
+
+def test_disturbance_truth_is_off_the_border_and_tagged_with_its_value() -> None:
+    traj = make_trajectory()
+    fig = _disturbances_figure(traj, title="d")
+    for i, ax in enumerate(fig.axes):
+        lo, hi = ax.get_ylim()
+        value = float(traj.d[0, i])
+        both = np.concatenate((traj.d[:, i], traj.d_hat[:, i]))
+        span = float(both.max() - both.min())
+        # At least 10 % of the data range between every curve and either border.
+        assert hi - both.max() >= 0.1 * span and both.min() - lo >= 0.1 * span
+        tags = [t for t in ax.texts if t.get_gid() == TRUE_VALUE_GID]
+        assert len(tags) == 1
+        assert float(tags[0].get_text()) == pytest.approx(value)
+        assert tags[0].xy[1] == pytest.approx(value)  # type: ignore[attr-defined]
+
+
+def test_varying_disturbance_gets_no_value_tag() -> None:
+    traj = make_trajectory(k=200, n=2)
+    d = traj.d + np.sin(traj.t)[:, None]
+    varying = Trajectory(traj.t, traj.x, traj.v, traj.x_hat, traj.v_hat, d, traj.d_hat, traj.u)
+    fig = _disturbances_figure(varying, title="d")
+    assert not [t for ax in fig.axes for t in ax.texts if t.get_gid() == TRUE_VALUE_GID]
 
 
 # ---------------------------------------------------------------- bad input

@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 from matplotlib.lines import Line2D
+from matplotlib.text import Annotation, Text
 
 from rallypoint.cli.main import main
 from rallypoint.cli.sweep_grid import (
@@ -46,7 +47,13 @@ from rallypoint.cli.sweep_margin import FixedMargin, Margin
 from rallypoint.cli.sweep_outputs import HEATMAP_FILES, write_heatmaps
 from rallypoint.cli.sweep_results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
 from rallypoint.cli.sweep_run import UpRunner
-from rallypoint.report.heatmaps import MARGIN_GID, HeatmapSpec, margin_position, plot_heatmap
+from rallypoint.report.heatmaps import (
+    MARGIN_GID,
+    HeatmapSpec,
+    colorbar_label,
+    margin_position,
+    plot_heatmap,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 LEADERLESS = REPO / "configs" / "paper-leaderless.toml"
@@ -490,19 +497,87 @@ def margin_lines(fig: Any) -> list[Line2D]:
     return [a for a in fig.findobj(Line2D) if a.get_gid() == MARGIN_GID]
 
 
-def test_heatmap_margin_line() -> None:
-    spec = HeatmapSpec("t", "c", np.arange(6, dtype=float).reshape(3, 2), lambda v, i, j: "x")
-    fig = plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=0.035, margin_periods=3)
+def margin_texts(fig: Any) -> list[Text]:
+    return [a for a in fig.findobj(Text) if a.get_gid() == MARGIN_GID]
+
+
+def heatmap_spec(n_delay: int, n_loss: int, **kw: Any) -> HeatmapSpec:
+    values = np.arange(n_delay * n_loss, dtype=float).reshape(n_delay, n_loss) + 1.0
+    return HeatmapSpec("t", "c", values, lambda v, i, j: "x", **kw)
+
+
+@pytest.mark.parametrize(
+    ("delays", "margin_s", "row"),
+    [
+        ([0.0, 0.02, 0.05], 0.035, 1.5),  # halfway between the 20 and 50 ms rows
+        ([0.0, 0.01, 0.02, 0.05, 0.1, 0.2], 0.04, 2 + 2 / 3),  # 2/3 of the way from 20 ms to 50 ms
+        ([0.0, 0.02, 0.05], 0.02, 1.0),  # on a swept value: on its row
+        ([0.0, 0.1], 0.01, 0.1),
+    ],
+)
+def test_heatmap_margin_line_lies_at_the_interpolated_delay(
+    delays: list[float], margin_s: float, row: float
+) -> None:
+    fig = plot_heatmap(heatmap_spec(len(delays), 2), [0.0, 0.3], delays, margin_s=margin_s)
     (line,) = margin_lines(fig)
-    assert list(line.get_ydata()) == pytest.approx([1.5, 1.5])
+    assert list(line.get_ydata()) == pytest.approx([row, row])
+    ax = fig.axes[0]
+    # Rows are where their ticks say: row k is delays[k], so reading the line against the
+    # ticks gives the margin back.
+    ticks = [float(t.get_text()) for t in ax.get_yticklabels()]
+    assert ticks == pytest.approx([d * 1e3 for d in delays])
+    assert list(ax.get_yticks()) == list(range(len(delays)))
+    assert float(np.interp(row, range(len(delays)), ticks)) == pytest.approx(margin_s * 1e3)
+    assert ax.get_ylim() == pytest.approx((-0.5, len(delays) - 0.5))
     assert "predicted delay margin" in str(line.get_label())
-    fig = plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=0.41)
-    (line,) = margin_lines(fig)
-    assert list(line.get_ydata()) == pytest.approx([3.0, 3.0])
-    assert fig.axes[0].get_ylim()[1] > 3.0  # the axis extends to show it
-    assert margin_lines(plot_heatmap(spec, [0.0, 0.3], [0.0, 0.02, 0.05], margin_s=None)) == []
+    assert f"{margin_s * 1e3:g} ms" in [t.get_text().strip() for t in ax.texts]
+
+
+@pytest.mark.parametrize(
+    ("delays", "margin_s", "words"),
+    [
+        ([0.0, 0.02], 0.41, ("410 ms", "41 periods", "above the largest swept delay (20 ms)")),
+        ([0.02, 0.05], 0.01, ("10 ms", "1 period)", "below the smallest swept delay (20 ms)")),
+    ],
+)
+def test_heatmap_margin_beyond_the_grid_is_an_annotation_not_a_line(
+    delays: list[float], margin_s: float, words: tuple[str, ...]
+) -> None:
+    periods = round(margin_s / T_S)
+    fig = plot_heatmap(
+        heatmap_spec(2, 2), [0.0, 0.3], delays, margin_s=margin_s, margin_periods=periods
+    )
+    # No line anywhere on a scale it does not belong to, and no pretend row for it.
+    assert margin_lines(fig) == []
+    ax = fig.axes[0]
+    assert ax.get_ylim() == pytest.approx((-0.5, 1.5))
+    assert [float(t.get_text()) for t in ax.get_yticklabels()] == pytest.approx(
+        [d * 1e3 for d in delays]
+    )
+    (msg,) = margin_texts(fig)
+    for w in words:
+        assert w in msg.get_text()
+    # The arrow leaves the grid on the side where the margin lies.
+    (arrow,) = [t for t in ax.texts if isinstance(t, Annotation) and t.arrow_patch is not None]
+    assert (arrow.xy[1] > 1.0) == (margin_s > delays[-1])
+    assert (arrow.xy[1] < 0.0) == (margin_s < delays[0])
+
+
+def test_heatmap_axes_and_colourbar_have_units() -> None:
+    fig = plot_heatmap(heatmap_spec(2, 2, unit="m"), [0.0, 0.3], [0.0, 0.02], margin_s=None)
+    ax, cax = fig.axes
+    assert "[%]" in ax.get_xlabel() and "[ms]" in ax.get_ylabel()
+    assert "not to scale" in ax.get_ylabel()
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "30"]
+    assert cax.get_ylabel() == "c [m]"
+    assert margin_lines(fig) == [] and margin_texts(fig) == []
+    # A label that already names its unit keeps it; no unit given keeps the label as is.
+    assert colorbar_label(HeatmapSpec("t", "time [s]", np.zeros((1, 1)), str, unit="s")) == (
+        "time [s]"
+    )
+    assert colorbar_label(HeatmapSpec("t", "c", np.zeros((1, 1)), str)) == "c"
     with pytest.raises(ValueError, match="expected"):
-        plot_heatmap(spec, [0.0], [0.0, 0.02, 0.05], margin_s=None)
+        plot_heatmap(heatmap_spec(2, 2), [0.0], [0.0, 0.02, 0.05], margin_s=None)
 
 
 def test_write_heatmaps_valid_pngs_with_partial_grid(tmp_path: Path) -> None:

@@ -1,12 +1,14 @@
 """Heatmaps of a loss × delay sweep, with the predicted delay margin drawn across them.
 
-Loss is on the x axis and delay on the y axis, one cell per swept value (the axes are
-categorical: ticks are the swept values, equally spaced whatever their spacing). The
-predicted delay margin is a horizontal dashed line (gid ``"delay-margin"``): between two
-swept delays it sits where linear interpolation between their rows puts it; beyond the
-largest (or below the smallest) swept delay the axis gets one extra band, labelled with the
-margin's value, and the line is drawn in it, so the picture says "the whole grid is inside
-(or outside) the margin" without pretending a scale.
+Loss (in per cent) is on the x axis and delay (in milliseconds) on the y axis, one
+equally sized cell per swept value: sweeps are usually geometric (0, 10, 20, 50, 100 ms),
+and to scale the small delays would shrink to slivers too thin to read. The axis label
+says "not to scale", and the predicted delay margin is put where it really lies: between
+two swept delays the dashed line (gid ``"delay-margin"``) sits where linear interpolation
+between their rows puts it, and is labelled with its value on the plot. A margin beyond
+the largest (or below the smallest) swept delay is not drawn as a line at all, since any
+place on the axis would claim a value it does not have; an arrow off the edge of the grid
+and a sentence under it (gid ``"delay-margin"`` too) give its value instead.
 
 Only the object-oriented matplotlib API is used (``Figure`` + ``FigureCanvasAgg``).
 """
@@ -20,21 +22,25 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.colors import LogNorm, Normalize
+from matplotlib.colors import Colormap, LogNorm, Normalize
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 __all__ = [
     "MARGIN_GID",
     "HeatmapSpec",
+    "colorbar_label",
     "delay_label",
     "margin_position",
+    "margin_text",
     "plot_heatmap",
     "save_figure",
 ]
 
 MARGIN_GID = "delay-margin"
+MARGIN_COLOR = "crimson"
 DPI = 110
 _LOG_FLOOR = 1e-16
 
@@ -71,7 +77,11 @@ def margin_position(delays_s: Sequence[float], margin_s: float) -> tuple[float, 
 
 @dataclass(frozen=True)
 class HeatmapSpec:
-    """One quantity on the grid: ``values[delay_index, loss_index]`` (NaN = no data)."""
+    """One quantity on the grid: ``values[delay_index, loss_index]`` (NaN = no data).
+
+    ``colorbar`` names the quantity; ``unit`` (e.g. ``"m"``, ``"s"``, ``"–"`` for a
+    fraction) is appended in brackets unless ``colorbar`` already ends with one.
+    """
 
     title: str
     colorbar: str
@@ -81,6 +91,14 @@ class HeatmapSpec:
     vmin: float | None = None
     vmax: float | None = None
     cmap: str = "viridis"
+    unit: str | None = None
+
+
+def colorbar_label(spec: HeatmapSpec) -> str:
+    """The colourbar's label: ``spec.colorbar`` with ``[unit]`` unless it has one already."""
+    if spec.unit is None or spec.colorbar.rstrip().endswith("]"):
+        return spec.colorbar
+    return f"{spec.colorbar} [{spec.unit}]"
 
 
 def _norm(spec: HeatmapSpec) -> Normalize:
@@ -99,39 +117,8 @@ def _norm(spec: HeatmapSpec) -> Normalize:
     return Normalize(vmin=lo, vmax=hi)
 
 
-def plot_heatmap(
-    spec: HeatmapSpec,
-    losses: Sequence[float],
-    delays_s: Sequence[float],
-    *,
-    margin_s: float | None,
-    margin_periods: int | None = None,
-    subtitle: str = "",
-) -> Figure:
-    """The heatmap as a Figure (with an Agg canvas attached, ready for ``savefig``)."""
-    n_loss, n_delay = len(losses), len(delays_s)
-    if spec.values.shape != (n_delay, n_loss):
-        raise ValueError(
-            f"plot_heatmap: values have shape {spec.values.shape}; expected "
-            f"(delays, losses) = ({n_delay}, {n_loss})"
-        )
-    fig = Figure(figsize=(1.6 + 1.25 * max(n_loss, 2) + 1.6, 1.8 + 0.9 * max(n_delay, 2)), dpi=DPI)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    cmap = colormaps[spec.cmap].with_extremes(bad="#d9d9d9")
-    norm = _norm(spec)
-    shown = np.maximum(spec.values, _LOG_FLOOR) if spec.log else spec.values
-    mesh = ax.pcolormesh(
-        np.arange(n_loss + 1) - 0.5,
-        np.arange(n_delay + 1) - 0.5,
-        np.ma.masked_invalid(shown),
-        cmap=cmap,
-        norm=norm,
-        edgecolors="white",
-        linewidth=1.5,
-    )
-    cbar = fig.colorbar(mesh, ax=ax)
-    cbar.set_label(spec.colorbar)
+def _cell_texts(ax: Axes, spec: HeatmapSpec, cmap: Colormap, norm: Normalize) -> None:
+    n_delay, n_loss = spec.values.shape
     for di in range(n_delay):
         for li in range(n_loss):
             val = float(spec.values[di, li])
@@ -149,44 +136,144 @@ def plot_heatmap(
                 fontsize=9,
                 color="white" if dark else "black",
             )
-    ax.set_xticks(range(n_loss), [f"{p:g}" for p in losses])
-    yticks = list(range(n_delay))
-    ylabels = [delay_label(d) for d in delays_s]
-    y_lo, y_hi = -0.5, n_delay - 0.5
-    if margin_s is not None:
-        y, side = margin_position(delays_s, margin_s)
-        label = f"predicted delay margin {delay_label(margin_s)}"
-        if margin_periods is not None:
-            label += f" ({margin_periods} periods)"
-        if side != 0:
-            label += ", beyond the grid"
-            yticks.append(round(y))
-            ylabels.append(delay_label(margin_s))
-            if side > 0:
-                y_hi = y + 0.5
-                band = (n_delay - 0.5, y_hi)
-            else:
-                y_lo = y - 0.5
-                band = (y_lo, -0.5)
-            ax.axhspan(*band, facecolor="none", edgecolor="#bdbdbd", hatch="//", linewidth=0)
-            ax.text(
-                (n_loss - 1) / 2,
-                y + (0.25 if side > 0 else -0.25),
-                "not swept",
-                ha="center",
-                va="center",
-                fontsize=8,
-                color="#737373",
-            )
-        line = ax.axhline(y, color="crimson", linestyle="--", linewidth=2.0, label=label)
+
+
+def margin_text(margin_s: float, margin_periods: int | None) -> str:
+    """``predicted delay margin 410 ms (41 periods)``."""
+    text = f"predicted delay margin {delay_label(margin_s)}"
+    if margin_periods is not None:
+        text += f" ({margin_periods} period{'' if margin_periods == 1 else 's'})"
+    return text
+
+
+def _draw_margin(
+    ax: Axes,
+    delays_s: Sequence[float],
+    n_loss: int,
+    margin_s: float,
+    margin_periods: int | None,
+) -> None:
+    y, side = margin_position(delays_s, margin_s)
+    label = margin_text(margin_s, margin_periods)
+    if side == 0:
+        line = ax.axhline(
+            y,
+            color=MARGIN_COLOR,
+            linestyle="--",
+            linewidth=2.0,
+            label=label + ", interpolated between the swept delays",
+        )
         line.set_gid(MARGIN_GID)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False, fontsize=9)
-    ax.set_yticks(yticks, ylabels)
+        ax.text(
+            n_loss - 0.5,
+            y,
+            f" {delay_label(margin_s)} ",
+            ha="right",
+            va="bottom",
+            fontsize=9,
+            fontweight="bold",
+            color=MARGIN_COLOR,
+            bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "edgecolor": "none"},
+        )
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False, fontsize=9)
+        return
+    above = side > 0
+    edge = delay_label(delays_s[-1] if above else delays_s[0])
+    where = (
+        f"above the largest swept delay ({edge})"
+        if above
+        else (f"below the smallest swept delay ({edge})")
+    )
+    verdict = "every swept delay is within it" if above else "every swept delay exceeds it"
+    # An arrow leaving the grid along the delay axis through its top (bottom) edge, "further
+    # this way", with the value beside it like an off-scale tick; the title is lifted to
+    # make room for it.
+    sign = 1.0 if above else -1.0
+    y_edge = 1.0 if above else 0.0
+    ax.annotate(
+        "",
+        xy=(0.0, y_edge + sign * 0.13),
+        xytext=(0.0, y_edge),
+        xycoords="axes fraction",
+        arrowprops={"arrowstyle": "-|>", "color": MARGIN_COLOR, "linewidth": 2.0},
+        annotation_clip=False,
+    )
+    ax.annotate(
+        delay_label(margin_s),
+        xy=(0.0, y_edge + sign * 0.065),
+        xycoords="axes fraction",
+        xytext=(-6, 0),
+        textcoords="offset points",
+        ha="right",
+        va="center",
+        fontsize=9,
+        fontweight="bold",
+        color=MARGIN_COLOR,
+        annotation_clip=False,
+    )
+    msg = ax.text(
+        0.5,
+        -0.2,
+        f"{'↑' if above else '↓'} {label}: beyond the grid, {where};\n{verdict}",
+        transform=ax.transAxes,
+        ha="center",
+        va="top",
+        fontsize=9,
+        color=MARGIN_COLOR,
+    )
+    msg.set_gid(MARGIN_GID)
+
+
+def plot_heatmap(
+    spec: HeatmapSpec,
+    losses: Sequence[float],
+    delays_s: Sequence[float],
+    *,
+    margin_s: float | None,
+    margin_periods: int | None = None,
+    subtitle: str = "",
+) -> Figure:
+    """The heatmap as a Figure (with an Agg canvas attached, ready for ``savefig``).
+
+    ``spec.values[delay_index, loss_index]``; ``margin_s`` (None: not known) is drawn as
+    the module docstring says.
+    """
+    n_loss, n_delay = len(losses), len(delays_s)
+    if spec.values.shape != (n_delay, n_loss):
+        raise ValueError(
+            f"plot_heatmap: values have shape {spec.values.shape}; expected "
+            f"(delays, losses) = ({n_delay}, {n_loss})"
+        )
+    fig = Figure(figsize=(1.9 + 1.25 * max(n_loss, 2) + 1.6, 2.3 + 0.9 * max(n_delay, 2)), dpi=DPI)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    cmap = colormaps[spec.cmap].with_extremes(bad="#d9d9d9")
+    norm = _norm(spec)
+    shown = np.maximum(spec.values, _LOG_FLOOR) if spec.log else spec.values
+    mesh = ax.pcolormesh(
+        np.arange(n_loss + 1) - 0.5,
+        np.arange(n_delay + 1) - 0.5,
+        np.ma.masked_invalid(shown),
+        cmap=cmap,
+        norm=norm,
+        edgecolors="white",
+        linewidth=1.5,
+    )
+    cbar = fig.colorbar(mesh, ax=ax)
+    cbar.set_label(colorbar_label(spec))
+    _cell_texts(ax, spec, cmap, norm)
+    ax.set_xticks(range(n_loss), [f"{p * 100:g}" for p in losses])
+    ax.set_yticks(range(n_delay), [f"{d * 1e3:g}" for d in delays_s])
+    if margin_s is not None:
+        _draw_margin(ax, delays_s, n_loss, margin_s, margin_periods)
     ax.set_xlim(-0.5, n_loss - 0.5)
-    ax.set_ylim(y_lo, y_hi)
-    ax.set_xlabel("loss probability (per message, every link)")
-    ax.set_ylabel("delay")
-    ax.set_title(spec.title + (f"\n{subtitle}" if subtitle else ""), fontsize=11)
+    ax.set_ylim(-0.5, n_delay - 0.5)
+    ax.set_xlabel("message loss probability, every link [%]")
+    ax.set_ylabel("message delay [ms]\n(swept values, not to scale)")
+    lifted = margin_s is not None and margin_position(delays_s, margin_s)[1] > 0
+    ax.set_title(
+        spec.title + (f"\n{subtitle}" if subtitle else ""), fontsize=11, pad=22 if lifted else 6
+    )
     fig.tight_layout()
     return fig
 
