@@ -153,6 +153,7 @@ def _draw_margin(
     margin_s: float,
     margin_periods: int | None,
 ) -> None:
+    """The margin as a labelled line inside the swept range, else an off-grid arrow."""
     y, side = margin_position(delays_s, margin_s)
     label = margin_text(margin_s, margin_periods)
     if side == 0:
@@ -178,13 +179,12 @@ def _draw_margin(
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False, fontsize=9)
         return
     above = side > 0
-    edge = delay_label(delays_s[-1] if above else delays_s[0])
-    where = (
-        f"above the largest swept delay ({edge})"
-        if above
-        else (f"below the smallest swept delay ({edge})")
-    )
-    verdict = "every swept delay is within it" if above else "every swept delay exceeds it"
+    if above:
+        where = f"above the largest swept delay ({delay_label(delays_s[-1])})"
+        verdict = "every swept delay is within it"
+    else:
+        where = f"below the smallest swept delay ({delay_label(delays_s[0])})"
+        verdict = "every swept delay exceeds it"
     # An arrow leaving the grid along the delay axis through its top (bottom) edge, "further
     # this way", with the value beside it like an off-scale tick; the title is lifted to
     # make room for it.
