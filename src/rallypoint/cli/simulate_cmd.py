@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
             name=res.scenario.name,
             predicted_stop=res.predicted_stop if res.profile is None else None,
             compare=compare,
+            tolerances=res.tolerances,
         )
     summary["figures"] = [p.name for p in figures]
     if not args.no_rerun:

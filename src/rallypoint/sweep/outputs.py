@@ -158,6 +158,7 @@ def write_heatmaps(
             stop_text,
             log=True,
             cmap="magma_r",
+            unit="m",
         ),
     ]
     paths = []
