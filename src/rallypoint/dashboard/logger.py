@@ -331,7 +331,3 @@ class DashboardLogger:
         self.stats.flushes += 1
         self.stats.flush_s += dt
         self.stats.flush_max_s = max(self.stats.flush_max_s, dt)
-
-    def pending_rows(self) -> int:
-        """Rows buffered and not yet sent."""
-        return sum(sum(len(k) for k in b.ks) for b in self._buf.values()) + len(self._singles)

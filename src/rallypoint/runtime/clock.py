@@ -31,6 +31,7 @@ __all__ = [
     "LoopStats",
     "RealtimeClock",
     "WakeMode",
+    "finite_or_zero",
     "percentile",
     "sorted_tail",
     "wall_to_monotonic_offset_ns",
@@ -168,6 +169,11 @@ class RealtimeClock:
             await asyncio.sleep(0)
             now = time.monotonic_ns()
         return now - deadline
+
+
+def finite_or_zero(x: float) -> float:
+    """``x``, or 0 where it is NaN or infinite (a statistic of no samples: JSON has no NaN)."""
+    return x if math.isfinite(x) else 0.0
 
 
 def sorted_tail(values: Iterable[float], recent: int | None = None) -> list[float]:

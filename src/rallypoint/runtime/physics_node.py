@@ -24,7 +24,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
-from rallypoint.runtime.clock import LoopStats, RealtimeClock, process_usage
+from rallypoint.runtime.clock import LoopStats, RealtimeClock, finite_or_zero, process_usage
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
@@ -361,11 +361,11 @@ class PhysicsNode:
                     extra={
                         "final": 1,
                         "late_controls": self.late_controls,
-                        "work_p50_ms": _z(s["work"]["p50_ms"]),
-                        "work_p99_ms": _z(s["work"]["p99_ms"]),
-                        "work_max_ms": _z(s["work"]["max_ms"]),
-                        "lateness_p50_ms": _z(s["lateness"]["p50_ms"]),
-                        "lateness_p99_ms": _z(s["lateness"]["p99_ms"]),
+                        "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
+                        "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
+                        "work_max_ms": finite_or_zero(s["work"]["max_ms"]),
+                        "lateness_p50_ms": finite_or_zero(s["lateness"]["p50_ms"]),
+                        "lateness_p99_ms": finite_or_zero(s["lateness"]["p99_ms"]),
                         **self._latency_stats(),
                         **{
                             f"imp:{i}->0:{key}": val
@@ -433,7 +433,3 @@ class PhysicsNode:
             "loop_latency_max_us": float(a.max()),
             "loop_latency_count": int(a.size),
         }
-
-
-def _z(x: float) -> float:
-    return x if x == x and abs(x) != float("inf") else 0.0

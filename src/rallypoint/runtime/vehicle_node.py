@@ -19,7 +19,6 @@ Lockstep: the step waits for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -32,6 +31,7 @@ from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import (
     LoopStats,
     RealtimeClock,
+    finite_or_zero,
     percentile,
     process_usage,
     sorted_tail,
@@ -63,10 +63,6 @@ Put = Callable[[Message], None]
 def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
     """Percentile q (0–100) of the last ``recent`` values (all if None); 0 if none."""
     return percentile(sorted_tail(values, recent), q / 100.0) if values else 0.0
-
-
-def _finite_or_zero(x: float) -> float:
-    return x if math.isfinite(x) else 0.0
 
 
 class VehicleNode:
@@ -452,12 +448,12 @@ class VehicleNode:
             "final": int(final),
             "deadline_misses": stats.deadline_misses,
             "stale_steps": self.stale_steps,
-            "work_p50_ms": _finite_or_zero(s["work"]["p50_ms"]),
-            "work_p99_ms": _finite_or_zero(s["work"]["p99_ms"]),
-            "work_max_ms": _finite_or_zero(s["work"]["max_ms"]),
-            "lateness_p50_ms": _finite_or_zero(s["lateness"]["p50_ms"]),
-            "lateness_p99_ms": _finite_or_zero(s["lateness"]["p99_ms"]),
-            "lateness_max_ms": _finite_or_zero(s["lateness"]["max_ms"]),
+            "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
+            "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
+            "work_max_ms": finite_or_zero(s["work"]["max_ms"]),
+            "lateness_p50_ms": finite_or_zero(s["lateness"]["p50_ms"]),
+            "lateness_p99_ms": finite_or_zero(s["lateness"]["p99_ms"]),
+            "lateness_max_ms": finite_or_zero(s["lateness"]["max_ms"]),
             "sensor_received": sc.received,
             "sensor_missing": sc.missing,
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
@@ -474,9 +470,9 @@ class VehicleNode:
             vehicle=self.spec.id,
             t=k * self.run.sample_period,
             k=k,
-            period_p50=_finite_or_zero(s["period"]["p50_ms"]) / 1e3,
-            period_p99=_finite_or_zero(s["period"]["p99_ms"]) / 1e3,
-            period_max=_finite_or_zero(s["period"]["max_ms"]) / 1e3,
+            period_p50=finite_or_zero(s["period"]["p50_ms"]) / 1e3,
+            period_p99=finite_or_zero(s["period"]["p99_ms"]) / 1e3,
+            period_max=finite_or_zero(s["period"]["max_ms"]) / 1e3,
             late_steps=stats.deadline_misses,
             missed_inputs=self.missed_inputs,
             links=tuple(links),

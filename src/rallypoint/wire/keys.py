@@ -208,10 +208,6 @@ class Keys:
         return f"{self.prefix}/vehicle/*/health"
 
     @property
-    def all_sensors(self) -> str:
-        """Every vehicle's sensor reading."""
-        return f"{self.prefix}/vehicle/*/sensor"
-
     @property
     def alive_all(self) -> str:
         """Every liveliness token of the fleet."""
