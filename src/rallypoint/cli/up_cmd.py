@@ -69,8 +69,16 @@ def add_parser(sub: Any) -> None:
         help="Zenoh links: mesh (peer to peer, gossip), router (the launcher routes, "
         "processes are clients), auto (mesh up to 12 vehicles)",
     )
+    p.add_argument(
+        "--supervise",
+        choices=["fail", "restart"],
+        help="what a lost vehicle does to the run (override supervision.vehicle): fail "
+        "(default: stop the run, exit 1) or restart (respawn it, realtime only)",
+    )
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--quiet", action="store_true", help="no status lines (started/ready/died) and no progress"
+    )
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
     p.set_defaults(run=run)
 
@@ -115,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         "timing.duration": args.duration,
         "timing.clock": args.clock,
         "timing.time_scale": args.time_scale,
+        "supervision.vehicle": args.supervise,
         **network_overrides(args),
     }
     sink, url = _rerun(args)

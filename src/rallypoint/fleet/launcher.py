@@ -1,18 +1,22 @@
-"""`rallypoint up`: spawn the fleet, hand out the epoch, watch it, stop it, judge it.
+"""`rallypoint up`: spawn the fleet, hand out the epoch, supervise it, stop it, judge it.
 
 The launcher writes ``runs/<run-id>/`` (resolved config, design, one brief per process,
 logs), spawns the physics, the leader and N vehicles as OS processes with the current
 interpreter, waits until every one is ready (liveliness), publishes the shared epoch,
-follows the truth for the progress line and the summary, and stops everything by pid.
+follows the truth for the progress line and the summary, supervises every process
+(:mod:`rallypoint.fleet.supervisor`: exit codes and liveliness, the ``[supervision]``
+policy), and at the end lets its children exit on their own before it stops any by pid.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import secrets
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -22,6 +26,8 @@ import numpy as np
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
+from rallypoint.fleet.programs import LAUNCHER_PID_ENV
+from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
@@ -50,6 +56,8 @@ from rallypoint.wire.messages import (
 #: 10 the mesh is 10 % faster per loop, so the small fleets stay peer to peer.
 MESH_MAX = 12
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
+#: children exit on their own this long after the last step before they are signalled
+CLEAN_EXIT_S = 3.0
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
@@ -120,6 +128,12 @@ class Launcher:
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
         self._last_progress = 0.0
+        self.sim_time: float | None = None  # the newest truth's t
+        self.supervisor = Supervisor(
+            self.scn.supervision,
+            out=opts.out if opts.progress else None,
+            sim_time=lambda: self.sim_time,
+        )
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
         # it is up (the fleet cannot know it is coming, so it does not wait for it).
@@ -263,6 +277,7 @@ class Launcher:
             self.report.rejects += 1
             return
         self.report.add_truth(msg)
+        self.sim_time = msg.t if self.sim_time is None else max(self.sim_time, msg.t)
         if msg.k >= self.run_info.steps:
             self.done.set()
         self._progress(msg)
@@ -301,19 +316,19 @@ class Launcher:
             out.write(line + "\n")
         out.flush()
 
-    async def _watch_children(self, children: ChildProcesses) -> None:
-        """A child that fails ends the run; all children gone ends it too."""
+    async def _supervise(self, children: ChildProcesses, respawn: Callable[[str], None]) -> None:
+        """Every 0.1 s: exit codes, hung processes, due respawns; a failure ends the run."""
+        sup = self.supervisor
         while not self.done.is_set():
-            codes = [(p, p.poll()) for p in children.procs]
-            failed = [(p, c) for p, c in codes if c not in (None, 0)]
-            if failed:
-                for p, c in failed:
-                    self.died.append(f"{self.names[p.pid]} (pid {p.pid}) exited with code {c}")
+            for member in sup.poll():
+                respawn(member.name)
+            if sup.failure is not None:
+                self.died.append(sup.failure)
                 self.done.set()
                 return
             # the dashboard runs until it is stopped: the fleet is done when the rest is
-            fleet = [c for p, c in codes if self.names.get(p.pid) != "dashboard"]
-            if fleet and all(c is not None for c in fleet):
+            fleet = [p for p in children.procs if self.names.get(p.pid) != "dashboard"]
+            if fleet and all(p.poll() is not None for p in fleet):
                 await asyncio.sleep(1.0)  # the last truth may still be in flight
                 self.done.set()
                 return
@@ -341,25 +356,40 @@ class Launcher:
             node.subscribe(self.keys.all_health, self._on_health)
             node.subscribe(self.keys.physics_health, self._on_health)
             node.subscribe(self.keys.reference, self._on_reference)
-            ready = node.alive_watcher(self.keys.ready_all)
-            node.token(self.keys.alive("launcher"))
+            sup = self.supervisor
+            start_payload: list[bytes] = []
             put_start = node.publisher(self.keys.start)
+
+            def on_ready(key: str) -> None:
+                rejoining = sup.on_ready(key)
+                if rejoining is not None and start_payload:
+                    put_start.put(start_payload[0])  # the run's epoch, for the newcomer
+
+            node.alive_watcher(self.keys.alive_all, on_alive=sup.on_alive, on_lost=sup.on_lost)
+            ready = node.alive_watcher(self.keys.ready_all, on_alive=on_ready)
+            node.token(self.keys.alive("launcher"))
             put_stop = node.publisher(self.keys.stop)
+            env = {**CHILD_ENV, LAUNCHER_PID_ENV: str(os.getpid())}
             with children:
-                for name, path in briefs.items():
-                    role = name.split("-")[0]
-                    if role in self.opts.spawn:
-                        proc = children.spawn(
-                            program_argv(role, path),
-                            self.run_dir / "logs" / f"{name}.log",
-                            env=CHILD_ENV,
-                        )
-                        self.names[proc.pid] = name
+
+                def spawn(name: str) -> None:
+                    proc = children.spawn(
+                        program_argv(name.split("-")[0], briefs[name]),
+                        self.run_dir / "logs" / f"{name}.log",
+                        env=env,
+                    )
+                    self.names[proc.pid] = name
+                    sup.add(name, proc)
+
+                for name in briefs:
+                    if name.split("-")[0] in self.opts.spawn:
+                        spawn(name)
+                    else:
+                        sup.add(name)  # started by hand: supervised by liveliness
                 url = self.viewer_url()
                 if url is not None:
-                    self.opts.out.write(f"rallypoint up: dashboard web viewer at {url}\n")
-                    self.opts.out.flush()
-                watch = asyncio.ensure_future(self._watch_children(children))
+                    sup.say(f"dashboard web viewer at {url}")
+                watch = asyncio.ensure_future(self._supervise(children, spawn))
                 expected = self._expected_ready()
                 ok = await _first(
                     ready.wait_for(expected, self.opts.ready_timeout), self.done, self.interrupted
@@ -372,6 +402,9 @@ class Launcher:
                     msg = encode(
                         StartMsg(epoch, self.run_info.time_scale, self.run_info.sample_period)
                     )
+                    start_payload.append(msg)
+                    sup.epoch_mono = time.monotonic() + lead_s
+                    sup.say(f"all {len(expected)} processes ready after {ready_s:.1f} s: start")
                     for _ in range(3):
                         put_start.put(msg)
                         await asyncio.sleep(0.02)
@@ -383,11 +416,18 @@ class Launcher:
                     missing = sorted(set(expected) - ready.alive)
                     names = ", ".join("/".join(m.rsplit("/", 2)[-2:]) for m in missing[:10])
                     self.died.append(f"not ready within {self.opts.ready_timeout:g} s: {names}")
-                if self.interrupted.is_set():
-                    put_stop.put(encode(StopMsg("interrupted")))
-                # Give processes a moment to publish their final health and exit on their own.
-                await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
+                sup.closing = True
                 watch.cancel()
+                if self.interrupted.is_set() or self.died:
+                    why = "interrupted" if self.interrupted.is_set() else self.died[0]
+                    put_stop.put(encode(StopMsg(why)))
+                # A clean finish: every process publishes its final health and exits by
+                # itself (exit 0); a stop covers the rest, signals (by pid) the stragglers.
+                await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
+                await _exited(children, CLEAN_EXIT_S if started and not self.died else 0.0)
+                if children.running():
+                    put_stop.put(encode(StopMsg("run over")))
+                    await _exited(children, 1.0)
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
@@ -417,6 +457,7 @@ class Launcher:
         elif res.design.controller is Controller.LEADERLESS:
             predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
         body: dict[str, Any] = {
+            "faults": self.supervisor.timeline(),
             "scenario": self.scn.name,
             "controller": res.design.controller.value,
             "mode": "fleet",
@@ -450,6 +491,13 @@ class Launcher:
             body.update({"converged": False, "predicted_agreement": predicted})
         body.update(self.report.process_stats())
         return body
+
+
+async def _exited(children: ChildProcesses, timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` for every child to exit on its own."""
+    deadline = time.monotonic() + timeout_s
+    while children.running() and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)
 
 
 async def _first(*waits: Any) -> bool | None:

@@ -5,13 +5,18 @@
 started either from the brief the launcher wrote (``--brief``) or by hand from the scenario
 (``--config``, ``--fleet``, ``--id``, endpoints) — e.g. on another host.
 SIGINT/SIGTERM, a StopMsg or the launcher's disappearance end it gracefully: the task is
-cancelled, so every Zenoh session is closed on the way out.
+cancelled, so every Zenoh session is closed on the way out. Exit codes: 0 the run's work
+is done or the launcher said stop; 1 the launcher was lost, or a handler raised; 2 bad
+input; 130 a signal. A process the launcher spawned also dies with it: the kernel sends it
+SIGTERM when its parent goes (``PR_SET_PDEATHSIG``), even during start-up, before Zenoh
+could tell it.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 import sys
 from collections.abc import Callable, Coroutine, Sequence
@@ -28,9 +33,13 @@ from rallypoint.runtime.briefs import (
     VehicleBrief,
     read_brief,
 )
-from rallypoint.runtime.participant import ERROR_PREFIX
+from rallypoint.runtime.participant import ERROR_PREFIX, LAUNCHER_LOST
 from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
 from rallypoint.wire.keys import ROLES
+
+#: set by the launcher in its children's environment: the pid they must not outlive
+LAUNCHER_PID_ENV = "RALLYPOINT_LAUNCHER_PID"
+_PR_SET_PDEATHSIG = 1
 
 
 def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -186,8 +195,8 @@ async def _supervise(brief: Brief) -> int:
     except asyncio.CancelledError:
         why = reason[0] if reason else "cancelled"
         print(f"stopped: {why}", flush=True)
-        if why.startswith(ERROR_PREFIX):
-            return 1  # a handler raised: the traceback is in this process's log
+        if why.startswith(ERROR_PREFIX) or why == LAUNCHER_LOST:
+            return 1  # a handler raised (traceback in the log), or nobody runs the run
         return 0 if reason and not why.startswith("SIG") else 130
 
 
@@ -206,8 +215,28 @@ def run_role(role: str, args: argparse.Namespace) -> int:
     except BriefError as exc:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
+    if not _die_with_launcher():
+        print(f"rallypoint {role}: error: the launcher is gone; not starting", file=sys.stderr)
+        return 1
     use_fleet_zenoh_runtime()
     return asyncio.run(_supervise(brief))
+
+
+def _die_with_launcher() -> bool:
+    """Ask for SIGTERM when the launcher that spawned us dies; False if it already has.
+
+    Done here in the child rather than in a ``preexec_fn`` (not safe in a launcher that
+    runs Zenoh threads). The window between fork and this call is closed by checking the
+    parent afterwards: if the launcher died in between, our parent is no longer it.
+    """
+    raw = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not raw.isdigit() or not sys.platform.startswith("linux"):
+        return True  # started by hand: nobody to die with
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    return os.getppid() == int(raw)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
 
 #: the reason a process stops when one of its handlers raised (exit code 1)
 ERROR_PREFIX = "error: "
+#: the reason a process stops when the launcher's liveliness token went (exit code 1)
+LAUNCHER_LOST = "launcher lost"
 
 M = TypeVar("M", bound=Message)
 
@@ -84,7 +86,7 @@ class Participant:
     def _on_lost(self, key: str) -> None:
         # The launcher gone means nobody will stop us or read our results: stop too.
         if key == self.keys.alive("launcher") and self.on_stop is not None:
-            self.on_stop("launcher lost")
+            self.on_stop(LAUNCHER_LOST)
 
     async def __aexit__(self, *exc: object) -> None:
         await self.node.__aexit__(None, None, None)

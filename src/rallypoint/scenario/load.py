@@ -31,6 +31,7 @@ from rallypoint.scenario.sections import (
     parse_vehicle,
     parse_zenoh,
 )
+from rallypoint.scenario.supervision import parse_supervision
 from rallypoint.scenario.validate import Table, describe, to_integer
 
 _TOP = (
@@ -49,6 +50,7 @@ _TOP = (
     "network",
     "zenoh",
     "rerun",
+    "supervision",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -147,6 +149,7 @@ def _build(
     network = parse_network(top, graph)
     zenoh = parse_zenoh(top, base_dir)
     rerun = parse_rerun(top)
+    supervision = parse_supervision(top, timing.clock)
     top.done()
     return Scenario(
         source=source,
@@ -166,6 +169,7 @@ def _build(
         zenoh=zenoh,
         rerun=rerun,
         leader=leader,
+        supervision=supervision,
     )
 
 
@@ -224,6 +228,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         network=network,
         zenoh=asdict(s.zenoh),
         rerun=asdict(s.rerun),
+        supervision=asdict(s.supervision),
     )
     result: dict[str, Any] = _lists(out)
     return result

@@ -9,7 +9,7 @@ constant disturbance, ``alpha_v`` for leader-follower).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rallypoint.model.disturbance import DisturbanceShape
 
@@ -242,6 +242,19 @@ class RerunSpec:
     grpc_port: int = 9876
 
 
+#: what the launcher may do when a vehicle fails ([supervision] vehicle)
+VEHICLE_POLICIES = ("fail", "restart")
+
+
+@dataclass(frozen=True)
+class SupervisionSpec:
+    """``[supervision]``: the launcher's policy for failed processes (scenario/supervision.py)."""
+
+    vehicle: str = "fail"
+    max_restarts: int = 3
+    backoff: float = 0.5
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A fully resolved scenario; ``n`` is the vehicle count, ``source`` the file read."""
@@ -263,3 +276,4 @@ class Scenario:
     zenoh: ZenohSpec
     rerun: RerunSpec
     leader: LeaderSpec | None = None
+    supervision: SupervisionSpec = field(default_factory=lambda: SupervisionSpec())
