@@ -142,8 +142,8 @@ BAD: dict[str, Bad] = {
     ),
     "edge_id_out_of_range": Bad(
         edit(EDGES, "n = 5\nedges = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 6]]"),
-        "graph.edges[4][1]",
-        ("1..5", "got 6"),
+        "graph.edges[4]",
+        ("vehicle ids in 1..5 (graph.n = 5)", "got [4, 6] (vehicle 6 is out of range)"),
     ),
     # Found while writing these tests: extreme (finite) values used to end in a traceback.
     # (Q_c = 1e300 I also makes scipy warn first: the error must still be the only line.)

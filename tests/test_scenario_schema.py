@@ -345,8 +345,8 @@ BAD = [
     (
         "edge-id-out-of-range",
         MINIMAL.replace("[4, 5]]", "[4, 5]]\nn = 4"),
-        "graph.edges[4][1]",
-        "1..4",
+        "graph.edges[4]",
+        "vehicle ids in 1..4 (graph.n = 4)",
     ),
     (
         "self-loop",
@@ -436,7 +436,12 @@ BAD = [
         "leader.low",
         "profile = 'square' only",
     ),
-    ("bad-delay-unit", MINIMAL + '[network]\ndelay = "30 parsecs"\n', "network.delay", "'30ms'"),
+    (
+        "bad-delay-unit",
+        MINIMAL + '[network]\ndelay = "30 parsecs"\n',
+        "network.delay",
+        "a duration with a unit",
+    ),
     (
         "link-not-an-edge",
         MINIMAL + "[[network.link]]\nfrom = 1\nto = 5\nloss = 0.2\n",
@@ -696,3 +701,180 @@ def test_valid_overrides_always_round_trip(period: float, loss: float, n: int) -
     assert (scn.timing.sample_period, scn.network.loss, scn.n) == (period, loss, n)
     assert math.isclose(scn.network.impairment(1, 2).loss, loss)
     assert scenario_from_dict(scenario_to_dict(scn), scn.source) == scn
+
+
+# --- leader-follower graphs: H ≻ 0, not connectivity (issue 11 item 7) ------------------
+
+# Two components, {1, 2, 3} and {4, 5, 6}, each with one vehicle that hears the leader.
+LF_TWO_COMPONENTS = """
+controller = "leader_follower"
+[graph]
+edges = [[1, 2], [2, 3], [4, 5], [5, 6]]
+absolute = [1, 5]
+[disturbance]
+values = [2.0, 5.0, 3.0, 9.0, 4.0, -1.0]
+[initial]
+x = [-10.0, 15.0, 10.0, -30.0, 20.0, 5.0]
+[leader]
+profile = "constant"
+x0 = 7.5
+[timing]
+duration = 45.0
+"""
+
+
+def test_leader_follower_two_components_each_hearing_the_leader_reach_the_rally_point(
+    tmp_path: Path,
+) -> None:
+    from rallypoint.model.reference import simulate_sampled
+    from rallypoint.scenario.resolve import resolve
+
+    res = resolve(load_scenario(write(tmp_path, LF_TWO_COMPONENTS)))
+    assert len(res.topology.components()) == 2
+    cert = res.design.certification
+    assert cert.controller_max_real < 0 and cert.observer_max_real < 0
+    assert cert.exhaustive and res.design.spectra.mu1 > 0
+    sim = simulate_sampled(
+        res.law, res.topology, res.initial, res.scenario.timing.duration, profile=res.profile
+    )
+    final_x = sim.trajectory.x[-1]
+    assert final_x == pytest.approx([7.5] * 6, abs=0.05)
+    assert abs(sim.trajectory.v[-1]).max() < 1e-3
+
+
+def test_leader_follower_component_without_the_leader_is_rejected(tmp_path: Path) -> None:
+    from rallypoint.scenario.resolve import resolve
+
+    text = LF_TWO_COMPONENTS.replace("absolute = [1, 5]", "absolute = [1, 2]")
+    with pytest.raises(ConfigError) as info:
+        resolve(load_scenario(write(tmp_path, text)))
+    err = info.value
+    assert err.key == "graph.absolute"
+    assert "{4, 5, 6}" in str(err) and "hears the leader" in str(err)
+
+
+def test_leaderless_still_needs_a_connected_graph(tmp_path: Path) -> None:
+    from rallypoint.scenario.resolve import resolve
+
+    text = LF_TWO_COMPONENTS.replace('"leader_follower"', '"leaderless"').split("[leader]")[0]
+    with pytest.raises(ConfigError) as info:
+        resolve(load_scenario(write(tmp_path, text)))
+    assert info.value.key == "graph.edges"
+    assert "not connected" in str(info.value)
+
+
+# --- the vehicle count: graph.n, or the largest id (issue 15 item 4) --------------------
+
+PAPER_TEXT = (CONFIGS / "paper-leaderless.toml").read_text(encoding="utf-8")
+PAPER_EDGES_LINE = "edges = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 5]]"
+
+
+def paper_with(edges_line: str) -> str:
+    assert PAPER_TEXT.count(PAPER_EDGES_LINE) == 1
+    return PAPER_TEXT.replace(PAPER_EDGES_LINE, edges_line)
+
+
+@pytest.mark.parametrize(
+    ("edges_line", "key", "fragments"),
+    [
+        # An edge removed: vehicle 5 has none left, and the count dropped to 4.
+        (
+            "edges = [[1, 2], [1, 3], [2, 4], [3, 4]]",
+            "graph.edges",
+            ("an edge on vehicle 5", "give 5 vehicles", "set graph.n = 5", "vehicles 1..4 only"),
+        ),
+        # A typo'd id: the count rose to 9.
+        (
+            "edges = [[1, 2], [1, 3], [2, 4], [3, 4], [4, 9]]",
+            "graph.edges[4]",
+            ("vehicle ids in 1..5", "give 5 vehicles", "[4, 9] (vehicle 9 is out of range)"),
+        ),
+        # graph.n given: it is the count, and the edges are checked against it.
+        (
+            "n = 5\nedges = [[1, 2], [1, 3], [2, 4], [9, 4], [4, 5]]",
+            "graph.edges[3]",
+            ("vehicle ids in 1..5 (graph.n = 5)", "[9, 4] (vehicle 9 is out of range)"),
+        ),
+    ],
+    ids=["edge-removed", "id-too-large", "graph-n"],
+)
+def test_vehicle_count_errors_name_the_graph(
+    tmp_path: Path, edges_line: str, key: str, fragments: tuple[str, ...]
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(write(tmp_path, paper_with(edges_line)))
+    assert info.value.key == key, str(info.value)
+    for fragment in fragments:
+        assert fragment in str(info.value)
+
+
+def test_graph_n_drives_the_vehicle_count(tmp_path: Path) -> None:
+    # Vehicle 6 has no edge: with graph.n = 6 the arrays are sized 6 and the graph is
+    # reported as disconnected by resolve (not as a size error of the disturbance).
+    from rallypoint.scenario.resolve import resolve
+
+    text = (
+        paper_with("n = 6\n" + PAPER_EDGES_LINE)
+        .replace("values = [2.0, 5.0, 3.0, 9.0, 4.0]", "values = [2.0, 5.0, 3.0, 9.0, 4.0, 1.0]")
+        .replace("x = [-10.0, 15.0, 10.0, -30.0, 20.0]", "x = [-10.0, 15.0, 10.0, -30.0, 20.0, 0]")
+        .replace("v = [20.0, -15.0, 15.0, 20.0, -30.0]", "v = [20.0, -15.0, 15.0, 20.0, -30.0, 0]")
+    )
+    scn = load_scenario(write(tmp_path, text))
+    assert scn.n == 6 and len(scn.initial.x) == 6
+    with pytest.raises(ConfigError) as info:
+        resolve(scn)
+    assert info.value.key == "graph.edges" and "{6}" in str(info.value)
+
+
+def test_vehicle_id_errors_read_as_english(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(write(tmp_path, paper_with("edges = [[1, 2], [0, 3]]")))
+    assert info.value.key == "graph.edges[1]"
+    assert "an integer >= 1" in info.value.expected
+    assert " in >=" not in str(info.value)
+
+
+# --- durations: one parser, units required for strings (issue 15 item 4, issue 10 item 4) -
+
+
+@pytest.mark.parametrize(
+    ("value", "seconds"),
+    [(0.03, 0.03), (0, 0.0), ("30ms", 0.03), ("0.5s", 0.5), ("250us", 250e-6), ("0", 0.0)],
+)
+def test_toml_durations_numbers_are_seconds_strings_need_a_unit(
+    value: object, seconds: float
+) -> None:
+    scn = load_scenario(CONFIGS / "paper-leaderless.toml", {"network.jitter": value})
+    assert scn.network.jitter == pytest.approx(seconds, rel=1e-12, abs=0)
+
+
+@pytest.mark.parametrize(
+    ("value", "fragment"),
+    [
+        ("30", "a duration with a unit, e.g. 10ms or 0.01s (or a number of seconds)"),
+        ("-5ms", "a duration >= 0"),
+        (-0.005, "a duration >= 0"),
+        ("1e999s", "a finite duration"),
+        (True, "a duration: a number of seconds or a string with a unit"),
+    ],
+)
+def test_toml_duration_errors(value: object, fragment: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_scenario(CONFIGS / "paper-leaderless.toml", {"network.delay": value})
+    assert info.value.key == "network.delay"
+    assert fragment in info.value.expected
+
+
+def test_one_duration_parser() -> None:
+    from rallypoint.cli import sweep_grid
+    from rallypoint.scenario import validate
+    from rallypoint.scenario.durations import DurationError, parse_duration
+
+    assert parse_duration("20ms") == pytest.approx(0.02)
+    assert parse_duration("-0ms") == 0.0
+    with pytest.raises(DurationError, match=r"with a unit, e\.g\. 10ms or 0\.01s, got '10'"):
+        parse_duration("10")
+    # The sweep grid and the scenario both go through it; neither keeps a regex of its own.
+    assert not hasattr(sweep_grid, "_DURATION") and not hasattr(validate, "_DURATION")
+    with pytest.raises(ValueError, match="with a unit"):
+        sweep_grid.parse_delay("10")

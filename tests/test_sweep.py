@@ -63,7 +63,7 @@ T_S = 0.01  # paper-leaderless sample period
         ("20ms", 0.02),
         ("0.05s", 0.05),
         ("250us", 250e-6),
-        ("1.5", 1.5),
+        ("1.5s", 1.5),
         (" 100 ms ", 0.1),
         ("1e-3s", 1e-3),
     ],
@@ -72,9 +72,11 @@ def test_parse_delay(text: str, seconds: float) -> None:
     assert parse_delay(text) == pytest.approx(seconds, rel=1e-12, abs=0)
 
 
-@pytest.mark.parametrize("text", ["", "ms", "20xs", "-1ms", "nan", "inf", "20 m s", "1,2"])
+@pytest.mark.parametrize(
+    "text", ["", "ms", "20xs", "-1ms", "nan", "inf", "20 m s", "1,2", "1.5", "1e999s"]
+)
 def test_parse_delay_rejects(text: str) -> None:
-    with pytest.raises(ValueError, match="expected a delay"):
+    with pytest.raises(ValueError, match=r"expected a (finite )?duration"):
         parse_delay(text)
 
 

@@ -5,14 +5,35 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
+from rallypoint.cli.common import positive_float
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import CommandMsg
+
+#: Largest |x0| accepted. Positions are float64 and every vehicle computes gain × (x̂ − x0):
+#: 1e308 overflows to inf and the fleet's states turn to NaN; at 1e6 positions still
+#: resolve to ~1e-10, far below the stationary-consensus tolerances ([criteria] spread
+#: 0.05 by default), and no product of the control law comes near overflow.
+MAX_RALLY_POINT = 1e6
+
+
+def rally_point(text: str) -> float:
+    """argparse type: a finite number with |x| <= :data:`MAX_RALLY_POINT`."""
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(val) and abs(val) <= MAX_RALLY_POINT):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number with |x0| <= {MAX_RALLY_POINT:.0f}, got {text!r}"
+        )
+    return val
 
 
 def add_parser(sub: Any) -> None:
@@ -24,10 +45,17 @@ def add_parser(sub: Any) -> None:
         "Zenoh endpoint is found from runs/*/run.json unless --connect is given.",
     )
     p.add_argument("--fleet", required=True, help="fleet name of the running fleet")
-    p.add_argument("--rally-point", type=float, required=True, help="new rally point x0")
+    p.add_argument(
+        "--rally-point",
+        type=rally_point,
+        required=True,
+        help=f"new rally point x0: finite, |x0| <= {MAX_RALLY_POINT:.0f}",
+    )
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint of the fleet")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where to look for run.json")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the leader")
+    p.add_argument(
+        "--timeout", type=positive_float, default=10.0, help="seconds to wait for the leader"
+    )
     p.set_defaults(run=run)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from rallypoint.scenario.durations import duration_arg
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import Resolved, resolve
 
@@ -31,8 +32,8 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("network impairment (applied at each receiver)")
     g.add_argument("--loss", type=float, help="loss probability per message, e.g. 0.2")
     g.add_argument("--burst-length", type=float, help="mean loss burst (messages; > 1: bursty)")
-    g.add_argument("--delay", help="fixed delay, e.g. 30ms, 0.05s")
-    g.add_argument("--jitter", help="delay jitter, e.g. 10ms")
+    g.add_argument("--delay", type=duration_arg, help="fixed delay with a unit, e.g. 30ms, 0.05s")
+    g.add_argument("--jitter", type=duration_arg, help="delay jitter with a unit, e.g. 10ms")
     g.add_argument("--jitter-distribution", choices=["uniform", "normal", "exponential"])
     g.add_argument("--duplicate", type=float, help="duplication probability")
     g.add_argument("--reorder", type=float, help="reordering probability")

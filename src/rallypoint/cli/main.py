@@ -7,6 +7,7 @@ Exit codes: 0 success (the fleet reached stationary consensus, where that applie
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 
@@ -44,9 +45,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: A value that starts with a minus sign and a digit: ``-5ms``, ``-1e3``, ``-.5``.
+_NEGATIVE_VALUE = re.compile(r"^-\.?[0-9]")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--delay -5ms`` as ``--delay=-5ms``.
+
+    argparse takes a token starting with ``-`` for an option unless it is a plain number
+    (``-5``), so ``--delay -5ms`` or ``--rally-point -1e3`` would fail with "expected one
+    argument" instead of reaching the flag's own check (which says what is allowed). No
+    option of this command starts with a digit, so such a token is always a value.
+    """
+    out: list[str] = []
+    for token in argv:
+        prev = out[-1] if out else ""
+        is_flag = prev.startswith("--") and prev != "--" and "=" not in prev
+        if is_flag and _NEGATIVE_VALUE.match(token):
+            out[-1] = f"{prev}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script."""
-    args = build_parser().parse_args(argv)
+    tokens = join_negative_values(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(tokens)
     try:
         code: int = args.run(args)
     except ConfigError as exc:

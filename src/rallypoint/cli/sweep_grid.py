@@ -8,10 +8,10 @@ the grid into :class:`RunSpec` runs, and holds :class:`SweepMeta`, what the swee
 
 from __future__ import annotations
 
-import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+from rallypoint.scenario.durations import parse_duration
 
 __all__ = [
     "RunSpec",
@@ -25,20 +25,13 @@ __all__ = [
 
 # ---------------------------------------------------------------- parsing the axes
 
-_DURATION = re.compile(r"^\s*([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|us|µs)?\s*$")
-_UNIT_SECONDS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, None: 1.0}
-
 
 def parse_delay(text: str) -> float:
-    """Seconds >= 0 from ``"20ms"``, ``"0.05s"``, ``"250us"`` or a bare number of seconds.
+    """Seconds >= 0 from ``"20ms"``, ``"0.05s"``, ``"250us"`` or ``"0"`` (the unit is required).
 
     Raises ``ValueError`` with a one-line message otherwise.
     """
-    match = _DURATION.match(text)
-    seconds = float(match.group(1)) * _UNIT_SECONDS[match.group(2)] if match else math.nan
-    if not (math.isfinite(seconds) and seconds >= 0):
-        raise ValueError(f"expected a delay >= 0 like 0, 20ms, 0.05s or 250us, got {text!r}")
-    return seconds
+    return parse_duration(text)
 
 
 def _items(text: str, what: str) -> list[str]:

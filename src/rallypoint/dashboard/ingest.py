@@ -68,6 +68,14 @@ MAX_BACKLOG = 2_000_000
 STEP_KINDS = frozenset({KeyKind.TRUTH, KeyKind.ESTIMATE, KeyKind.CONTROL, KeyKind.REFERENCE})
 
 
+def ordinal(n: int) -> str:
+    """``1st``, ``2nd``, ``3rd``, ``4th``, ``11th``, ``12th``, ``22nd`` ..."""
+    if n % 100 in (11, 12, 13):
+        return f"{n}th"
+    suffix = {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
 def facts_from_brief(spec: DashboardBrief) -> LayoutFacts:
     """The layout facts of a dashboard brief."""
     run = spec.run
@@ -188,7 +196,7 @@ class DashboardIngest:
             self.factor *= 2
             self._say(
                 f"dashboard behind by {lag_s:.1f} s ({len(self.inbox)} samples waiting): "
-                f"logging every {self.factor}th step",
+                f"logging every {ordinal(self.factor)} step",
                 "WARN",
             )
         elif (
@@ -199,7 +207,7 @@ class DashboardIngest:
             self.factor //= 2
             self._say(
                 "dashboard caught up: logging "
-                + ("every step" if self.factor == 1 else f"every {self.factor}th step"),
+                + ("every step" if self.factor == 1 else f"every {ordinal(self.factor)} step"),
                 "INFO",
             )
         else:

@@ -205,8 +205,9 @@ def design(
 ) -> Design:
     """Design and certify the gains (ALGORITHM.md §3 Design procedure 1, §4, §5).
 
-    Raises TopologyError for a graph that cannot work (disconnected; a component without
-    an absolute measurement) and DesignError for weights or a design that fail.
+    Raises TopologyError for a graph that cannot work (leaderless and conventional: a
+    disconnected graph; leaderless and leader-follower: a component without a vehicle with
+    b_i = 1) and DesignError for weights or a design that fail.
     """
     ctrl = Controller(controller)
     w = weights or Weights()
@@ -219,9 +220,15 @@ def design(
     if np.linalg.matrix_rank(obs) < n_obs:
         raise DesignError("(C_o, A_o) is not observable for this disturbance shape and g1, g2")
 
-    topology.check_connected()
-    if ctrl is not Controller.CONVENTIONAL:
-        topology.check_absolute()
+    # Leader-follower needs only H = L + B ≻ 0 (ALGORITHM.md §1): each component of the
+    # graph reaches the rally point through its own vehicles that hear the leader. The
+    # other two agree on a point of their own, which needs one component.
+    if ctrl is Controller.LEADER_FOLLOWER:
+        topology.check_absolute(what="vehicle that hears the leader (b_i = 1)")
+    else:
+        topology.check_connected()
+        if ctrl is not Controller.CONVENTIONAL:
+            topology.check_absolute()
     spec = topology.spectra(need_h=ctrl is not Controller.CONVENTIONAL)
     q_c = np.asarray(w.Q_c, dtype=np.float64)
 

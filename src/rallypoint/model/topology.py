@@ -127,15 +127,19 @@ class Topology:
                 "are cut off from the rest"
             )
 
-    def check_absolute(self) -> None:
-        """Raise TopologyError unless every component holds a vehicle with b_i = 1 (H ≻ 0)."""
+    def check_absolute(self, what: str = "vehicle with an absolute measurement (b_i = 1)") -> None:
+        """Raise TopologyError unless every component holds a vehicle with b_i = 1 (H ≻ 0).
+
+        ``what`` names such a vehicle in the message (leader-follower: one that hears the
+        leader).
+        """
         for comp in self.components():
             if not any(self.b[k] > 0 for k in comp):
                 ids = ", ".join(str(k + 1) for k in comp[:10])
                 more = "…" if len(comp) > 10 else ""
                 raise TopologyError(
                     f"H = L + B is not positive definite: the component {{{ids}{more}}} has no "
-                    "vehicle with an absolute measurement (b_i = 1)"
+                    f"{what}"
                 )
 
     def spectra(self, *, need_h: bool = True) -> Spectra:

@@ -82,7 +82,7 @@ def parse_graph(top: Table, controller: str, seed: int, vehicles: int | None) ->
     rows = cols = graph_seed = None
     radius = None
     if kind == "edges":
-        n, edges = _explicit_edges(t, vehicles)
+        n, edges = _explicit_edges(t, top.data, vehicles)
     elif kind == "grid":
         if vehicles is not None:
             raise ConfigError(
@@ -139,7 +139,9 @@ def parse_graph(top: Table, controller: str, seed: int, vehicles: int | None) ->
     )
 
 
-def _explicit_edges(t: Table, vehicles: int | None) -> tuple[int, tuple[Edge, ...]]:
+def _explicit_edges(
+    t: Table, top: Mapping[str, object], vehicles: int | None
+) -> tuple[int, tuple[Edge, ...]]:
     key = t.key("edges")
     items = to_list(
         t.require("edges", " for kind = 'edges'"),
@@ -158,8 +160,10 @@ def _explicit_edges(t: Table, vehicles: int | None) -> tuple[int, tuple[Edge, ..
             raise ConfigError(
                 t.source, ekey, "[i, j] or [i, j, weight] with 1-based vehicle ids", describe(item)
             )
-        i = vehicle_id(item[0], t.source, f"{ekey}[0]", n_given)
-        j = vehicle_id(item[1], t.source, f"{ekey}[1]", n_given)
+        i = vehicle_id(item[0], t.source, ekey, None)
+        j = vehicle_id(item[1], t.source, ekey, None)
+        if n_given is not None and max(i, j) > n_given:
+            raise _out_of_range(t.source, ekey, (i, j), n_given, f"graph.n = {n_given}")
         weight = 1.0
         if len(item) == 3:
             weight = to_number(item[2], t.source, f"{ekey}[2]", gt=0)
@@ -180,7 +184,11 @@ def _explicit_edges(t: Table, vehicles: int | None) -> tuple[int, tuple[Edge, ..
             )
         seen[pair] = idx
         edges.append((*pair, weight))
-    n = n_given if n_given is not None else max(max(e[0], e[1]) for e in edges)
+    if n_given is not None:
+        n = n_given
+    else:
+        n = max(e[1] for e in edges)
+        _check_inferred_count(t, top, n, items)
     if vehicles is not None and vehicles != n:
         raise ConfigError(
             t.source,
@@ -189,6 +197,69 @@ def _explicit_edges(t: Table, vehicles: int | None) -> tuple[int, tuple[Edge, ..
             str(vehicles),
         )
     return n, tuple(edges)
+
+
+def _out_of_range(source: str, key: str, pair: tuple[int, int], n: int, why: str) -> ConfigError:
+    bad = max(pair)
+    return ConfigError(
+        source,
+        key,
+        f"vehicle ids in 1..{n} ({why})",
+        f"[{pair[0]}, {pair[1]}] (vehicle {bad} is out of range)",
+    )
+
+
+#: The per-vehicle arrays of a scenario, whose lengths are N (checked against an inferred N).
+_PER_VEHICLE = (
+    ("disturbance", "values"),
+    ("disturbance", "initial"),
+    ("initial", "x"),
+    ("initial", "v"),
+    ("initial", "observer"),
+)
+
+
+def _check_inferred_count(
+    t: Table, top: Mapping[str, object], n: int, items: list[list[int]]
+) -> None:
+    """Without ``graph.n`` the vehicle count is the largest id in the edges. When the
+    per-vehicle arrays written out agree on another count and the graph is the likelier
+    culprit, say so instead of blaming the arrays (issue 15): an id beyond the arrays that
+    leaves vehicles without edges (a typo such as [4, 9]), or an edge missing from the
+    last vehicle while several arrays agree on one more (one array alone is as likely to
+    hold one number too many, and gets its own size error).
+    """
+    sizes: dict[str, int] = {}
+    for section, k in _PER_VEHICLE:
+        table = top.get(section)
+        value = table.get(k) if isinstance(table, Mapping) else None
+        if isinstance(value, list):
+            sizes[f"{section}.{k}"] = len(value)
+    counts = set(sizes.values())
+    if len(counts) != 1 or n in counts or 0 in counts:
+        return
+    m = counts.pop()
+    used = {vid for item in items for vid in item[:2]}
+    if m < n and used >= set(range(1, n + 1)):
+        return
+    if m > n and len(sizes) < 2:
+        return
+    names = list(sizes)
+    arrays = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+    why = (
+        f"{arrays} give {m} vehicles; without graph.n the vehicle count is the largest id "
+        "in graph.edges"
+    )
+    if m < n:
+        idx, (i, j) = next((k, (e[0], e[1])) for k, e in enumerate(items) if max(e[:2]) > m)
+        raise _out_of_range(t.source, f"{t.key('edges')}[{idx}]", (i, j), m, why)
+    missing = f"vehicle {m}" if m == n + 1 else f"vehicles {n + 1}..{m}"
+    raise ConfigError(
+        t.source,
+        t.key("edges"),
+        f"an edge on {missing} ({why}; set graph.n = {m} for a vehicle without edges)",
+        f"edges on vehicles 1..{n} only",
+    )
 
 
 def _absolute(t: Table, controller: str, n: int) -> tuple[int, ...]:

@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import difflib
 import math
-import re
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
+from rallypoint.scenario.durations import DurationError, parse_duration
 from rallypoint.scenario.errors import ConfigError
-
-_DURATION = re.compile(r"^\s*([-+0-9.eE]+)\s*(s|ms|us|µs)?\s*$")
-_UNIT_SECONDS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, None: 1.0}
 
 
 def describe(value: object) -> str:
@@ -113,21 +110,24 @@ def to_integer(
 
 
 def to_duration(value: object, source: str, key: str) -> float:
-    """Seconds >= 0 from a number or a string with a unit: ``"30ms"``, ``"0.5s"``, ``"250us"``."""
+    """Seconds >= 0 from a TOML number (seconds) or a string with a unit: ``"30ms"``,
+    ``"0.5s"``, ``"250us"``. A string without a unit is rejected, as on the command line."""
     if isinstance(value, str):
-        match = _DURATION.match(value)
         try:
-            seconds = float(match.group(1)) * _UNIT_SECONDS[match.group(2)] if match else None
-        except ValueError:
-            seconds = None
-        if seconds is None or not math.isfinite(seconds) or seconds < 0:
-            raise ConfigError(
-                source,
-                key,
-                "seconds >= 0 as a number or a string like '30ms', '0.5s', '250us'",
-                describe(value),
-            )
-        return seconds
+            return parse_duration(value)
+        except DurationError as exc:
+            # TOML numbers are seconds: say so where the unit is what was wrong.
+            seconds = " (or a number of seconds)" if exc.unit else ""
+            raise ConfigError(source, key, exc.expected + seconds, describe(value)) from None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(
+            source,
+            key,
+            "a duration: a number of seconds or a string with a unit like '30ms', '0.5s'",
+            describe(value),
+        )
+    if value < 0:
+        raise ConfigError(source, key, "a duration >= 0 (it cannot be negative)", describe(value))
     return to_number(value, source, key, ge=0)
 
 
@@ -184,14 +184,14 @@ def check_symmetric(m: Sequence[Sequence[float]], source: str, key: str) -> None
 
 def vehicle_id(value: object, source: str, key: str, n: int | None) -> int:
     """A 1-based vehicle id, at most ``n`` when ``n`` is known."""
-    ids = f"1..{n}" if n is not None else ">= 1"
+    ids = f"in 1..{n}" if n is not None else ">= 1"
     if (
         isinstance(value, bool)
         or not isinstance(value, int)
         or value < 1
         or (n is not None and value > n)
     ):
-        raise ConfigError(source, key, f"a vehicle id (an integer in {ids})", describe(value))
+        raise ConfigError(source, key, f"a vehicle id (an integer {ids})", describe(value))
     return value
 
 
