@@ -482,3 +482,120 @@ def test_bad_override_names_the_key(runs: Runs) -> None:
     assert f"{LEADERLESS}: timing.sample_period: " in line
     assert "200 ms" in line and "largest stable" in line
     assert not (runs.cwd / "bad_ovr").exists()
+
+
+# ---------------------------------------------------------------- bad flags, in process
+# These run `main` in this process and stop at argument parsing or loading: no fleet, no
+# subprocess. Where today's code would have gone further, the config does not exist, so a
+# regression still cannot start a fleet.
+
+
+def cli_error(capsys: pytest.CaptureFixture[str], *argv: str | Path) -> str:
+    """The one stderr line of a command that must exit 2 (argparse or ConfigError)."""
+    from rallypoint.cli.main import main
+
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    captured = capsys.readouterr()
+    assert code == 2, captured
+    assert "Traceback" not in captured.err
+    lines = captured.err.splitlines()
+    assert len(lines) == 1, captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["up", "sweep"])
+def test_jitter_without_a_unit_is_an_error(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line = cli_error(capsys, command, tmp_path / "missing.toml", "--jitter", "10")
+    assert "--jitter: expected a duration with a unit, e.g. 10ms or 0.01s, got '10'" in line
+
+
+@pytest.mark.parametrize("argv", [["--delay", "-5ms"], ["--delay=-5ms"], ["--jitter", "-1ms"]])
+@pytest.mark.parametrize("command", ["up", "sweep"])
+def test_negative_durations_say_they_must_be_at_least_zero(
+    command: str, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line = cli_error(capsys, command, tmp_path / "missing.toml", *argv)
+    flag = argv[0].split("=")[0]
+    assert f"{flag}: expected a duration >= 0" in line, line
+    assert "expected one argument" not in line
+
+
+def test_up_durations_with_units_reach_the_scenario(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Parsed by the flag, checked again by the scenario: a missing file is the only error.
+    line = cli_error(capsys, "up", tmp_path / "missing.toml", "--delay", "30ms", "--jitter", "0")
+    assert "missing.toml: <file>: expected an existing scenario file" in line
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "1e308", "1000001", "-2e6", "x"])
+def test_rally_point_must_be_finite_and_bounded(
+    value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line = cli_error(capsys, "command", "--fleet", "f", "--rally-point", value, "--runs", tmp_path)
+    assert line.startswith("rallypoint command: error: argument --rally-point: expected a ")
+    assert f"got {value!r}" in line
+    if value != "x":
+        assert "|x0| <= 1000000" in line
+
+
+@pytest.mark.parametrize("value", ["-1e3", "1e6", "-1000000", "25"])
+def test_rally_point_in_bounds_is_accepted(
+    value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Accepted by the flag: the next error is that no fleet of that name has run here.
+    line = cli_error(capsys, "command", "--fleet", "f", "--rally-point", value, "--runs", tmp_path)
+    assert "--connect: no endpoint given" in line
+
+
+LF_TWO_COMPONENTS = """
+controller = "leader_follower"
+[graph]
+edges = [[1, 2], [1, 3], [4, 5]]  # {1, 2, 3} and {4, 5}
+absolute = [2, 4]                 # one vehicle of each hears the leader
+[disturbance]
+values = [2.0, 5.0, 3.0, 9.0, 4.0]
+[initial]
+x = [-10.0, 15.0, 10.0, -30.0, 20.0]
+[leader]
+profile = "constant"
+x0 = 7.5
+[timing]
+duration = 45.0
+"""
+
+
+def test_leader_follower_with_two_components_designs_and_simulates(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rallypoint.cli.main import main
+
+    path = tmp_path / "lf-two.toml"
+    path.write_text(LF_TWO_COMPONENTS, encoding="utf-8")
+    assert main(["design", str(path), "--json", "--no-delay-margin"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["certification"]["controller_max_real"] < 0
+    assert rep["certification"]["observer_max_real"] < 0
+    assert rep["spectra"]["mu1"] > 0
+    out = tmp_path / "out"
+    code = main(["simulate", str(path), "--out", str(out), "--no-figures", "--no-rerun"])
+    assert code == 0, capsys.readouterr()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["converged"] is True
+    assert s["final_x"] == pytest.approx([7.5] * 5, abs=0.05)
+
+
+def test_leader_follower_component_without_the_leader_names_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = LF_TWO_COMPONENTS.replace("absolute = [2, 4]", "absolute = [2, 3]")
+    path = tmp_path / "lf-cut.toml"
+    path.write_text(text, encoding="utf-8")
+    line = cli_error(capsys, "design", path)
+    assert f"{path}: graph.absolute: expected " in line
+    assert "the component {4, 5} has no vehicle that hears the leader" in line

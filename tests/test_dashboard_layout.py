@@ -219,9 +219,18 @@ def test_node_downsamples_when_behind_and_says_so(tmp_path: Path) -> None:
     c = node.counts
     assert node.factor_max == 2 and c.downsampled > 0
     assert c.received == c.logged + c.downsampled
-    assert any("behind" in e for e in node.events)
+    assert any("behind" in e and "logging every 2nd step" in e for e in node.events)
     steps, _ = Recording(tmp_path / "unit.rrd").scalars(layout.POS_TRUE)
     assert np.all(steps % 2 == 0)
+
+
+def test_ordinals() -> None:
+    from rallypoint.dashboard.ingest import ordinal
+
+    assert [ordinal(k) for k in (1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 64, 101, 112)] == [
+        "1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "23rd", "64th",
+        "101st", "112th",
+    ]  # fmt: skip
 
 
 def test_layout_paths_and_facts() -> None:

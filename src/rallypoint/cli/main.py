@@ -45,8 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-#: A value that starts with a minus sign and a digit: ``-5ms``, ``-1e3``, ``-.5``.
-_NEGATIVE_VALUE = re.compile(r"^-\.?[0-9]")
+#: A value that starts with a minus sign: ``-5ms``, ``-1e3``, ``-.5``, ``-inf``.
+_NEGATIVE_VALUE = re.compile(r"^-(\.?[0-9]|inf|nan)", re.IGNORECASE)
 
 
 def join_negative_values(argv: Sequence[str]) -> list[str]:
@@ -55,7 +55,8 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     argparse takes a token starting with ``-`` for an option unless it is a plain number
     (``-5``), so ``--delay -5ms`` or ``--rally-point -1e3`` would fail with "expected one
     argument" instead of reaching the flag's own check (which says what is allowed). No
-    option of this command starts with a digit, so such a token is always a value.
+    option of this command is ``-<digit>``, ``-inf`` or ``-nan``, so such a token is always
+    a value.
     """
     out: list[str] = []
     for token in argv:
