@@ -734,6 +734,7 @@ def test_leader_follower_two_components_each_hearing_the_leader_reach_the_rally_
     cert = res.design.certification
     assert cert.controller_max_real < 0 and cert.observer_max_real < 0
     assert cert.exhaustive and res.design.spectra.mu1 > 0
+    assert res.design.spectra.lambda2 == 0.0  # two components: L has two zero eigenvalues
     sim = simulate_sampled(
         res.law, res.topology, res.initial, res.scenario.timing.duration, profile=res.profile
     )

@@ -150,7 +150,9 @@ class Topology:
             return cached
         if self.n <= DENSE_LIMIT:
             lam = np.linalg.eigvalsh(self.laplacian.toarray())
-            lam[0] = 0.0 if abs(lam[0]) < 1e-9 * max(1.0, lam[-1]) else lam[0]
+            # L's zero eigenvalues (one per component: a leader-follower graph may have
+            # several) come out as ±1e-16 noise; report them as the zeros they are.
+            lam[np.abs(lam) < 1e-9 * max(1.0, lam[-1])] = 0.0
             mu = np.linalg.eigvalsh(self.reduced_laplacian.toarray()) if need_h else lam
             out = Spectra(lam, mu, float(lam[1]), float(lam[-1]), float(mu[0]), float(mu[-1]), True)
         else:
