@@ -127,15 +127,19 @@ class Topology:
                 "are cut off from the rest"
             )
 
-    def check_absolute(self) -> None:
-        """Raise TopologyError unless every component holds a vehicle with b_i = 1 (H ≻ 0)."""
+    def check_absolute(self, what: str = "vehicle with an absolute measurement (b_i = 1)") -> None:
+        """Raise TopologyError unless every component holds a vehicle with b_i = 1 (H ≻ 0).
+
+        ``what`` names such a vehicle in the message (leader-follower: one that hears the
+        leader).
+        """
         for comp in self.components():
             if not any(self.b[k] > 0 for k in comp):
                 ids = ", ".join(str(k + 1) for k in comp[:10])
                 more = "…" if len(comp) > 10 else ""
                 raise TopologyError(
                     f"H = L + B is not positive definite: the component {{{ids}{more}}} has no "
-                    "vehicle with an absolute measurement (b_i = 1)"
+                    f"{what}"
                 )
 
     def spectra(self, *, need_h: bool = True) -> Spectra:
@@ -146,7 +150,9 @@ class Topology:
             return cached
         if self.n <= DENSE_LIMIT:
             lam = np.linalg.eigvalsh(self.laplacian.toarray())
-            lam[0] = 0.0 if abs(lam[0]) < 1e-9 * max(1.0, lam[-1]) else lam[0]
+            # L's zero eigenvalues (one per component: a leader-follower graph may have
+            # several) come out as ±1e-16 noise; report them as the zeros they are.
+            lam[np.abs(lam) < 1e-9 * max(1.0, lam[-1])] = 0.0
             mu = np.linalg.eigvalsh(self.reduced_laplacian.toarray()) if need_h else lam
             out = Spectra(lam, mu, float(lam[1]), float(lam[-1]), float(mu[0]), float(mu[-1]), True)
         else:
