@@ -34,6 +34,7 @@ from rallypoint.model.reference import simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import outcome_fields, write_json
+from rallypoint.report.verdict import judge
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
@@ -210,6 +211,7 @@ class Launcher:
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
         # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
         report = design_report(self.res, with_delay_margin=False)
+        self.max_stable_period: float | None = report.get("max_stable_sample_period")
         write_json(self.run_dir / "design.json", report)
         physics, vehicles, leader = build_briefs(self.res, run)
         briefs: dict[str, Path] = {}
@@ -434,7 +436,15 @@ class Launcher:
         summary["dashboard"] = self._dashboard_report()
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")
-        code = 0 if summary["converged"] and not self.died and not summary["interrupted"] else 1
+        verdict = judge(
+            summary,
+            self.res.tolerances,
+            max_stable_period=self.max_stable_period,
+            time_scale=self.run_info.time_scale,
+        )
+        summary["verdict"], summary["verdict_reason"] = verdict.status, verdict.reason
+        write_json(self.run_dir / "summary.json", summary)
+        code = verdict.exit_code
         return LaunchResult(self.run_dir, summary, code)
 
     def _summary(

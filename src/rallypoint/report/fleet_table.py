@@ -46,4 +46,6 @@ def render_fleet_summary(s: dict[str, Any], run_dir: Path) -> str:
                 f"{v['steps_with_missing_inputs']:7d}"
             )
     lines.append(f"  converged: {'yes' if s.get('converged') else 'NO'}   ({run_dir}/summary.json)")
+    if s.get("verdict_reason"):
+        lines.append(f"  verdict    {s['verdict']}: {s['verdict_reason']}")
     return "\n".join(lines)
