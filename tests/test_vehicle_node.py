@@ -159,14 +159,6 @@ def test_realtime_neighbour_a_step_ahead_is_used_at_its_own_stamp(
     drive(monkeypatch, b, scenario)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="realtime _ready(k) is 'newest stamp >= k' per source, so an estimate 3[k+1] "
-    "that overtakes 3[k] makes step k run at once on hold-last 3[k-1] instead of waiting "
-    "until t_k + input_wait*T_s for 3[k] (docs/runtime.md: 'if an input is still missing at "
-    "t_k + input_wait*T_s ...'); 3[k] arriving inside the wait is then ignored, and the step "
-    "is counted neither in missed_inputs nor in the link's lost counter",
-)
 def test_realtime_overtaking_estimate_does_not_run_the_step_before_its_deadline(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -241,13 +233,6 @@ def test_realtime_missing_estimate_runs_at_the_deadline_with_hold_last(
     drive(monkeypatch, b, scenario)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="VehicleNode._on_deadline counts a missing input in LinkCounters.missing but never "
-    "records the stamp in the mailbox's missed set (only NewestMailbox.wait_for does), so an "
-    "estimate arriving after its step's deadline is never counted as late: "
-    "HealthMsg.links[].late is always 0 in realtime",
-)
 def test_realtime_estimate_after_the_deadline_is_counted_late(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -182,6 +182,13 @@ class NewestMailbox(Generic[T]):
         counters.age_last_ns = age
         return best
 
+    def missed(self, source: Hashable, k: int) -> None:
+        """Step ``k`` went ahead without ``source``'s stamp ``k``: count it missing, and late
+        if it still arrives."""
+        counters = self.counters(source)
+        counters.missing += 1
+        counters._missed.append(k)
+
     def _ready(self, source: Hashable, k: int) -> bool:
         newest = self._newest_k.get(source)
         return newest is not None and newest >= k
@@ -225,7 +232,5 @@ class NewestMailbox(Generic[T]):
             return True
         for source in wanted:
             if not self._ready(source, k):
-                counters = self.counters(source)
-                counters.missing += 1
-                counters._missed.append(k)
+                self.missed(source, k)
         return False

@@ -196,11 +196,9 @@ class VehicleNode:
     def _ready(self, k: int) -> bool:
         if self.lockstep:
             return all(link.complete(k) for link in self.links.values())
-        for s in self.sources:
-            newest = self.box.newest_k(s)
-            if newest is None or newest < k:
-                return False
-        return True
+        # Realtime: the stamp itself, not a newer one — a stamp k+1 that overtook k must not
+        # start step k on a held value while k may still come within the input wait.
+        return all(self.box.get(s, k) is not None for s in self.sources)
 
     def _advance(self) -> None:
         """Run every step whose inputs are complete (lock held)."""
@@ -276,9 +274,8 @@ class VehicleNode:
                 return
             self.missed_inputs += 1
             for s in self.sources:
-                newest = self.box.newest_k(s)
-                if newest is None or newest < k:
-                    self.box.counters(s).missing += 1
+                if self.box.get(s, k) is None:
+                    self.box.missed(s, k)
             self._run_step(k)
             self._advance()
 
