@@ -142,3 +142,28 @@ def test_an_exception_in_a_step_stops_the_fleet_loudly(
     err = capsys.readouterr().err
     assert "ZeroDivisionError: injected" in err and "Traceback" in err
     assert err.count("Traceback") == 1  # printed once, not once per later sample
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_lockstep_never_stalls_when_the_transport_drops_messages(seed: int) -> None:
+    # 1 % of all deliveries vanish at the transport (not the impairment layer): every node
+    # re-sends what it last published when the fleet goes quiet, receivers admit each stamp
+    # once, so a loss costs a resend period and the run still equals the reference.
+    rng = np.random.default_rng(seed)
+    dropped = {"n": 0}
+
+    def fault(key: str, payload: bytes, to: str) -> tuple[float, ...]:
+        if to != "launcher" and rng.random() < 0.01:
+            dropped["n"] += 1
+            return ()
+        return (0.0,)
+
+    res = _resolved("paper-leaderless", 2.0)
+    run = _run(res, fault=fault, lockstep_resend_s=0.05, lockstep_timeout_s=10.0)
+    x_ref, v_ref = _reference(res)
+    assert dropped["n"] > 20
+    assert set(run.exit_codes.values()) == {0}, run.exit_codes
+    np.testing.assert_allclose(run.x, x_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run.v, v_ref, rtol=0, atol=1e-9)
+    resent = sum(v._part.resent for v in run.vehicles if v._part is not None)
+    assert resent > 0

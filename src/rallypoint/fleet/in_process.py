@@ -28,6 +28,7 @@ from rallypoint.fleet.assemble import build_briefs
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.leader_node import LeaderNode
 from rallypoint.runtime.memory_bus import Fault, MemoryBus
+from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.physics_node import PhysicsNode
 from rallypoint.runtime.vehicle_node import VehicleNode
 from rallypoint.scenario.resolve import Resolved
@@ -60,6 +61,7 @@ async def run_in_process(
     fault: Fault | None = None,
     fleet: str = "in-process",
     lockstep_timeout_s: float = 20.0,
+    lockstep_resend_s: float = 0.2,
     timeout_s: float = 600.0,
 ) -> InProcessRun:
     """Run ``res`` as a lockstep fleet on a :class:`MemoryBus` with ``fault`` scripted on it.
@@ -80,6 +82,7 @@ async def run_in_process(
         zenoh={},
         has_leader=res.profile is not None,
         lockstep_timeout_s=lockstep_timeout_s,
+        lockstep_resend_s=lockstep_resend_s,
         seed=res.scenario.seed,
     )
     physics_brief, vehicle_briefs, leader_brief = build_briefs(res, run)
@@ -134,8 +137,14 @@ async def run_in_process(
                 await _until(ready.wait_for(expected, None), all_tasks)
                 put_start.put(encode(StartMsg(time.time_ns(), run.time_scale, run.sample_period)))
                 await _until(done.wait(), all_tasks)
-                # Every node ends by itself after the last step; a stop covers the rest.
-                await asyncio.wait(all_tasks, timeout=5.0)
+                # Lockstep nodes linger (re-sending their last messages) until the stop,
+                # which is repeated until all have left: it can be lost like any message.
+                stop = encode(StopMsg("run over"))
+                for _ in range(50):
+                    put_stop.put(stop)
+                    _, pending = await asyncio.wait(all_tasks, timeout=0.1)
+                    if not pending:
+                        break
         finally:
             if not all(task.done() for task in all_tasks):
                 put_stop.put(encode(StopMsg("in-process run over")))
@@ -143,10 +152,7 @@ async def run_in_process(
             for task in all_tasks:
                 task.cancel()
             await asyncio.gather(*all_tasks, return_exceptions=True)
-    codes = {
-        name: (None if task.cancelled() or task.exception() else task.result())
-        for name, task in tasks.items()
-    }
+    codes = {name: _exit_code(task, reasons.get(name)) for name, task in tasks.items()}
     ks = sorted(truth)
     return InProcessRun(
         k=np.array(ks, dtype=np.int64),
@@ -173,6 +179,13 @@ async def _until(wait: Coroutine[Any, Any, Any], tasks: list[asyncio.Task[int]])
         if failed and not waiter.done():
             waiter.cancel()
             raise RuntimeError(f"in-process fleet: a node failed ({_describe(failed)})")
+
+
+def _exit_code(task: asyncio.Task[int], reason: str | None) -> int | None:
+    """The node's exit code as its process would report it; None: it had to be cancelled."""
+    if task.cancelled():
+        return exit_code_for(reason) if reason is not None else None
+    return None if task.exception() is not None else task.result()
 
 
 def _describe(tasks: list[asyncio.Task[int]]) -> str:

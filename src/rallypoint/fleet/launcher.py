@@ -57,6 +57,8 @@ from rallypoint.wire.messages import (
 #: 10 the mesh is 10 % faster per loop, so the small fleets stay peer to peer.
 MESH_MAX = 12
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
+#: lockstep Zenoh lease: how long a silent (starved, stopped) process keeps its links
+LOCKSTEP_LEASE_S = 10.0
 #: children exit on their own this long after the last step before they are signalled
 CLEAN_EXIT_S = 3.0
 CHILD_ENV = {
@@ -153,6 +155,9 @@ class Launcher:
         With ``connect`` (e.g. a router on another host) everyone connects there instead.
         """
         z = self.scn.zenoh
+        # Lockstep has no deadline to miss: a process starved by a loaded host (or stopped
+        # for a while) must not lose its links, so the lease is long there.
+        lease = z.lease if self.scn.timing.clock == "realtime" else max(z.lease, LOCKSTEP_LEASE_S)
         mode = env_mode() or z.mode
         mode = "peer" if mode == "router" else mode
         connect = env_connect() or tuple(z.connect)
@@ -174,7 +179,7 @@ class Launcher:
             connect=connect,
             multicast_scouting=z.multicast_scouting,
             gossip=z.gossip,
-            lease_s=z.lease,
+            lease_s=lease,
             config_file=z.config_file or None,
         )
         seeds = list(connect) or [
@@ -186,7 +191,7 @@ class Launcher:
             "connect": seeds,
             "multicast_scouting": z.multicast_scouting,
             "gossip": z.gossip,
-            "lease_s": z.lease,
+            "lease_s": lease,
             "config_file": z.config_file or None,
         }
         self.seeds = seeds
@@ -426,10 +431,13 @@ class Launcher:
                 # A clean finish: every process publishes its final health and exits by
                 # itself (exit 0); a stop covers the rest, signals (by pid) the stragglers.
                 await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
-                await _exited(children, CLEAN_EXIT_S if started and not self.died else 0.0)
-                if children.running():
-                    put_stop.put(encode(StopMsg("run over")))
-                    await _exited(children, 1.0)
+                # Lockstep processes linger after their last step, re-sending what they
+                # sent last in case it was lost, until this stop: then all exit 0.
+                await _exited(
+                    children,
+                    CLEAN_EXIT_S if started and not self.died else 0.0,
+                    lambda: put_stop.put(encode(StopMsg("run over"))),
+                )
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
@@ -503,10 +511,17 @@ class Launcher:
         return body
 
 
-async def _exited(children: ChildProcesses, timeout_s: float) -> None:
-    """Wait up to ``timeout_s`` for every child to exit on its own."""
+async def _exited(children: ChildProcesses, timeout_s: float, nudge: Callable[[], None]) -> None:
+    """Wait up to ``timeout_s`` for every child to exit on its own; ``nudge()`` (the stop)
+    first and then every 0.5 s, for a child that missed it."""
     deadline = time.monotonic() + timeout_s
-    while children.running() and time.monotonic() < deadline:
+    last = 0.0
+    while True:
+        if time.monotonic() - last >= 0.5:
+            nudge()
+            last = time.monotonic()
+        if not children.running() or time.monotonic() >= deadline:
+            return
         await asyncio.sleep(0.05)
 
 

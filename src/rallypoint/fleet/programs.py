@@ -33,7 +33,7 @@ from rallypoint.runtime.briefs import (
     VehicleBrief,
     read_brief,
 )
-from rallypoint.runtime.participant import ERROR_PREFIX, LAUNCHER_LOST
+from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
 from rallypoint.wire.keys import ROLES
 
@@ -193,11 +193,8 @@ async def _supervise(brief: Brief) -> int:
     try:
         return await task
     except asyncio.CancelledError:
-        why = reason[0] if reason else "cancelled"
-        print(f"stopped: {why}", flush=True)
-        if why.startswith(ERROR_PREFIX) or why == LAUNCHER_LOST:
-            return 1  # a handler raised (traceback in the log), or nobody runs the run
-        return 0 if reason and not why.startswith("SIG") else 130
+        print(f"stopped: {reason[0] if reason else 'cancelled'}", flush=True)
+        return exit_code_for(reason[0] if reason else None)
 
 
 def main(role: str, argv: Sequence[str] | None = None) -> int:

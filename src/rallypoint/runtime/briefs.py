@@ -45,8 +45,11 @@ class RunInfo:
     dashboard: bool = False
     #: realtime: how long past its deadline a step waits for missing inputs (fraction of T_s)
     input_wait: float = 0.5
-    #: lockstep: give up (and fail the run) if a step's inputs take longer than this
-    lockstep_timeout_s: float = 20.0
+    #: lockstep: re-publish the last messages after this long without progress (a message
+    #: lost on the way then costs this long, not the run)
+    lockstep_resend_s: float = 1.0
+    #: lockstep: give up (and fail the run) after this long without any progress
+    lockstep_timeout_s: float = 60.0
     #: run seed: every impaired link draws its faults from a stream seeded by it
     seed: int = 0
 

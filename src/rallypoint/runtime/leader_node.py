@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from rallypoint.runtime.briefs import LeaderBrief
 from rallypoint.runtime.clock import RealtimeClock
-from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.participant import Participant, lockstep_linger
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import CommandMsg, ReferenceMsg, TruthMsg
 
@@ -59,7 +59,7 @@ class LeaderNode:
             part.on(keys.command, CommandMsg, self._on_command)
             if run.clock == "lockstep":
                 part.on(keys.truth, TruthMsg, self._on_truth)
-            put = part.publisher(keys.reference)
+            put = part.publisher(keys.reference, remember=2 if run.clock == "lockstep" else 0)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", i) for i in self.spec.absolute
             ]
@@ -70,7 +70,11 @@ class LeaderNode:
             if run.clock == "lockstep":
                 put(ReferenceMsg(k=0, t=0.0, x0=self.x0(0)))
                 while not part.stopped.is_set():
-                    k = await self._tick.get()
+                    try:
+                        k = await asyncio.wait_for(self._tick.get(), run.lockstep_resend_s)
+                    except TimeoutError:
+                        part.resend_recent()  # a reference lost on the way stalls everyone
+                        continue
                     if k >= run.steps:
                         break
                     put(ReferenceMsg(k=k + 1, t=(k + 1) * ts, x0=self.x0(k + 1)))
@@ -81,5 +85,11 @@ class LeaderNode:
                     put(ReferenceMsg(k=k, t=k * ts, x0=self.x0(k)))
                     if part.stopped.is_set():
                         break
+            if run.clock == "lockstep":
+                await lockstep_linger(
+                    part,
+                    resend_after_s=run.lockstep_resend_s,
+                    give_up_after_s=run.lockstep_timeout_s,
+                )
             await asyncio.sleep(0.2)
         return 0

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from typing import Self, TypeVar
 
@@ -38,6 +39,20 @@ from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
 ERROR_PREFIX = "error: "
 #: the reason a process stops when the launcher's liveliness token went (exit code 1)
 LAUNCHER_LOST = "launcher lost"
+
+
+def exit_code_for(reason: str | None) -> int:
+    """A stopped process's exit code from why it stopped.
+
+    0 the launcher said stop; 1 a handler raised, or the launcher was lost (nobody runs
+    the run); 130 a signal (``SIGINT``, ``SIGTERM``) or no reason at all.
+    """
+    if reason is None:
+        return 130
+    if reason.startswith(ERROR_PREFIX) or reason == LAUNCHER_LOST:
+        return 1
+    return 130 if reason.startswith("SIG") else 0
+
 
 M = TypeVar("M", bound=Message)
 
@@ -70,6 +85,9 @@ class Participant:
         self.stopped = asyncio.Event()
         self._watcher: AliveSet | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._recent: list[tuple[KeyPublisher, deque[bytes]]] = []
+        #: payloads re-published by :meth:`resend_recent`
+        self.resent = 0
         #: called (on the loop thread) when the launcher says stop or disappears
         self.on_stop = on_stop
 
@@ -151,19 +169,50 @@ class Participant:
         if self.on_stop is not None:
             self.on_stop(reason)
 
-    def publisher(self, key: str, *, express: bool = True) -> Callable[[Message], None]:
+    def publisher(
+        self, key: str, *, express: bool = True, remember: int = 0
+    ) -> Callable[[Message], None]:
         """A reliable (congestion BLOCK) publisher; returns ``put(msg)``.
 
         ``express`` (default) sends each message at once instead of batching: the control
         loop is latency-bound, and with BLOCK nothing is dropped (only express + DROP lost
-        messages in our measurements).
+        messages in our measurements). ``remember`` keeps the last that many payloads for
+        :meth:`resend_recent`.
         """
         pub: KeyPublisher = self.node.publisher(key, reliable=True, express=express)
+        if not remember:
 
-        def put(msg: Message) -> None:
-            pub.put(encode(msg))
+            def put(msg: Message) -> None:
+                pub.put(encode(msg))
 
-        return put
+            return put
+        recent: deque[bytes] = deque(maxlen=remember)
+        self._recent.append((pub, recent))
+
+        def put_remembered(msg: Message) -> None:
+            payload = encode(msg)
+            recent.append(payload)
+            pub.put(payload)
+
+        return put_remembered
+
+    def resend_recent(self) -> int:
+        """Re-publish every remembered payload (lockstep, after no progress); returns how many.
+
+        Lockstep messages are idempotent by stamp (each receiver admits a stamp once), so a
+        copy of a message that did arrive costs nothing, and one that was lost is replaced.
+        Why the last *two*: a neighbour may be one step ahead and still need the estimate
+        before the newest.
+        """
+        with self.lock:
+            batch = [(pub, list(recent)) for pub, recent in self._recent]
+        count = 0
+        for pub, payloads in batch:
+            for payload in payloads:
+                pub.put(payload)
+                count += 1
+        self.resent += count
+        return count
 
     async def ready(self, peers: list[str], timeout: float) -> None:
         """Wait for every peer's alive token, then declare our readiness token."""
@@ -196,3 +245,52 @@ class Participant:
     def peer_alive(self, role: str, index: int = 0) -> str:
         """The alive-token key of a peer."""
         return self.keys.alive(role, index)
+
+
+async def lockstep_watch(
+    part: Participant,
+    done: asyncio.Event,
+    progress: Callable[[], int],
+    *,
+    resend_after_s: float,
+    give_up_after_s: float,
+) -> int | None:
+    """Lockstep: wait for ``done``; re-publish recent messages after every quiet period.
+
+    ``progress()`` is the node's step counter. While it does not move, the node re-sends
+    what it last published every ``resend_after_s``, so a message lost on the way (a link
+    re-established, a dropped sample) costs time, never the run. Returns None when done or
+    stopped, else the step at which nothing moved for ``give_up_after_s`` (a real stall:
+    a peer is gone, not slow).
+    """
+    last, quiet = progress(), 0.0
+    while not (done.is_set() or part.stopped.is_set()):
+        try:
+            await asyncio.wait_for(done.wait(), resend_after_s)
+        except TimeoutError:
+            now = progress()
+            if now != last:
+                last, quiet = now, 0.0
+                continue
+            quiet += resend_after_s
+            if quiet >= give_up_after_s:
+                return now
+            part.resend_recent()
+    return None
+
+
+async def lockstep_linger(
+    part: Participant, *, resend_after_s: float, give_up_after_s: float
+) -> None:
+    """Lockstep, after this node's last step: keep re-sending until the launcher says stop.
+
+    A neighbour may still wait for our last message; if that one was lost, only we can
+    replace it. Gives up after ``give_up_after_s`` (the launcher is gone or late).
+    """
+    waited = 0.0
+    while not part.stopped.is_set() and waited < give_up_after_s:
+        try:
+            await asyncio.wait_for(part.stopped.wait(), resend_after_s)
+        except TimeoutError:
+            waited += resend_after_s
+            part.resend_recent()

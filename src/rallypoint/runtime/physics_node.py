@@ -28,7 +28,7 @@ from rallypoint.runtime.clock import LoopStats, RealtimeClock, finite_or_zero, p
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
-from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import (
     ControlMsg,
@@ -299,8 +299,11 @@ class PhysicsNode:
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()
             keys = part.keys
-            self._put_sensor = [part.publisher(keys.sensor(i + 1)) for i in range(self.n)]
-            self._put_truth = part.publisher(keys.truth)
+            remember = 2 if run.clock == "lockstep" else 0  # re-sent when the fleet is quiet
+            self._put_sensor = [
+                part.publisher(keys.sensor(i + 1), remember=remember) for i in range(self.n)
+            ]
+            self._put_truth = part.publisher(keys.truth, remember=remember)
             put_health = part.publisher(keys.physics_health, express=False)
             part.on_direct(keys.all_controls, ControlMsg, self._on_control)
             if run.has_leader:
@@ -323,22 +326,19 @@ class PhysicsNode:
                 with part.lock:
                     self._started = True
                     self._lockstep_advance()
-                last = -2
-                while not (self._finished.is_set() or part.stopped.is_set()):
-                    try:
-                        await asyncio.wait_for(self._finished.wait(), run.lockstep_timeout_s)
-                    except TimeoutError:
-                        with part.lock:
-                            k = self.published
-                        if k == last:
-                            print(
-                                f"physics: no progress at step {k} for "
-                                f"{run.lockstep_timeout_s:g} s",
-                                flush=True,
-                            )
-                            ok = False
-                            break
-                        last = k
+                stalled = await lockstep_watch(
+                    part,
+                    self._finished,
+                    lambda: self.published,
+                    resend_after_s=run.lockstep_resend_s,
+                    give_up_after_s=run.lockstep_timeout_s,
+                )
+                if stalled is not None:
+                    print(
+                        f"physics: no progress at step {stalled} for {run.lockstep_timeout_s:g} s",
+                        flush=True,
+                    )
+                    ok = False
             else:
                 clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
                 self._clock = clock
@@ -361,6 +361,7 @@ class PhysicsNode:
                     extra={
                         "final": 1,
                         "late_controls": self.late_controls,
+                        "resent": part.resent,
                         "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
                         "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
                         "work_max_ms": finite_or_zero(s["work"]["max_ms"]),
@@ -376,6 +377,12 @@ class PhysicsNode:
                     },
                 )
             )
+            if run.clock == "lockstep" and ok:
+                await lockstep_linger(
+                    part,
+                    resend_after_s=run.lockstep_resend_s,
+                    give_up_after_s=run.lockstep_timeout_s,
+                )
             await asyncio.sleep(0.2)
         return 0 if ok else 1
 

@@ -39,7 +39,7 @@ from rallypoint.runtime.clock import (
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
-from rallypoint.runtime.participant import Participant
+from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import (
     ControlMsg,
@@ -291,24 +291,23 @@ class VehicleNode:
             self._loop.call_soon(self._on_deadline, k)
 
     async def _watchdog(self) -> bool:
-        """Lockstep: fail if no step completes within ``lockstep_timeout_s``."""
+        """Lockstep: re-send on quiet periods; fail after ``lockstep_timeout_s`` of none."""
         assert self._part is not None and self._finished is not None
-        last = -1
-        while not self._finished.is_set():
-            try:
-                await asyncio.wait_for(self._finished.wait(), self.run.lockstep_timeout_s)
-            except TimeoutError:
-                with self._part.lock:
-                    k = self.next_k
-                if k == last:
-                    print(
-                        f"vehicle {self.spec.id}: no progress at step {k} for "
-                        f"{self.run.lockstep_timeout_s:g} s",
-                        flush=True,
-                    )
-                    return False
-                last = k if k is not None else -1
-        return True
+        stalled = await lockstep_watch(
+            self._part,
+            self._finished,
+            lambda: -1 if self.next_k is None else self.next_k,
+            resend_after_s=self.run.lockstep_resend_s,
+            give_up_after_s=self.run.lockstep_timeout_s,
+        )
+        if stalled is None:
+            return True
+        print(
+            f"vehicle {self.spec.id}: no progress at step {stalled} for "
+            f"{self.run.lockstep_timeout_s:g} s",
+            flush=True,
+        )
+        return False
 
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
@@ -318,8 +317,10 @@ class VehicleNode:
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()
             keys = part.keys
-            self._put_control = part.publisher(keys.control(spec.id))
-            self._put_estimate = part.publisher(keys.estimate(spec.id))
+            # Lockstep remembers what it sent, to re-send it when the fleet goes quiet.
+            remember = 2 if self.lockstep else 0
+            self._put_control = part.publisher(keys.control(spec.id), remember=remember)
+            self._put_estimate = part.publisher(keys.estimate(spec.id), remember=remember)
             put_health = part.publisher(keys.health(spec.id), express=False)
             part.on_direct(keys.sensor(spec.id), SensorMsg, self._on_sensor)
             for j, _ in self.neighbours:
@@ -359,6 +360,12 @@ class VehicleNode:
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k
                 put_health(self._health(final=True))
+            if run.clock == "lockstep" and ok:
+                await lockstep_linger(
+                    part,
+                    resend_after_s=run.lockstep_resend_s,
+                    give_up_after_s=run.lockstep_timeout_s,
+                )
             # Let the last messages leave before the session closes.
             await asyncio.sleep(0.2)
         return 0 if ok else 1
@@ -456,6 +463,7 @@ class VehicleNode:
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
+            "resent": self._part.resent if self._part is not None else 0,
             "skipped_steps": self.skipped_steps,
             **process_usage(memory=final),
         }
