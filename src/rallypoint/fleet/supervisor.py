@@ -58,7 +58,9 @@ class FaultEvent:
     detected_by: str  # "exit code" | "liveliness"
     detected_at_s: float  # wall seconds since the run's start (the epoch)
     sim_time_s: float | None  # simulated time of the newest truth then
-    action: str  # "stop the run" | "restart" | "continue" | "give up: …"
+    action: str  # "stop the run" | "restart in 0.5 s" | "continue" | …
+    #: CLOCK_MONOTONIC seconds at detection: comparable with other processes on this host
+    detected_monotonic: float = 0.0
     rejoined_at_s: float | None = None
 
 
@@ -107,6 +109,9 @@ class Supervisor:
         if member is None:
             member = self.members[name] = Member(name, name.split("-")[0])
         member.proc = proc
+        # A respawned process starts with a clean slate: should it die before its token
+        # ever appears, it must still be noticed (and respawned or failed).
+        member.lost_at, member.lost_reported, member.alive = None, False, False
         if proc is not None:
             self.say(f"started {name} (pid {proc.pid})")
         return member
@@ -189,6 +194,7 @@ class Supervisor:
             detected_at_s=self._since_start(),
             sim_time_s=self.sim_time(),
             action=action,
+            detected_monotonic=time.monotonic(),
         )
         member.events.append(event)
         self.events.append(event)

@@ -1,0 +1,161 @@
+"""The supervisor's decisions, on fake processes (no fleet): policy, backoff, hangs, who may
+be respawned. The real-process behaviour is in tests/test_supervision.py."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import time
+from typing import cast
+
+from rallypoint.fleet.supervisor import HUNG_GRACE_S, Supervisor, describe_exit
+from rallypoint.scenario.schema import SupervisionSpec
+
+PREFIX = "rallypoint/f"
+
+
+class FakeProc:
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.code: int | None = None
+
+    def poll(self) -> int | None:
+        return self.code
+
+
+def _sup(policy: str = "fail", **kw: float) -> tuple[Supervisor, io.StringIO]:
+    out = io.StringIO()
+    sup = Supervisor(SupervisionSpec(vehicle=policy, **kw), out=out, sim_time=lambda: 1.5)  # type: ignore[arg-type]
+    return sup, out
+
+
+def _proc(pid: int) -> subprocess.Popen[bytes]:
+    return cast("subprocess.Popen[bytes]", FakeProc(pid))
+
+
+def test_exit_codes_are_named() -> None:
+    assert describe_exit(-9) == "killed by SIGKILL"
+    assert describe_exit(-19) == "killed by SIGSTOP"
+    assert describe_exit(1) == "exited with code 1"
+
+
+def test_a_failure_before_the_start_always_ends_the_run() -> None:
+    sup, _ = _sup("restart")
+    p = _proc(10)
+    sup.add("vehicle-2", p)
+    cast(FakeProc, p).code = 1
+    assert sup.poll() == []
+    assert sup.failure == "vehicle-2 exited with code 1 (detected by exit code)"
+
+
+def test_a_killed_vehicle_fails_the_run_by_default_and_says_so() -> None:
+    sup, out = _sup()
+    p = _proc(11)
+    sup.add("vehicle-3", p)
+    sup.epoch_mono = time.monotonic()
+    sup.on_alive(f"{PREFIX}/alive/vehicle/3")
+    sup.on_lost(f"{PREFIX}/alive/vehicle/3")
+    cast(FakeProc, p).code = -9
+    sup.poll()
+    assert sup.failure == "vehicle-3 killed by SIGKILL (detected by liveliness)"
+    (event,) = sup.timeline()
+    assert event["action"] == "stop the run" and event["sim_time_s"] == 1.5
+    assert "vehicle-3 killed by SIGKILL at t=1.50 s: stop the run" in out.getvalue()
+    sup.poll()
+    assert len(sup.timeline()) == 1  # reported once
+
+
+def test_restart_backs_off_doubling_and_gives_up_after_max() -> None:
+    sup, _ = _sup("restart", max_restarts=2, backoff=0.0)
+    sup.epoch_mono = time.monotonic()
+    actions = []
+    for attempt in range(3):
+        p = _proc(20 + attempt)
+        sup.add("vehicle-1", p)
+        if attempt:
+            assert sup.on_ready(f"{PREFIX}/ready/vehicle/1") is not None  # rejoined
+        cast(FakeProc, p).code = -9
+        sup.poll()
+        actions.append(sup.timeline()[-1]["action"])
+        due = sup.poll()  # the respawn is due from the next poll on
+        if attempt < 2:
+            assert [m.name for m in due] == ["vehicle-1"]
+    assert actions == [
+        "restart in 0 s",
+        "restart in 0 s",
+        "stop the run (gave up after 2 restarts)",
+    ]
+    assert sup.failure is not None and sup.timeline()[0]["rejoined_at_s"] is not None
+
+
+def test_restart_delay_doubles() -> None:
+    sup, _ = _sup("restart", max_restarts=5, backoff=0.5)
+    sup.epoch_mono = time.monotonic()
+    delays = []
+    for attempt in range(3):
+        p = _proc(30 + attempt)
+        sup.add("vehicle-4", p)
+        sup.members["vehicle-4"].down = False
+        cast(FakeProc, p).code = 1
+        sup.poll()
+        delays.append(sup.timeline()[-1]["action"])
+        sup.members["vehicle-4"].restart_due = None
+    assert delays == ["restart in 0.5 s", "restart in 1 s", "restart in 2 s"]
+
+
+def test_a_hand_started_vehicle_is_supervised_by_liveliness_and_never_respawned() -> None:
+    sup, _ = _sup("restart")
+    sup.add("vehicle-5")  # no process: started by hand on another host
+    sup.epoch_mono = time.monotonic()
+    sup.on_alive(f"{PREFIX}/alive/vehicle/5")
+    sup.on_lost(f"{PREFIX}/alive/vehicle/5")
+    (event,) = sup.timeline()
+    assert event["detected_by"] == "liveliness"
+    assert event["action"] == "stop the run (started by hand: cannot respawn it)"
+    assert sup.failure is not None
+
+
+def test_a_spawned_process_whose_token_went_but_that_still_runs_is_hung() -> None:
+    sup, _ = _sup()
+    p = _proc(40)
+    sup.add("vehicle-2", p)
+    sup.epoch_mono = time.monotonic()
+    sup.on_lost(f"{PREFIX}/alive/vehicle/2")
+    sup.poll()
+    assert sup.timeline() == []  # not yet: it may be dying
+    time.sleep(HUNG_GRACE_S + 0.05)
+    sup.poll()
+    (event,) = sup.timeline()
+    assert event["what"].startswith("hung") and sup.failure is not None
+
+
+def test_a_lost_dashboard_is_reported_and_the_fleet_goes_on() -> None:
+    sup, _ = _sup()
+    p = _proc(50)
+    sup.add("dashboard", p)
+    sup.epoch_mono = time.monotonic()
+    cast(FakeProc, p).code = 1
+    sup.poll()
+    assert sup.timeline()[0]["action"] == "continue" and sup.failure is None
+
+
+def test_physics_loss_ends_the_run_whatever_the_policy() -> None:
+    sup, _ = _sup("restart")
+    p = _proc(60)
+    sup.add("physics", p)
+    sup.epoch_mono = time.monotonic()
+    cast(FakeProc, p).code = -9
+    sup.poll()
+    assert sup.failure == "physics killed by SIGKILL (detected by exit code)"
+
+
+def test_exits_after_the_run_is_over_are_not_failures() -> None:
+    sup, _ = _sup()
+    p = _proc(70)
+    sup.add("vehicle-1", p)
+    sup.epoch_mono = time.monotonic()
+    sup.closing = True
+    cast(FakeProc, p).code = 130
+    sup.on_lost(f"{PREFIX}/alive/vehicle/1")
+    sup.poll()
+    assert sup.timeline() == [] and sup.failure is None
