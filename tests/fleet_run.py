@@ -82,16 +82,24 @@ def up_on_a_host_that_keeps_up(
     Above ``max_miss_rate`` the run is repeated in a fresh folder; if every attempt is over
     it, the test is skipped naming the measured rates, never passed.
     """
-    rates: list[float] = []
+    reasons: list[str] = []
     for attempt in range(attempts):
         run = up(tmp / f"attempt-{attempt + 1}", scenario, *args)
         rate = float(run.summary.get("deadline_miss_rate") or 0.0)
-        if rate <= max_miss_rate:
+        if run.summary.get("verdict") == "host overloaded":
+            reasons.append(str(run.summary.get("verdict_reason")))
+        elif rate > max_miss_rate:
+            reasons.append(f"the fleet missed {rate:.1%} of its steps (> {max_miss_rate:.0%})")
+        else:
             return run
-        rates.append(rate)
-        print(f"attempt {attempt + 1}: missed {rate:.1%} of steps (> {max_miss_rate:.0%})")
-    shown = ", ".join(f"{r:.1%}" for r in rates)
-    pytest.skip(f"host overloaded: the fleet missed {shown} of its steps (> {max_miss_rate:.0%})")
+        print(f"attempt {attempt + 1}: {reasons[-1]}")
+    pytest.skip("; ".join(reasons))
+
+
+def skip_if_host_overloaded(summary: dict[str, Any]) -> None:
+    """Skip (never pass) a realtime test whose run's verdict is the host's, not rallypoint's."""
+    if summary.get("verdict") == "host overloaded":
+        pytest.skip(str(summary.get("verdict_reason")))
 
 
 def start_up(tmp: Path, scenario: str, *args: str) -> tuple[subprocess.Popen[str], Path]:

@@ -22,15 +22,10 @@ from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
-from tests.fleet_run import config
+from tests.fleet_run import config, skip_if_host_overloaded
 from tests.live_up import LiveUp, children_gone, kill
 
 pytestmark = pytest.mark.slow
-
-
-def _skip_if_host_overloaded(summary: dict[str, object]) -> None:
-    if summary.get("verdict") == "host overloaded":
-        pytest.skip(str(summary.get("verdict_reason")))
 
 
 def test_a_killed_vehicle_fails_the_run_naming_it_and_leaves_nothing(tmp_path: Path) -> None:
@@ -77,7 +72,7 @@ def test_a_killed_vehicle_is_restarted_rejoins_and_the_fleet_converges(tmp_path:
     assert event["rejoined_at_s"] > event["detected_at_s"]
     assert set(s["exit_codes"].values()) == {0}  # the respawned vehicle finished too
     assert s["died"] == []
-    _skip_if_host_overloaded(s)
+    skip_if_host_overloaded(s)
     assert s["converged"] and run.code == 0, s["verdict_reason"]
 
 
