@@ -57,6 +57,7 @@ def test_lockstep_fleet_equals_reference_at_every_step(
     for v in s["processes"]["vehicles"].values():
         assert v["final"] and v["steps_with_stale_inputs"] == 0
     assert s["rejects_total"] == 0
+    assert set(s["exit_codes"].values()) == {0}  # a clean finish: every child exits by itself
     assert_no_children_left(s)
 
 

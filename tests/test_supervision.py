@@ -188,3 +188,44 @@ def test_lockstep_survives_a_process_stopped_longer_than_the_realtime_lease(
     ref = simulate_sampled(res.law, res.topology, res.initial, 20.0, record_every=1)
     truth = run.truth()
     np.testing.assert_allclose(truth["x"], ref.trajectory.x, rtol=0, atol=1e-9)
+
+
+def test_a_connect_endpoint_nobody_listens_on_fails_fast_naming_it(tmp_path: Path) -> None:
+    port = free_tcp_port()  # nothing listens there
+    scenario = tmp_path / "dead.toml"
+    scenario.write_text(
+        Path(config("paper-leaderless")).read_text()
+        + f'\n[zenoh]\nconnect = ["{loopback_endpoint(port)}"]\n'
+    )
+    out = subprocess.run(
+        [
+            *(sys.executable, "-m", "rallypoint.cli.main", "up", str(scenario)),
+            *("--no-dashboard", "--clock", "lockstep", "--runs", str(tmp_path / "runs")),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 1
+    (line,) = [ln for ln in out.stderr.splitlines() if "error" in ln]
+    assert loopback_endpoint(port) in line and "Unable to connect" in line
+    assert ".rs:" not in line  # no Rust source locations for the user
+
+
+def test_an_unwritable_runs_folder_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    out = subprocess.run(
+        [
+            *(sys.executable, "-m", "rallypoint.cli.main", "up", config("paper-leaderless")),
+            *("--runs", str(blocker / "runs")),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines()[-1] == (
+        f"rallypoint up: error: --runs {blocker / 'runs'}: cannot write there (Not a directory)"
+    )
+    assert "Traceback" not in out.stderr

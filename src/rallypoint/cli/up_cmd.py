@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import signal
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ from rallypoint.cli.common import (
     positive_float,
 )
 from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
+from rallypoint.runtime.session import SessionError
 from rallypoint.wire.keys import ROLES
 
 
@@ -93,6 +95,19 @@ def _spawn_set(text: str) -> frozenset[str]:
     return roles
 
 
+def _writable(runs: Path) -> bool:
+    """The runs folder can take a run directory; else one line on stderr (exit 2)."""
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=runs, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        print(f"rallypoint up: error: --runs {runs}: cannot write there ({why})", file=sys.stderr)
+        return False
+    return True
+
+
 async def _launch(launcher: Launcher) -> LaunchResult:
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGINT, launcher.interrupted.set)
@@ -152,13 +167,19 @@ def run(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         grpc_port=args.grpc_port,
     )
+    if not _writable(args.runs):
+        return 2
     launcher = Launcher(res, opts)
     print(
         f"rallypoint up: run {launcher.run_id}, fleet {launcher.fleet}, N = {res.topology.n}, "
         f"{res.scenario.timing.clock}",
         file=sys.stderr,
     )
-    result = asyncio.run(_launch(launcher))
+    try:
+        result = asyncio.run(_launch(launcher))
+    except SessionError as exc:  # e.g. a connect endpoint nobody listens on
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 1
     from rallypoint.report.fleet_table import render_fleet_summary
 
     if args.json:
@@ -174,8 +195,6 @@ def run(args: argparse.Namespace) -> int:
 
 def up_supports(flag: str) -> bool:
     """Whether this installation's ``rallypoint up`` has ``flag`` (e.g. ``--no-dashboard``)."""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="rallypoint")
     sub = parser.add_subparsers()
     add_parser(sub)

@@ -57,6 +57,8 @@ from rallypoint.wire.messages import (
 #: 10 the mesh is 10 % faster per loop, so the small fleets stay peer to peer.
 MESH_MAX = 12
 #: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
+#: how long the launcher tries the scenario's ``connect`` endpoints before it gives up
+CONNECT_TIMEOUT_MS = 5000
 #: lockstep Zenoh lease: how long a silent (starved, stopped) process keeps its links
 LOCKSTEP_LEASE_S = 10.0
 #: children exit on their own this long after the last step before they are signalled
@@ -181,6 +183,13 @@ class Launcher:
             gossip=z.gossip,
             lease_s=lease,
             config_file=z.config_file or None,
+            # A router or seed nobody listens on must fail the run now, naming it, not
+            # after the whole ready timeout (Zenoh's peers otherwise retry in silence).
+            extra=(
+                {"connect/timeout_ms": CONNECT_TIMEOUT_MS, "connect/exit_on_failure": True}
+                if connect
+                else {}
+            ),
         )
         seeds = list(connect) or [
             e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen

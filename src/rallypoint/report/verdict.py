@@ -111,7 +111,7 @@ def judge(
     if host:
         return Verdict(
             "host overloaded",
-            f"host overloaded: {'; '.join(host)}: the result is the host's, not the "
-            f"algorithm's (not converged: {failed})",
+            f"{'; '.join(host)}: the result is the host's, not the algorithm's "
+            f"(not converged: {failed})",
         )
-    return Verdict("not converged", f"not converged: {failed}")
+    return Verdict("not converged", failed)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import re
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -131,7 +132,9 @@ def _insert(config: zenoh.Config, key: str, value: Any) -> None:
 
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    line = text.splitlines()[0] if text else type(exc).__name__
+    # Zenoh appends where in its Rust source the error arose: noise to a user.
+    return re.sub(r" at /\S+\.rs:\d+\.?$", "", line)
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
