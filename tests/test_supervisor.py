@@ -159,3 +159,27 @@ def test_exits_after_the_run_is_over_are_not_failures() -> None:
     sup.on_lost(f"{PREFIX}/alive/vehicle/1")
     sup.poll()
     assert sup.timeline() == [] and sup.failure is None
+
+
+def test_a_loss_right_after_the_launcher_itself_stalled_is_the_hosts_fault() -> None:
+    sup, _ = _sup()
+    sup.add("vehicle-2")  # hand-started: judged by liveliness alone
+    sup.epoch_mono = time.monotonic()
+    sup.poll()
+    time.sleep(0.6)  # the launcher did not run for more than half a 1 s lease
+    sup.poll()
+    sup.on_lost(f"{PREFIX}/alive/vehicle/2")
+    (event,) = sup.timeline()
+    assert "host overloaded" in event["what"] and sup.failure_is_host
+    assert sup.worst_gap_s >= 0.6
+
+
+def test_a_loss_while_the_launcher_keeps_time_is_the_processs_fault() -> None:
+    sup, _ = _sup()
+    sup.add("vehicle-2")
+    sup.epoch_mono = time.monotonic()
+    for _ in range(3):
+        sup.poll()
+        time.sleep(0.1)
+    sup.on_lost(f"{PREFIX}/alive/vehicle/2")
+    assert not sup.failure_is_host and "host" not in sup.timeline()[0]["what"]

@@ -72,6 +72,8 @@ async def run_in_process(
     t = res.scenario.timing
     if t.clock != "lockstep":
         raise ValueError("run_in_process: lockstep scenarios only (timing.clock)")
+    if res.scenario.faults:  # a scripted kill would take this whole process with it
+        raise ValueError("run_in_process: [[faults]] need real processes (rallypoint up)")
     run = RunInfo(
         fleet=fleet,
         n=res.topology.n,

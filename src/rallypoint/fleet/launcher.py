@@ -36,6 +36,7 @@ from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import outcome_fields, write_json
 from rallypoint.report.verdict import judge
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
+from rallypoint.runtime.fault_script import INCARNATION_ENV
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
 from rallypoint.scenario.load import scenario_to_toml
@@ -138,6 +139,14 @@ class Launcher:
             self.scn.supervision,
             out=opts.out if opts.progress else None,
             sim_time=lambda: self.sim_time,
+            faults=self.scn.faults,
+            lease_s=self.scn.zenoh.lease
+            if self.scn.timing.clock == "realtime"
+            else max(self.scn.zenoh.lease, LOCKSTEP_LEASE_S),
+            # a scripted hang lasts ``for`` simulated seconds: in realtime, wall = sim / scale
+            hang_scale=1.0 / self.scn.timing.time_scale
+            if self.scn.timing.clock == "realtime"
+            else 1.0,
         )
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
@@ -219,6 +228,15 @@ class Launcher:
             has_leader=self.res.profile is not None,
             dashboard=self.with_dashboard,
             seed=self.scn.seed,
+            faults=[
+                {
+                    "process": f.process,
+                    "action": f.action,
+                    "at_step": round(f.at / t.sample_period),
+                    "for_s": f.hold,
+                }
+                for f in self.scn.faults
+            ],
         )
         self.run_info = run
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -389,10 +407,12 @@ class Launcher:
             with children:
 
                 def spawn(name: str) -> None:
+                    member = sup.members.get(name)
+                    incarnation = str(member.restarts if member is not None else 0)
                     proc = children.spawn(
                         program_argv(name.split("-")[0], briefs[name]),
                         self.run_dir / "logs" / f"{name}.log",
-                        env=env,
+                        env={**env, INCARNATION_ENV: incarnation},
                     )
                     self.names[proc.pid] = name
                     sup.add(name, proc)
@@ -485,6 +505,9 @@ class Launcher:
             predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
         body: dict[str, Any] = {
             "faults": self.supervisor.timeline(),
+            "failure_is_host": self.supervisor.failure_is_host,
+            "launcher_worst_stall_s": self.supervisor.worst_gap_s,
+            "scripted_faults": self.supervisor.scripted(),
             "scenario": self.scn.name,
             "controller": res.design.controller.value,
             "mode": "fleet",

@@ -24,14 +24,16 @@ console as it happens (``vehicle-3 killed by SIGKILL at t=10.02 s: restarting in
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, TextIO
 
-from rallypoint.scenario.schema import SupervisionSpec
+from rallypoint.scenario.schema import ProcessFault, SupervisionSpec
 
 __all__ = ["FaultEvent", "Member", "Supervisor", "describe_exit"]
 
@@ -90,16 +92,29 @@ class Supervisor:
         *,
         out: TextIO | None,
         sim_time: Callable[[], float | None],
+        faults: Sequence[ProcessFault] = (),
+        hang_scale: float = 1.0,
+        lease_s: float = 1.0,
     ) -> None:
         self.policy = policy
         self.out = out
         self.sim_time = sim_time
+        #: ``[[faults]]``: the launcher resumes scripted hangs and respawns scripted restarts
+        self.script = [ScriptedFault(f) for f in faults]
+        self.hang_scale = hang_scale
         self.members: dict[str, Member] = {}
         self.events: list[FaultEvent] = []
         #: set when a failure ends the run: the cause, for summary.json's ``died``
         self.failure: str | None = None
         self.epoch_mono: float | None = None  # when the run started (monotonic)
         self.closing = False  # the run is over: exits are expected now
+        #: the Zenoh lease: a launcher that did not run for that long cannot judge liveliness
+        self.lease_s = lease_s
+        self._last_tick: float | None = None
+        self._starved_at: float | None = None
+        self.worst_gap_s = 0.0
+        #: the failure that ended the run was the host's (a starved launcher), not a process's
+        self.failure_is_host = False
 
     # --- members -------------------------------------------------------------------------
 
@@ -165,6 +180,8 @@ class Supervisor:
         """Exit codes and hung processes (every 0.1 s); returns members due for a respawn."""
         now = time.monotonic()
         due: list[Member] = []
+        self._note_tick(now)
+        self._resume_scripted_hangs(now)
         for member in self.members.values():
             proc = member.proc
             if proc is not None and not member.down and not self.closing:
@@ -181,9 +198,32 @@ class Supervisor:
                 due.append(member)
         return due
 
+    def _note_tick(self, now: float) -> None:
+        """The poll runs every 0.1 s: a much longer gap means the launcher itself starved."""
+        if self._last_tick is not None:
+            gap = now - self._last_tick
+            self.worst_gap_s = max(self.worst_gap_s, gap)
+            if gap > self.lease_s / 2:
+                self._starved_at = now
+        self._last_tick = now
+
+    def _host_starved(self) -> bool:
+        """Whether the launcher went unscheduled for half a lease within the last lease + 1 s:
+        then a lost token may be its own starvation (links time out both ways), not a hang."""
+        return self._starved_at is not None and time.monotonic() - self._starved_at < (
+            self.lease_s + 1.0
+        )
+
     def _failed(self, member: Member, what: str, by: str) -> None:
         if member.lost_reported:
             return
+        host = (
+            by == "liveliness"
+            and what.startswith(("hung", "liveliness"))
+            and (self._host_starved())
+        )
+        if host:
+            what += f" — the launcher itself stalled {self.worst_gap_s:.1f} s: host overloaded"
         member.lost_reported = True
         member.down = True
         action = self._decide(member)
@@ -205,10 +245,14 @@ class Supervisor:
             member.restart_due = time.monotonic() + delay
         elif action != "continue" and self.failure is None:
             self.failure = f"{member.name} {what} (detected by {by})"
+            self.failure_is_host = host
 
     def _decide(self, member: Member) -> str:
         if member.role == "dashboard":
             return "continue"
+        scripted = self._take(member.name, "restart")
+        if scripted is not None:
+            return f"restart in {self.policy.backoff * 2**member.restarts:g} s (scripted)"
         if member.role != "vehicle" or self.epoch_mono is None:
             return "stop the run"
         if self.policy.vehicle != "restart":
@@ -242,3 +286,64 @@ class Supervisor:
     def timeline(self) -> list[dict[str, Any]]:
         """The fault timeline for summary.json."""
         return [asdict(e) for e in self.events]
+
+    # --- scripted faults ([[faults]]) ----------------------------------------------------
+
+    def _take(self, name: str, action: str) -> ScriptedFault | None:
+        for s in self.script:
+            if s.fault.process == name and s.fault.action == action and not s.seen:
+                s.seen = True
+                return s
+        return None
+
+    def _resume_scripted_hangs(self, now: float) -> None:
+        """A process that stopped itself for a scripted hang gets SIGCONT when it is over."""
+        for s in self.script:
+            if s.fault.action != "hang" or s.resumed:
+                continue
+            member = self.members.get(s.fault.process)
+            if member is None or member.proc is None or member.proc.poll() is not None:
+                continue
+            if s.stopped_at is None:
+                if _stopped(member.proc.pid):
+                    s.seen, s.stopped_at = True, now
+                continue
+            if now - s.stopped_at >= s.fault.hold * self.hang_scale:
+                os.kill(member.proc.pid, signal.SIGCONT)
+                s.resumed = True
+                self.say(f"{member.name} resumed after its scripted hang of {s.fault.hold:g} s")
+
+    def scripted(self) -> list[dict[str, Any]]:
+        """``[[faults]]`` and whether each was seen to happen, for summary.json."""
+        return [
+            {
+                "process": s.fault.process,
+                "action": s.fault.action,
+                "at": s.fault.at,
+                "for": s.fault.hold,
+                "happened": s.seen
+                or any(
+                    e.process == s.fault.process and e.sim_time_s is not None for e in self.events
+                ),
+            }
+            for s in self.script
+        ]
+
+
+@dataclass
+class ScriptedFault:
+    """One ``[[faults]]`` entry as the launcher follows it."""
+
+    fault: ProcessFault
+    seen: bool = False
+    stopped_at: float | None = None
+    resumed: bool = False
+
+
+def _stopped(pid: int) -> bool:
+    """Whether ``pid`` is stopped (state T in /proc): a scripted hang has begun."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rfind(")") + 2 :].startswith("T")

@@ -95,6 +95,8 @@ def judge(
     if summary.get("interrupted"):
         return Verdict("interrupted", "interrupted (Ctrl-C or SIGTERM)")
     died = summary.get("died") or []
+    if died and summary.get("failure_is_host"):
+        return Verdict("host overloaded", f"{died[0]}: the result is the host's, not the fleet's")
     if died:
         return Verdict("failed", "; ".join(str(d) for d in died))
     host = []

@@ -52,6 +52,8 @@ class RunInfo:
     lockstep_timeout_s: float = 60.0
     #: run seed: every impaired link draws its faults from a stream seeded by it
     seed: int = 0
+    #: scripted process faults: {"process", "action", "at_step", "for_s"} (fault_script.py)
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
     def zenoh_settings(self) -> ZenohSettings:
         """The Zenoh settings for this process."""

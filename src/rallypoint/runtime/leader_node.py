@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 from rallypoint.runtime.briefs import LeaderBrief
 from rallypoint.runtime.clock import RealtimeClock
+from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.participant import Participant, lockstep_linger
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import CommandMsg, ReferenceMsg, TruthMsg
@@ -54,6 +55,7 @@ class LeaderNode:
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         run, ts = self.run, self.run.sample_period
+        script = FaultScript(run.faults, "leader")
         async with Participant(run, "leader", 0, self.on_stop, self.transport) as part:
             keys = part.keys
             part.on(keys.command, CommandMsg, self._on_command)
@@ -77,11 +79,13 @@ class LeaderNode:
                         continue
                     if k >= run.steps:
                         break
+                    script.check(k + 1)
                     put(ReferenceMsg(k=k + 1, t=(k + 1) * ts, x0=self.x0(k + 1)))
             else:
                 clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
                 for k in range(run.steps + 1):
                     await clock.sleep_until(k)
+                    script.check(k)
                     put(ReferenceMsg(k=k, t=k * ts, x0=self.x0(k)))
                     if part.stopped.is_set():
                         break

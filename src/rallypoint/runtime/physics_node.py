@@ -25,6 +25,7 @@ from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
 from rallypoint.runtime.clock import LoopStats, RealtimeClock, finite_or_zero, process_usage
+from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
@@ -79,6 +80,7 @@ class PhysicsNode:
         self._switch_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._period_k = 0  # realtime: the open period [t_k, t_k+1) controls now land in
         self._vehicle_ids = list(range(1, self.n + 1))
+        self.script = FaultScript(spec.run.faults, "physics")
         # Receiver-side impairment of the control links (network.impair_control).
         self.imp: dict[int, LinkImpairment] = {}
         for name, prm in spec.impair.items():
@@ -268,6 +270,8 @@ class PhysicsNode:
         run = self.run
         while self._started and self.published < run.steps:
             k = self.published
+            if self.script:
+                self.script.check(k + 1)
             if k >= 0:
                 if not all(self._have(i, k) for i in self._vehicle_ids):
                     return
@@ -417,6 +421,8 @@ class PhysicsNode:
         for k in range(run.steps + 1):
             if clock.block_until(k, halt) is None:
                 return
+            if self.script:
+                self.script.check(k)
             t0 = time.monotonic_ns()
             with part.lock:
                 if k > 0:

@@ -36,6 +36,7 @@ from rallypoint.runtime.clock import (
     process_usage,
     sorted_tail,
 )
+from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
@@ -95,6 +96,7 @@ class VehicleNode:
         self.predicted_uses = 0
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
+        self.script = FaultScript(spec.run.faults, f"vehicle-{spec.id}")
         # Receiver-side impairment per input link, each with its own seeded stream.
         self.imp: dict[int, LinkImpairment] = {}
         for name, prm in spec.impair.items():
@@ -231,6 +233,8 @@ class VehicleNode:
         """Compute and publish step k (lock held)."""
         assert self._put_control is not None and self._put_estimate is not None
         assert self.stats is not None
+        if self.script:
+            self.script.check(k)
         t0 = time.monotonic_ns()
         self._release(k)
         u, self.est, stale = self._step(k, self.est)

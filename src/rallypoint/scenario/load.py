@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.scenario.errors import ConfigError
+from rallypoint.scenario.faults import parse_faults
 from rallypoint.scenario.graph import parse_graph
 from rallypoint.scenario.schema import CONTROLLERS, Scenario
 from rallypoint.scenario.sections import (
@@ -51,6 +52,7 @@ _TOP = (
     "zenoh",
     "rerun",
     "supervision",
+    "faults",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -150,6 +152,13 @@ def _build(
     zenoh = parse_zenoh(top, base_dir)
     rerun = parse_rerun(top)
     supervision = parse_supervision(top, timing.clock)
+    faults = parse_faults(
+        top,
+        n=graph.n,
+        has_leader=leader is not None,
+        duration=timing.duration,
+        clock=timing.clock,
+    )
     top.done()
     return Scenario(
         source=source,
@@ -170,6 +179,7 @@ def _build(
         rerun=rerun,
         leader=leader,
         supervision=supervision,
+        faults=faults,
     )
 
 
@@ -230,6 +240,10 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         rerun=asdict(s.rerun),
         supervision=asdict(s.supervision),
     )
+    if s.faults:
+        out["faults"] = [
+            {"process": f.process, "action": f.action, "at": f.at, "for": f.hold} for f in s.faults
+        ]
     result: dict[str, Any] = _lists(out)
     return result
 

@@ -242,6 +242,16 @@ class RerunSpec:
     grpc_port: int = 9876
 
 
+@dataclass(frozen=True)
+class ProcessFault:
+    """``[[faults]]``: ``process`` does ``action`` at simulated time ``at`` (scenario/faults.py)."""
+
+    process: str
+    action: str
+    at: float
+    hold: float = 0.0  # hang: seconds stopped (TOML key ``for``)
+
+
 #: what the launcher may do when a vehicle fails ([supervision] vehicle)
 VEHICLE_POLICIES = ("fail", "restart")
 
@@ -277,3 +287,4 @@ class Scenario:
     rerun: RerunSpec
     leader: LeaderSpec | None = None
     supervision: SupervisionSpec = field(default_factory=lambda: SupervisionSpec())
+    faults: tuple[ProcessFault, ...] = ()

@@ -1,0 +1,114 @@
+"""``[[faults]]``: process faults scripted at simulated times, with real processes.
+
+The target process does the fault to itself at an exact step, so a lockstep run with a
+scripted fault is reproducible: the same summary twice for the same seed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rallypoint.model.reference import simulate_sampled
+from rallypoint.scenario.errors import ConfigError
+from rallypoint.scenario.load import load_scenario
+from rallypoint.scenario.resolve import resolve
+from tests.fleet_run import config, scenario_with, skip_if_host_overloaded, up
+
+DETERMINISTIC = (
+    "steps_seen",
+    "final_x",
+    "final_v",
+    "verdict",
+    "verdict_reason",
+    "died",
+    "exit_codes",
+    "scripted_faults",
+)
+
+
+def _fault(process: str, action: str, at: float, hold: float | None = None) -> str:
+    text = f'[[faults]]\nprocess = "{process}"\naction = "{action}"\nat = {at}\n'
+    return text + (f"for = {hold}\n" if hold is not None else "")
+
+
+@pytest.mark.slow
+def test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice(tmp_path: Path) -> None:
+    scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-3", "kill", 1.0))
+    args = ("--clock", "lockstep", "--duration", "3", "--no-dashboard")
+    a, b = up(tmp_path / "a", scn, *args), up(tmp_path / "b", scn, *args)
+    for key in DETERMINISTIC:
+        assert a.summary[key] == b.summary[key], key
+    assert a.code == b.code == 1
+    assert a.summary["steps_seen"] == 101  # truth 0..100: the kill came at step 100
+    (event,) = a.summary["faults"]
+    assert (event["process"], event["what"], event["sim_time_s"]) == (
+        "vehicle-3",
+        "killed by SIGKILL",
+        1.0,
+    )
+    assert a.summary["scripted_faults"][0]["happened"] is True
+
+
+@pytest.mark.slow
+def test_a_scripted_hang_in_lockstep_changes_nothing_but_time(tmp_path: Path) -> None:
+    scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-2", "hang", 1.0, 2.0))
+    run = up(tmp_path, scn, "--clock", "lockstep", "--duration", "4", "--no-dashboard")
+    s = run.summary
+    assert s["faults"] == [] and s["died"] == []
+    assert s["scripted_faults"] == [
+        {"process": "vehicle-2", "action": "hang", "at": 1.0, "for": 2.0, "happened": True}
+    ]
+    assert s["run_phase_s"] > 2.0  # it did stop for 2 s
+    res = resolve(load_scenario(config("paper-leaderless"), {"timing.duration": 4.0}))
+    ref = simulate_sampled(res.law, res.topology, res.initial, 4.0, record_every=1)
+    np.testing.assert_allclose(run.truth()["x"], ref.trajectory.x, rtol=0, atol=1e-9)
+    assert set(s["exit_codes"].values()) == {0}
+
+
+@pytest.mark.slow
+def test_a_scripted_restart_in_realtime_rejoins(tmp_path: Path) -> None:
+    scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-5", "restart", 2.0))
+    run = up(tmp_path, scn, "--duration", "8", "--no-dashboard")
+    s = run.summary
+    (event,) = s["faults"]
+    assert event["process"] == "vehicle-5" and event["action"].endswith("(scripted)")
+    assert event["rejoined_at_s"] is not None
+    assert s["died"] == [] and set(s["exit_codes"].values()) == {0}
+    skip_if_host_overloaded(s)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (_fault("vehicle-9", "kill", 1.0), "faults[0].process: expected vehicle-1 .. vehicle-5"),
+        (_fault("vehicle-1", "kill", 99.0), "faults[0].at: expected a time before the end"),
+        (_fault("vehicle-1", "hang", 1.0), "faults[0].for: expected the seconds"),
+        (_fault("physics", "restart", 1.0), "faults[0].action: expected kill, exit or hang"),
+        (_fault("vehicle-1", "explode", 1.0), "faults[0].action: expected one of"),
+    ],
+)
+def test_bad_faults_are_one_line_errors_naming_the_key(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    scn = scenario_with(tmp_path, "paper-leaderless", text)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(scn, {"timing.duration": 40.0})
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_restart_is_refused_in_lockstep(tmp_path: Path) -> None:
+    scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-1", "restart", 1.0))
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.action: expected kill, exit or hang"):
+        load_scenario(scn, {"timing.clock": "lockstep"})
+
+
+def test_faults_survive_the_run_config_round_trip(tmp_path: Path) -> None:
+    from rallypoint.scenario.load import scenario_from_dict, scenario_to_dict
+
+    scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-2", "hang", 1.0, 2.0))
+    s = load_scenario(scn)
+    assert scenario_from_dict(scenario_to_dict(s), s.source) == s
+    assert s.faults[0].hold == 2.0
