@@ -1,9 +1,11 @@
 """Sampled-loop stability: per-mode spectral radius, largest stable T_s, delay margin.
 
-ALGORITHM.md §6. The sampled closed loop is block triangular in (state, estimation error):
+docs/algorithm.md §6. The sampled closed loop is block triangular in (state, estimation error):
 its spectral radius is the max over per-mode problems — modes of L (or H) for the
 controller, modes of H (or L) for the observer. The delay margin needs the whole
-augmented system, because hold-last neighbour delays break the modal decomposition.
+augmented system, because stale neighbour estimates break the modal decomposition (under
+every staleness policy: ``aligned`` pairs own and neighbour estimates of one stamp, but
+the −α_v v̂_i term and the innovation still mix stamps).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
+from rallypoint.model.delay_system import delay_system_matrix
 from rallypoint.model.design import INTERVAL_PROBES, Controller, Design
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
@@ -106,90 +109,33 @@ def max_stable_sample_period(
 
 
 def delay_augmented_matrix(
-    design: Design, topology: Topology, sample_period: float, delay: int
+    design: Design, topology: Topology, sample_period: float, delay: int, policy: str = "hold"
 ) -> sp.csr_matrix:
-    """One step of the fleet when every neighbour estimate is ``delay`` periods old (hold-last).
+    """One step of the fleet when every neighbour estimate is ``delay`` periods old.
 
-    State blocks (each N long): x, v, x̂, v̂, ẑ_1..ẑ_nz, then x̂ and v̂ as they were 1..d
-    periods ago. Vehicle i uses its own current estimate and neighbour estimates stamped
-    k − d in both the controller and the innovation; its sensor reading is current.
-    The plant's own disturbance state is exogenous and left out (it cannot affect stability).
+    The plant (x, v), the observer (x̂, v̂, ẑ) and the delay lines the staleness ``policy``
+    reads (docs/algorithm.md §6): for ``hold`` vehicle i pairs its current estimate with
+    neighbour estimates stamped k − d in the controller and the innovation; ``aligned`` pairs
+    them with its own estimate stamped k − d in the controller's consensus terms;
+    ``predict`` carries them forward d steps first. The sensor reading is current. The
+    plant's own disturbance state is exogenous and left out (it cannot affect stability).
+    See :func:`rallypoint.model.delay_system.delay_system_matrix`.
     """
     law = SampledLaw.build(design, sample_period)
-    n, nz, d = topology.n, design.nz, delay
-    no = 2 + nz
-    nb = 4 + nz + 2 * d
-    adj = topology.adjacency
-    deg = sp.diags(np.asarray(adj.sum(axis=1)).ravel())
-    bmat = sp.diags(topology.b_vec if design.uses_absolute else np.zeros(n))
-    eye = sp.identity(n, format="csr")
-    # Column block indices.
-    X, V, XH, VH = 0, 1, 2, 3
-    ZH = [4 + m for m in range(nz)]
-    BX = [4 + nz + m for m in range(d)]
-    BV = [4 + nz + d + m for m in range(d)]
-    xh_old = BX[-1] if d else XH
-    vh_old = BV[-1] if d else VH
-    dc = deg + bmat if design.controller is Controller.LEADER_FOLLOWER else deg
-    do = deg + bmat
-    ho = do - adj
-    g1, g2 = design.g1, design.g2
-
-    Row = dict[int, sp.spmatrix]
-
-    def add(r: Row, col: int, blk: sp.spmatrix) -> None:
-        r[col] = r[col] + blk if col in r else blk
-
-    u: Row = {}
-    add(u, XH, design.k_cx * dc)
-    add(u, xh_old, -design.k_cx * adj)
-    add(u, VH, design.k_cv * dc - design.alpha_v * eye)
-    add(u, vh_old, -design.k_cv * adj)
-    for m in range(nz):
-        add(u, ZH[m], law.K_cd[m] * eye)
-    eps: Row = {}
-    add(eps, XH, g1 * do)
-    add(eps, VH, g2 * do)
-    add(eps, xh_old, -g1 * adj)
-    add(eps, vh_old, -g2 * adj)
-    add(eps, X, -g1 * ho)
-    add(eps, V, -g2 * ho)
-
-    rows: list[Row] = []
-    # Plant (x, v) without the disturbance: Φ[:2,:2], Γ_u[:2].
-    for a in (0, 1):
-        r: Row = {}
-        for col, blk in u.items():
-            add(r, col, law.Gamma_u[a] * blk)
-        add(r, X, law.Phi[a, 0] * eye)
-        add(r, V, law.Phi[a, 1] * eye)
-        rows.append(r)
-    est_cols = [XH, VH, *ZH]
-    for a in range(no):
-        r = {}
-        for col, blk in u.items():
-            add(r, col, law.Gamma_u[a] * blk)
-        for col, blk in eps.items():
-            add(r, col, law.Gamma_eps[a] * blk)
-        for bcol, col in enumerate(est_cols):
-            if law.Phi[a, bcol] != 0.0:
-                add(r, col, law.Phi[a, bcol] * eye)
-        rows.append(r)
-    for buf, src in ((BX, XH), (BV, VH)):
-        for m in range(d):
-            rows.append({src if m == 0 else buf[m - 1]: eye})
-    grid = [[r.get(c) for c in range(nb)] for r in rows]
-    return sp.csr_matrix(sp.bmat(grid, format="csr"))
+    return delay_system_matrix(law, topology, delay, policy)
 
 
-def delayed_radius(design: Design, topology: Topology, sample_period: float, delay: int) -> float:
-    """Spectral radius with ``delay``-period-old neighbour estimates, agreement mode excluded.
+def delayed_radius(
+    design: Design, topology: Topology, sample_period: float, delay: int, policy: str = "hold"
+) -> float:
+    """Spectral radius with ``delay``-period-old neighbour estimates under ``policy``,
+    agreement mode excluded.
 
     Leaderless fleets keep the eigenvalue 1 of the agreement position (shifting every
     position and estimate by a constant is an equilibrium); it is removed before taking
     the max.
     """
-    m = delay_augmented_matrix(design, topology, sample_period, delay)
+    m = delay_augmented_matrix(design, topology, sample_period, delay, policy)
     size = m.shape[0]
     if size <= DENSE_AUGMENTED_LIMIT:
         vals = np.linalg.eigvals(m.toarray())
@@ -205,19 +151,28 @@ def delayed_radius(design: Design, topology: Topology, sample_period: float, del
 
 
 def delay_margin_periods(
-    design: Design, topology: Topology, sample_period: float, *, max_n: int = 200
+    design: Design,
+    topology: Topology,
+    sample_period: float,
+    *,
+    max_n: int = 200,
+    policy: str = "hold",
 ) -> int | None:
     """Largest whole number of periods d such that d-period-old neighbour estimates keep
-    the loop stable (hold-last, ALGORITHM.md §6), or None when not computed.
+    the loop stable under the staleness ``policy`` (docs/algorithm.md §6), or None when not
+    computed.
 
     Exponential search then bisection (stability is assumed to be lost once, as d grows).
-    Not computed for N > ``max_n`` or the conventional baseline (never stationary).
+    Not computed for N > ``max_n``, the conventional baseline (never stationary) or a policy
+    that does not apply to the controller (``aligned`` with leader-follower).
     """
     if topology.n > max_n or design.controller is Controller.CONVENTIONAL:
         return None
+    if policy == "aligned" and design.controller is Controller.LEADER_FOLLOWER:
+        return None
 
     def stable(d: int) -> bool:
-        return delayed_radius(design, topology, sample_period, d) < 1.0
+        return delayed_radius(design, topology, sample_period, d, policy) < 1.0
 
     if not stable(0):
         return -1
