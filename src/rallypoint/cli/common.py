@@ -36,7 +36,9 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--jitter-distribution", choices=["uniform", "normal", "exponential"])
     g.add_argument("--duplicate", type=float, help="duplication probability")
     g.add_argument("--reorder", type=float, help="reordering probability")
-    g.add_argument("--staleness", choices=["hold", "predict"], help="stale-estimate policy")
+    g.add_argument(
+        "--staleness", choices=["hold", "predict", "aligned"], help="stale-estimate policy"
+    )
     g.add_argument("--seed", type=int, help="run seed (graph, states, every link's faults)")
 
 

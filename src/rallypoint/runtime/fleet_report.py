@@ -168,6 +168,7 @@ class FleetReport:
                 "deadline_misses": h.late_steps,
                 "steps_skipped": e.get("skipped_steps"),
                 "steps_with_stale_inputs": e.get("stale_steps"),
+                "aligned_fallbacks": e.get("aligned_fallbacks"),
                 "steps_with_missing_inputs": h.missed_inputs,
                 "rejects": h.rejects,
                 "sensor_missing": e.get("sensor_missing"),

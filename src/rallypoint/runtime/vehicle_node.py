@@ -40,6 +40,7 @@ from rallypoint.runtime.clock import (
 )
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict, periods
 from rallypoint.runtime.mailbox import NewestMailbox
+from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import Participant
 from rallypoint.wire.messages import (
     ControlMsg,
@@ -90,6 +91,9 @@ class VehicleNode:
         self.skipped_steps = 0
         self.u_last = 0.0
         self.predicted_uses = 0
+        self.own: OwnHistory | None = None  # the aligned policy's own estimates by stamp
+        if spec.staleness == "aligned":
+            self.own = OwnHistory(spec.aligned_history or MARGIN_PERIODS)
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
         # Receiver-side impairment per input link, each with its own seeded stream.
@@ -375,6 +379,9 @@ class VehicleNode:
         else:
             stale = True
         nbrs: list[tuple[float, float, float]] = []
+        stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
+        if self.own is not None and k >= 0:
+            self.own.record(k, float(est[0]), float(est[1]))
         for j, w in self.neighbours:
             got = self.box.take(j, k, now)
             if got is None:
@@ -387,11 +394,14 @@ class VehicleNode:
                 nbrs.append((w, *self._predict(msg, k - got.k)))
             else:
                 nbrs.append((w, msg.x, msg.v))
+                stamped.append((w, msg.x, msg.v, got.k))
         x0 = 0.0
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
         sx, sv, sy = relative_terms(self.law.design, est[0], est[1], nbrs, self.spec.b, x0)
+        if self.own is not None:  # consensus terms only; the innovation keeps sy
+            sx, sv = self.own.consensus_terms(stamped, float(est[0]), float(est[1]))
         u = float(self.law.control(est[1], est[2:], sx, sv))
         # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
         eps = sy - float(sensor.value) if sensor is not None else 0.0  # type: ignore[arg-type]
@@ -456,6 +466,7 @@ class VehicleNode:
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
+            "aligned_fallbacks": self.own.fallbacks if self.own is not None else 0,
             "skipped_steps": self.skipped_steps,
             **process_usage(memory=final),
         }

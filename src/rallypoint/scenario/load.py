@@ -144,7 +144,7 @@ def _build(
     leader = parse_leader(top, controller)
     timing = parse_timing(top)
     criteria = parse_criteria(top)
-    network = parse_network(top, graph)
+    network = parse_network(top, graph, controller)
     zenoh = parse_zenoh(top, base_dir)
     rerun = parse_rerun(top)
     top.done()

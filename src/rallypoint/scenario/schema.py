@@ -24,7 +24,7 @@ CANCELLATIONS = ("interval_mean", "held")
 LEADER_PROFILES = ("constant", "square", "steps")
 CLOCKS = ("realtime", "lockstep")
 JITTER_DISTRIBUTIONS = ("uniform", "normal", "exponential")
-STALENESS = ("hold", "predict")
+STALENESS = ("hold", "predict", "aligned")
 ZENOH_MODES = ("peer", "client", "router")
 RERUN_SINKS = ("save", "spawn", "serve", "connect", "none")
 

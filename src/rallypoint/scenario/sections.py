@@ -333,7 +333,7 @@ def _impairment(t: Table, base: LinkImpairment, src: int, dst: int) -> LinkImpai
     )
 
 
-def parse_network(top: Table, graph: GraphSpec) -> NetworkSpec:
+def parse_network(top: Table, graph: GraphSpec, controller: str = "leaderless") -> NetworkSpec:
     """``[network]``: default impairment, ``[[network.link]]`` overrides, outages."""
     t = top.sub(
         "network", (*_IMPAIR, "staleness", "impair_sensor", "impair_control", "link", "outage")
@@ -391,6 +391,16 @@ def parse_network(top: Table, graph: GraphSpec) -> NetworkSpec:
             outage = Outage(start, end, link=(a, b))
         outages.append(outage)
         ot.done()
+    staleness = t.choice("staleness", STALENESS, "hold")
+    if staleness == "aligned" and controller == "leader_follower":
+        # aligned re-pairs the pairwise terms a_ij (x̂_i − x̂_j); the leader term has no
+        # partner, and the leader pins the stop point at x_0 under any policy anyway.
+        raise t.fail(
+            "staleness",
+            '"hold" or "predict" with controller = "leader_follower" ("aligned" re-pairs '
+            "pairwise consensus terms: leaderless and conventional only)",
+            '"aligned"',
+        )
     spec = NetworkSpec(
         loss=base.loss,
         burst_length=base.burst_length,
@@ -399,7 +409,7 @@ def parse_network(top: Table, graph: GraphSpec) -> NetworkSpec:
         jitter_distribution=base.jitter_distribution,
         duplicate=base.duplicate,
         reorder=base.reorder,
-        staleness=t.choice("staleness", STALENESS, "hold"),
+        staleness=staleness,
         impair_sensor=t.boolean("impair_sensor", False),
         impair_control=t.boolean("impair_control", False),
         links=tuple(links),

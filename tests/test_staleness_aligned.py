@@ -1,0 +1,79 @@
+"""The ``aligned`` staleness policy's plumbing: scenario, CLI, brief, the vehicle's history."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY, OwnHistory, history_size
+from rallypoint.scenario import ConfigError, load_scenario
+from rallypoint.scenario.schema import LinkImpairment, NetworkSpec
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIGS = REPO / "configs"
+
+
+def test_scenario_accepts_aligned_for_leaderless_and_conventional() -> None:
+    for name in ("paper-leaderless", "paper-conventional"):
+        scn = load_scenario(CONFIGS / f"{name}.toml", {"network.staleness": "aligned"})
+        assert scn.network.staleness == "aligned"
+
+
+def test_scenario_rejects_aligned_for_leader_follower() -> None:
+    with pytest.raises(ConfigError) as err:
+        load_scenario(CONFIGS / "paper-leader-follower.toml", {"network.staleness": "aligned"})
+    assert err.value.key == "network.staleness"
+    assert "leader_follower" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_up_with_aligned_leader_follower_is_a_one_line_exit_2(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "rallypoint.cli.main", "up"]
+    cmd += [str(CONFIGS / "paper-leader-follower.toml"), "--staleness", "aligned"]
+    cmd += ["--no-dashboard", "--runs", str(tmp_path / "runs")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "network.staleness" in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_history_covers_the_configured_delay_and_jitter() -> None:
+    ts = 0.01
+    assert history_size(NetworkSpec(), ts) == 1 + MARGIN_PERIODS
+    assert history_size(NetworkSpec(delay=0.05, jitter=0.02), ts) == 7 + 1 + MARGIN_PERIODS
+    # A per-link override longer than the default counts; normal jitter is unbounded: 4σ.
+    link = LinkImpairment(1, 2, delay=0.1, jitter=0.01, jitter_distribution="normal")
+    assert history_size(NetworkSpec(links=(link,)), ts) == 14 + 1 + MARGIN_PERIODS
+    assert history_size(NetworkSpec(delay=1e3), ts) == MAX_HISTORY
+
+
+def test_own_history_pairs_by_stamp_and_counts_fallbacks() -> None:
+    h = OwnHistory(4)
+    for k in range(10):
+        h.record(k, float(k), 10.0 * k)
+    # Neighbour estimates stamped 8 and 9: own estimates 8 and 9 (not the current 100).
+    sx, sv = h.consensus_terms([(1.0, 2.0, 3.0, 8), (2.0, 1.0, 1.0, 9)], 100.0, 1000.0)
+    assert (sx, sv) == (1.0 * (8 - 2) + 2.0 * (9 - 1), 1.0 * (80 - 3) + 2.0 * (90 - 1))
+    assert h.fallbacks == 0
+    # Stamp 5 has been overwritten (ring of 4): hold-last for that term, counted.
+    sx, sv = h.consensus_terms([(1.0, 2.0, 3.0, 5)], 100.0, 1000.0)
+    assert (sx, sv) == (98.0, 997.0) and h.fallbacks == 1
+
+
+def test_briefs_carry_the_history_only_for_aligned() -> None:
+    from rallypoint.runtime.briefs import RunInfo, build_briefs
+    from rallypoint.scenario.resolve import resolve
+
+    for policy, expect in (("hold", 0), ("aligned", 5 + 1 + MARGIN_PERIODS)):
+        scn = load_scenario(
+            CONFIGS / "paper-leaderless.toml",
+            {"network.staleness": policy, "network.delay": "50ms"},
+        )
+        res = resolve(scn)
+        run = RunInfo("f", 5, 0.01, 100, "lockstep", 1.0, {}, False)
+        _, vehicles, _ = build_briefs(res, run)
+        assert {v.aligned_history for v in vehicles} == {expect}
+        assert {v.staleness for v in vehicles} == {policy}
