@@ -44,6 +44,7 @@ def test_lockstep_aligned_fixed_delay_equals_the_delayed_reference(tmp_path: Pat
     _, x_hold, _ = simulate_delayed(law, topo, ini, 5.0, 5)
     assert np.abs(truth["x"] - x_hold).max() > 1e-3
     s = run.summary
+    assert s["predicted_agreement_delayed"] == pytest.approx(40.1857797, abs=1e-6)
     counts = [p["aligned_fallbacks"] for p in s["processes"]["vehicles"].values()]
     assert counts == [0] * 5  # a fixed delay never reaches past the history
     assert s["died"] == []

@@ -109,3 +109,27 @@ def test_aligned_does_not_apply_to_leader_follower() -> None:
         check_policy("newest", Controller.LEADERLESS)
     topo, des, _ = we.leader_follower()
     assert delay_margin_periods(des, topo, TS, policy="aligned") is None
+
+
+@pytest.mark.parametrize("delay", [1, 3, 10])
+def test_hold_stop_point_in_closed_form(delay: int) -> None:
+    # docs/algorithm-notes.md: the summed innovation is pinned, so the stop point moves by
+    # (T_s/α_v)·Σ_k mean consensus term, and under hold that sum telescopes:
+    # x_∞ = [x_u − (T_s/α_v)(1/N)Σ_j deg_j Σ_{m<d}(k_cx x̂_j[m] + k_cv v̂_j[m])]
+    #       / [1 − (T_s/α_v) k_cx d mean(deg)].
+    from rallypoint.model.delayed import DelayedFleet
+
+    topo, des, ini = we.leaderless()
+    law = SampledLaw.build(des, TS)
+    x_u = predicted_agreement_sampled(law, topo, ini)
+    assert x_u is not None
+    fleet = DelayedFleet(law, topo, ini, delay)
+    for _ in range(delay):
+        fleet.advance(fleet.control())
+    early = np.array(list(fleet.past))  # ê[0..d−1]: no neighbour heard yet
+    deg = np.asarray(topo.adjacency.sum(axis=1)).ravel()
+    g = TS / des.alpha_v
+    shift = (deg * (des.k_cx * early[:, :, 0] + des.k_cv * early[:, :, 1])).sum() / topo.n
+    closed = (x_u - g * shift) / (1.0 - g * des.k_cx * delay * deg.mean())
+    predicted = predicted_stop_point(law, topo, ini, delay, "hold")
+    assert predicted == pytest.approx(closed, abs=1e-9)

@@ -77,3 +77,33 @@ def test_briefs_carry_the_history_only_for_aligned() -> None:
         _, vehicles, _ = build_briefs(res, run)
         assert {v.aligned_history for v in vehicles} == {expect}
         assert {v.staleness for v in vehicles} == {policy}
+
+
+def test_design_reports_margins_and_delayed_stop_points_per_policy() -> None:
+    from rallypoint.report.design_report import design_report, render_design
+    from rallypoint.scenario.resolve import resolve
+
+    scn = load_scenario(CONFIGS / "paper-leaderless.toml", {"network.delay": "50ms"})
+    rep = design_report(resolve(scn))
+    margins = rep["delay_margins"]
+    assert set(margins) == {"hold", "predict", "aligned"}
+    assert rep["delay_margin_periods"] == margins["hold"] == 41
+    assert margins["aligned"] is not None and margins["aligned"] < margins["hold"]
+    assert rep["configured_delay_periods"] == 5 and rep["configured_delay_is_fixed"]
+    stops = rep["predicted_agreement_delayed"]
+    assert stops["aligned"] == pytest.approx(rep["predicted_agreement"], abs=1e-9)
+    assert stops["hold"] == pytest.approx(36.25146, abs=1e-5)  # the delayed reference's
+    text = render_design(rep)
+    assert f"aligned {margins['aligned']}" in text
+    assert "5 periods (50 ms) on every link" in text and f"aligned {stops['aligned']:.6f}" in text
+    # No delay configured: no delayed line; the leader-follower fleet: no delayed stop points.
+    assert "on every link" not in render_design(
+        design_report(
+            resolve(load_scenario(CONFIGS / "paper-leaderless.toml")), with_delay_margin=False
+        )
+    )
+    lf = design_report(
+        resolve(load_scenario(CONFIGS / "paper-leader-follower.toml", {"network.delay": "50ms"})),
+        with_delay_margin=False,
+    )
+    assert lf["predicted_agreement_delayed"] is None and lf["delay_margins"] is None

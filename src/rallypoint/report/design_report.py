@@ -6,13 +6,17 @@ import math
 from typing import Any
 
 from rallypoint.model.agreement import observer_free_agreement
+from rallypoint.model.delay_system import predicted_stop_point
+from rallypoint.model.delayed import POLICIES
 from rallypoint.model.design import Controller
 from rallypoint.model.margins import (
     delay_margin_periods,
     max_stable_sample_period,
     sampled_stability,
 )
+from rallypoint.runtime.impairment import periods
 from rallypoint.scenario.resolve import Resolved
+from rallypoint.scenario.schema import NetworkSpec
 
 #: Above this many vehicles the JSON carries only the spectra's extremes.
 FULL_SPECTRA_LIMIT = 1000
@@ -22,6 +26,50 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+#: Above this many augmented states the delay-aware stop points are not computed.
+DELAYED_STOP_LIMIT = 2_000_000
+
+
+def fixed_delay(network: NetworkSpec, sample_period: float) -> tuple[int, bool]:
+    """The ``[network] delay`` in whole periods (as a lockstep run applies it), and whether
+    it is *exactly* that on every estimate link: no loss, jitter, duplicates, reordering,
+    per-link overrides, outages or impaired sensor/control links (the only case the
+    delay-aware stop point is exact for)."""
+    d = periods(network.delay, sample_period)
+    plain = not (
+        network.loss
+        or network.jitter
+        or network.duplicate
+        or network.reorder
+        or network.links
+        or network.outages
+        or network.impair_sensor
+        or network.impair_control
+    )
+    return d, plain
+
+
+def delayed_stop_points(
+    res: Resolved, delay_periods: int, policies: tuple[str, ...] = POLICIES
+) -> dict[str, float | None] | None:
+    """Where the leaderless fleet stops with every neighbour estimate ``delay_periods`` old,
+    per staleness policy (docs/algorithm.md §6); None for other controllers or fleets too
+    large for the sparse solve."""
+    if res.design.controller is not Controller.LEADERLESS:
+        return None
+    if res.topology.n * (5 + res.design.nz + 2 * delay_periods) > DELAYED_STOP_LIMIT:
+        return None
+    return {
+        p: _finite(predicted_stop_point(res.law, res.topology, res.initial, delay_periods, p))
+        for p in policies
+    }
+
+
+def _margins(res: Resolved, ts: float) -> dict[str, int | None]:
+    # None where not computed: N > 200, the conventional baseline, aligned with a leader.
+    return {p: delay_margin_periods(res.design, res.topology, ts, policy=p) for p in POLICIES}
+
+
 def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str, Any]:
     """A JSON-able description of the design (the `rallypoint design --json` document)."""
     d, spec, cert = res.design, res.design.spectra, res.design.certification
@@ -29,6 +77,8 @@ def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str,
     stab = sampled_stability(d, ts)
     n = res.topology.n
     full = spec.full and n <= FULL_SPECTRA_LIMIT
+    margins = _margins(res, ts) if with_delay_margin else None
+    delay, plain = fixed_delay(res.scenario.network, ts)
     report: dict[str, Any] = {
         "scenario": res.scenario.name,
         "controller": d.controller.value,
@@ -69,9 +119,12 @@ def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str,
         "sample_period": ts,
         "sampled_spectral_radius": stab.radius,
         "max_stable_sample_period": max_stable_sample_period(d),
-        "delay_margin_periods": (
-            delay_margin_periods(d, res.topology, ts) if with_delay_margin else None
-        ),
+        "delay_margin_periods": margins["hold"] if margins else None,
+        "delay_margins": margins,
+        "staleness": res.scenario.network.staleness,
+        "configured_delay_periods": delay,
+        "configured_delay_is_fixed": plain,
+        "predicted_agreement_delayed": delayed_stop_points(res, delay),
         "predicted_agreement": _finite(res.predicted_stop),
         "predicted_agreement_continuous": _finite(res.predicted_stop_continuous),
         "observer_free_agreement": (
@@ -113,8 +166,12 @@ def render_design(rep: dict[str, Any]) -> str:
         lines.append("  delay       margin not computed (N > 200 or conventional)")
     else:
         ms = dm * rep["sample_period"] * 1e3
+        others = ", ".join(
+            f"{p} {m}" for p, m in (rep.get("delay_margins") or {}).items() if p != "hold"
+        )
         lines.append(
             f"  delay       margin {dm} periods ({ms:g} ms) of neighbour-estimate age (hold-last)"
+            + (f"; {others}" if others else "")
         )
     pa = rep["predicted_agreement"]
     if rep["controller"] == "leaderless":
@@ -127,4 +184,21 @@ def render_design(rep: dict[str, Any]) -> str:
         lines.append(f"  stop point  the rally point: {pa:.6g} at the end of the run")
     else:
         lines.append("  stop point  none: the conventional baseline drifts (paper §5.2)")
+    lines += _delayed_lines(rep)
     return "\n".join(lines)
+
+
+def _delayed_lines(rep: dict[str, Any]) -> list[str]:
+    """The stop point under the configured fixed delay, per staleness policy."""
+    stops, d = rep.get("predicted_agreement_delayed"), rep.get("configured_delay_periods")
+    if not stops or not d:
+        return []
+    ms = d * rep["sample_period"] * 1e3
+    shown = ", ".join(f"{p} {x:.6f}" if x is not None else f"{p} n/a" for p, x in stops.items())
+    exact = (
+        "" if rep.get("configured_delay_is_fixed") else " (approximate: not a plain fixed delay)"
+    )
+    return [
+        f"  delayed     stop point with {d} periods ({ms:g} ms) on every link: {shown}"
+        f" [staleness = {rep['staleness']}]{exact}"
+    ]

@@ -23,7 +23,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.model.trajectory import Trajectory
-from rallypoint.report.design_report import design_report
+from rallypoint.report.design_report import delayed_stop_points, design_report, fixed_delay
 from rallypoint.report.summary import outcome_fields, write_json
 from rallypoint.runtime.briefs import (
     DashboardBrief,
@@ -457,6 +457,11 @@ class Launcher:
             body["reference_final_x"] = [float(a) for a in ref.x[-1]]
         else:
             body.update({"converged": False, "predicted_agreement": predicted})
+        delay, plain = fixed_delay(res.scenario.network, run.sample_period)
+        if delay and plain:  # exact only then (docs/algorithm.md §6); hold/predict/aligned
+            policy = res.scenario.network.staleness
+            stops = delayed_stop_points(res, delay, (policy,)) or {}
+            body["predicted_agreement_delayed"] = stops.get(policy)
         body.update(self.report.process_stats())
         return body
 
