@@ -8,9 +8,17 @@ from pathlib import Path
 
 import pytest
 
-from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY, OwnHistory, history_size
+from rallypoint.runtime.mailbox import Stamped
+from rallypoint.runtime.own_history import (
+    MARGIN_PERIODS,
+    MAX_HISTORY,
+    OwnHistory,
+    aligned_fields,
+    history_size,
+)
 from rallypoint.scenario import ConfigError, load_scenario
 from rallypoint.scenario.schema import LinkImpairment, NetworkSpec
+from rallypoint.wire.messages import EstimateMsg
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = REPO / "configs"
@@ -63,6 +71,36 @@ def test_own_history_pairs_by_stamp_and_counts_fallbacks() -> None:
     assert (sx, sv) == (98.0, 997.0) and h.fallbacks == 1
 
 
+def test_lag_is_the_network_wide_worst_delay() -> None:
+    ts = 0.01
+    plain = NetworkSpec(delay=0.05, staleness="aligned")
+    assert aligned_fields(plain, ts, "lockstep") == {
+        "aligned_history": 5 + 1 + MARGIN_PERIODS,
+        "aligned_lag": 5,
+    }
+    # Realtime: one more period for the real network and the sender's step.
+    assert aligned_fields(plain, ts, "realtime")["aligned_lag"] == 6
+    jittery = NetworkSpec(delay=0.05, jitter=0.02, staleness="aligned")
+    assert aligned_fields(jittery, ts, "lockstep")["aligned_lag"] == 7
+    # One slow link sets the lag of every vehicle (both ends of an edge must agree).
+    slow = LinkImpairment(4, 5, delay=0.12)
+    spec = NetworkSpec(delay=0.05, links=(slow,), staleness="aligned")
+    assert aligned_fields(spec, ts, "lockstep")["aligned_lag"] == 12
+    assert aligned_fields(NetworkSpec(delay=0.05), ts, "lockstep") == {
+        "aligned_history": 0,
+        "aligned_lag": 0,
+    }
+
+
+def test_pick_leaves_an_edge_out_until_its_stamp_exists() -> None:
+    stamped: list[tuple[float, float, float, int]] = []
+    OwnHistory.pick(stamped, 1.0, None)
+    assert stamped == []
+    msg = EstimateMsg(vehicle=2, k=3, t=0.03, x=1.5, v=-2.0, z=(0.0,), u=0.0)
+    OwnHistory.pick(stamped, 2.0, Stamped(3, msg, 0))
+    assert stamped == [(2.0, 1.5, -2.0, 3)]
+
+
 def test_briefs_carry_the_history_only_for_aligned() -> None:
     from rallypoint.runtime.briefs import RunInfo, build_briefs
     from rallypoint.scenario.resolve import resolve
@@ -76,6 +114,7 @@ def test_briefs_carry_the_history_only_for_aligned() -> None:
         run = RunInfo("f", 5, 0.01, 100, "lockstep", 1.0, {}, False)
         _, vehicles, _ = build_briefs(res, run)
         assert {v.aligned_history for v in vehicles} == {expect}
+        assert {v.aligned_lag for v in vehicles} == {5 if policy == "aligned" else 0}
         assert {v.staleness for v in vehicles} == {policy}
 
 

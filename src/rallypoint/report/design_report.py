@@ -27,7 +27,7 @@ def _finite(x: float | None) -> float | None:
 
 
 #: Above this many augmented states the delay-aware stop points are not computed.
-DELAYED_STOP_LIMIT = 2_000_000
+DELAYED_STOP_LIMIT = 200_000
 
 
 def fixed_delay(network: NetworkSpec, sample_period: float) -> tuple[int, bool]:
@@ -63,6 +63,15 @@ def delayed_stop_points(
         p: _finite(predicted_stop_point(res.law, res.topology, res.initial, delay_periods, p))
         for p in policies
     }
+
+
+def _stable_only(
+    stops: dict[str, float | None] | None, margins: dict[str, int | None] | None, delay: int
+) -> dict[str, float | None] | None:
+    # Past a policy's delay margin the fleet diverges: its projection is no stop point.
+    if stops is None or margins is None:
+        return stops
+    return {p: x if (m := margins.get(p)) is None or delay <= m else None for p, x in stops.items()}
 
 
 def _margins(res: Resolved, ts: float) -> dict[str, int | None]:
@@ -124,7 +133,9 @@ def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str,
         "staleness": res.scenario.network.staleness,
         "configured_delay_periods": delay,
         "configured_delay_is_fixed": plain,
-        "predicted_agreement_delayed": delayed_stop_points(res, delay),
+        "predicted_agreement_delayed": _stable_only(
+            delayed_stop_points(res, delay), margins, delay
+        ),
         "predicted_agreement": _finite(res.predicted_stop),
         "predicted_agreement_continuous": _finite(res.predicted_stop_continuous),
         "observer_free_agreement": (
@@ -194,7 +205,15 @@ def _delayed_lines(rep: dict[str, Any]) -> list[str]:
     if not stops or not d:
         return []
     ms = d * rep["sample_period"] * 1e3
-    shown = ", ".join(f"{p} {x:.6f}" if x is not None else f"{p} n/a" for p, x in stops.items())
+    margins = rep.get("delay_margins") or {}
+
+    def one(p: str, x: float | None) -> str:
+        if x is not None:
+            return f"{p} {x:.6f}"
+        m = margins.get(p)
+        return f"{p} unstable (margin {m})" if m is not None and d > m else f"{p} n/a"
+
+    shown = ", ".join(one(p, x) for p, x in stops.items())
     exact = (
         "" if rep.get("configured_delay_is_fixed") else " (approximate: not a plain fixed delay)"
     )

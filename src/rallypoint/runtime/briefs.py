@@ -19,7 +19,7 @@ from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.sampled import Cancellation, SampledLaw
 from rallypoint.runtime import network_plan
-from rallypoint.runtime.own_history import history_size
+from rallypoint.runtime.own_history import aligned_fields
 from rallypoint.runtime.session import ZenohSettings
 
 if TYPE_CHECKING:  # vehicle processes import this module; keep scipy out of them
@@ -155,6 +155,7 @@ class VehicleBrief:
     impair: dict[str, dict[str, Any]] = field(default_factory=dict)
     staleness: str = "hold"  # "hold" | "predict" | "aligned"
     aligned_history: int = 0  # aligned: stamps of own estimates kept (own_history.py)
+    aligned_lag: int = 0  # aligned: consensus terms use neighbour stamps <= k - lag
 
 
 @dataclass(frozen=True)
@@ -241,11 +242,7 @@ def build_briefs(
                 res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
             ),
             staleness=res.scenario.network.staleness,
-            aligned_history=(
-                history_size(res.scenario.network, run.sample_period)
-                if res.scenario.network.staleness == "aligned"
-                else 0
-            ),
+            **aligned_fields(res.scenario.network, run.sample_period, run.clock),
         )
         for i in range(topo.n)
     ]

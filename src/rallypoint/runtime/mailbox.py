@@ -160,6 +160,14 @@ class NewestMailbox(Generic[T]):
         """The highest stamp ever received from ``source``, or ``None``."""
         return self._newest_k.get(source)
 
+    def peek(self, source: Hashable, k: int) -> Stamped[T] | None:
+        """What :meth:`take` would return at step ``k``, without counting a use."""
+        best: Stamped[T] | None = None
+        for item in self._rings.get(source, ()):
+            if item.k <= k and (best is None or item.k > best.k):
+                best = item
+        return best
+
     def take(self, source: Hashable, k: int, now_ns: int | None = None) -> Stamped[T] | None:
         """The value to use at step ``k``: stamped exactly ``k``, else the newest older one.
 

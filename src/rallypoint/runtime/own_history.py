@@ -6,12 +6,22 @@ of every edge use one stamp and the terms cancel over the fleet (the stop point 
 undelayed one). The observer's innovation is untouched. A neighbour stamp older than the
 history falls back to hold-last for that term (counted), so the history must cover the
 configured delay and jitter; it is sized by the launcher and sent in the vehicle's brief.
+
+Jitter makes the two ends of an edge hold different newest stamps, so the terms stop
+cancelling. Both ends therefore read the neighbour's estimate at or before one common stamp,
+k − L, with L the configured worst-case delay in periods (network-wide, so every vehicle uses
+the same L): under any delay bounded by L both ends use stamp k − L exactly, and an edge is
+left out at both ends until that stamp exists. For a fixed delay L is the delay itself, the
+newest stamp. Only a loss (or a delay beyond L) makes the ends differ.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+from rallypoint.runtime.mailbox import Stamped
+from rallypoint.wire.messages import EstimateMsg
 
 if TYPE_CHECKING:
     from rallypoint.scenario.schema import LinkImpairment, NetworkSpec
@@ -26,15 +36,37 @@ MAX_HISTORY = 4096
 JITTER_SPAN = {"uniform": 1.0, "normal": 4.0, "exponential": 9.0}
 
 
-def history_size(network: NetworkSpec, sample_period: float) -> int:
-    """Stamps of own history an aligned vehicle keeps for this network configuration."""
+def worst_delay_periods(network: NetworkSpec, sample_period: float) -> int:
+    """The configured worst-case estimate delay over every link, in whole periods (as a
+    lockstep run rounds a delay: the next step boundary at or after it)."""
     worst = 0.0
     sources: list[NetworkSpec | LinkImpairment] = [network, *network.links]
     for imp in sources:
         span = JITTER_SPAN.get(imp.jitter_distribution, 4.0) * imp.jitter
         worst = max(worst, imp.delay + span + (sample_period if imp.reorder else 0.0))
-    periods = math.ceil(worst / sample_period - 1e-9)
-    return min(MAX_HISTORY, periods + 1 + MARGIN_PERIODS)
+    return math.ceil(worst / sample_period - 1e-9)
+
+
+def history_size(network: NetworkSpec, sample_period: float) -> int:
+    """Stamps of own history an aligned vehicle keeps for this network configuration."""
+    return min(MAX_HISTORY, worst_delay_periods(network, sample_period) + 1 + MARGIN_PERIODS)
+
+
+def aligned_fields(network: NetworkSpec, sample_period: float, clock: str) -> dict[str, int]:
+    """The vehicle brief's ``aligned_history`` and ``aligned_lag`` (zeros unless aligned).
+
+    Realtime adds one period to the lag: a message also spends the real network's latency
+    and the sender's step in flight, so stamp k − d is not reliably there at step k.
+    """
+    if network.staleness != "aligned":
+        return {"aligned_history": 0, "aligned_lag": 0}
+    lag = worst_delay_periods(network, sample_period)
+    if lag and clock == "realtime":
+        lag += 1
+    return {
+        "aligned_history": history_size(network, sample_period),
+        "aligned_lag": min(lag, MAX_HISTORY - 1 - MARGIN_PERIODS),
+    }
 
 
 class OwnHistory:
@@ -51,6 +83,15 @@ class OwnHistory:
         """The estimate the vehicle holds at the start of step k (= what it publishes as k)."""
         i = k % self.size
         self._k[i], self._x[i], self._v[i] = k, x, v
+
+    @staticmethod
+    def pick(
+        stamped: list[tuple[float, float, float, int]], w: float, item: Stamped[Any] | None
+    ) -> None:
+        """Add neighbour estimate ``item`` (the newest at or before k − L) with weight a_ij to
+        the consensus terms' inputs; none yet: the edge stays out (as at the other end)."""
+        if item is not None and isinstance(item.value, EstimateMsg):
+            stamped.append((w, item.value.x, item.value.v, item.k))
 
     def consensus_terms(
         self, neighbours: list[tuple[float, float, float, int]], x_now: float, v_now: float

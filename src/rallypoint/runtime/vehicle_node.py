@@ -80,7 +80,8 @@ class VehicleNode:
         self.law = spec.gains.law(spec.run.sample_period)
         self.neighbours = spec.neighbours
         self.uses_leader = self.law.design.controller is Controller.LEADER_FOLLOWER and spec.b > 0
-        self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=8)
+        depth = max(8, spec.aligned_lag + 2)  # aligned reads k − L: keep the newer stamps too
+        self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=depth)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
         self.sources = (
@@ -394,7 +395,8 @@ class VehicleNode:
                 nbrs.append((w, *self._predict(msg, k - got.k)))
             else:
                 nbrs.append((w, msg.x, msg.v))
-                stamped.append((w, msg.x, msg.v, got.k))
+            if self.own is not None:
+                self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag))
         x0 = 0.0
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
