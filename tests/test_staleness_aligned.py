@@ -61,7 +61,8 @@ def test_history_covers_the_configured_delay_and_jitter() -> None:
 def test_own_history_pairs_by_stamp_and_counts_fallbacks() -> None:
     h = OwnHistory(4)
     for k in range(10):
-        h.record(k, float(k), 10.0 * k)
+        h.record(k, [float(k), 10.0 * k, 0.0])
+    h.record(-1, [1e9, 1e9])  # the warm-up step is not a stamp
     # Neighbour estimates stamped 8 and 9: own estimates 8 and 9 (not the current 100).
     sx, sv = h.consensus_terms([(1.0, 2.0, 3.0, 8), (2.0, 1.0, 1.0, 9)], 100.0, 1000.0)
     assert (sx, sv) == (1.0 * (8 - 2) + 2.0 * (9 - 1), 1.0 * (80 - 3) + 2.0 * (90 - 1))

@@ -10,15 +10,22 @@ configured delay and jitter; it is sized by the launcher and sent in the vehicle
 Jitter makes the two ends of an edge hold different newest stamps, so the terms stop
 cancelling. Both ends therefore read the neighbour's estimate at or before one common stamp,
 k − L, with L the configured worst-case delay in periods (network-wide, so every vehicle uses
-the same L): under any delay bounded by L both ends use stamp k − L exactly, and an edge is
-left out at both ends until that stamp exists. For a fixed delay L is the delay itself, the
-newest stamp. Only a loss (or a delay beyond L) makes the ends differ.
+the same L): under any delay bounded by L both ends use stamp k − L exactly. Every edge is
+left out of the consensus terms before step L, at both ends alike (a rule that does not depend
+on what arrived); after it, a neighbour with nothing at or before k − L (its messages lost)
+is paired at its newest stamp rather than left out, because a term present at one end only
+costs the whole relative position, a stamp mismatch only the relative velocity. For a fixed
+delay L is the delay itself, the newest stamp. Only a loss (or a delay beyond L) makes the
+ends differ.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
+
+from numpy.typing import NDArray
 
 from rallypoint.runtime.mailbox import Stamped
 from rallypoint.wire.messages import EstimateMsg
@@ -79,17 +86,19 @@ class OwnHistory:
         self._v = [0.0] * self.size
         self.fallbacks = 0
 
-    def record(self, k: int, x: float, v: float) -> None:
-        """The estimate the vehicle holds at the start of step k (= what it publishes as k)."""
-        i = k % self.size
-        self._k[i], self._x[i], self._v[i] = k, x, v
+    def record(self, k: int, est: Sequence[float] | NDArray[Any]) -> None:
+        """The estimate (x̂, v̂, …) the vehicle holds at the start of step k (what it publishes
+        as stamp k, or carries through a skipped step); k < 0 (a warm-up call) is ignored."""
+        if k >= 0:
+            i = k % self.size
+            self._k[i], self._x[i], self._v[i] = k, float(est[0]), float(est[1])
 
     @staticmethod
     def pick(
         stamped: list[tuple[float, float, float, int]], w: float, item: Stamped[Any] | None
     ) -> None:
-        """Add neighbour estimate ``item`` (the newest at or before k − L) with weight a_ij to
-        the consensus terms' inputs; none yet: the edge stays out (as at the other end)."""
+        """Add neighbour estimate ``item`` (the newest at or before k − L, else the newest)
+        with weight a_ij to the consensus terms' inputs; None: nothing heard, left out."""
         if item is not None and isinstance(item.value, EstimateMsg):
             stamped.append((w, item.value.x, item.value.v, item.k))
 

@@ -92,9 +92,8 @@ class VehicleNode:
         self.skipped_steps = 0
         self.u_last = 0.0
         self.predicted_uses = 0
-        self.own: OwnHistory | None = None  # the aligned policy's own estimates by stamp
-        if spec.staleness == "aligned":
-            self.own = OwnHistory(spec.aligned_history or MARGIN_PERIODS)
+        self.aligned = spec.staleness == "aligned"
+        self.own = OwnHistory(spec.aligned_history or MARGIN_PERIODS if self.aligned else 1)
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
         # Receiver-side impairment per input link, each with its own seeded stream.
@@ -225,7 +224,8 @@ class VehicleNode:
         if now_k <= self.next_k:
             return
         assert self._put_estimate is not None
-        for _ in range(now_k - self.next_k):
+        for s in range(self.next_k, now_k):
+            self.own.record(s, self.est)  # aligned: the skipped stamps' estimates too
             self.est = self.law.observer_step(self.est, self.u_last, 0.0)
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
@@ -381,8 +381,7 @@ class VehicleNode:
             stale = True
         nbrs: list[tuple[float, float, float]] = []
         stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
-        if self.own is not None and k >= 0:
-            self.own.record(k, float(est[0]), float(est[1]))
+        self.own.record(k, est)
         for j, w in self.neighbours:
             got = self.box.take(j, k, now)
             if got is None:
@@ -395,14 +394,14 @@ class VehicleNode:
                 nbrs.append((w, *self._predict(msg, k - got.k)))
             else:
                 nbrs.append((w, msg.x, msg.v))
-            if self.own is not None:
-                self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag))
+            if self.aligned and k >= self.spec.aligned_lag:  # both ends alike: from step L
+                self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag) or got)
         x0 = 0.0
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
         sx, sv, sy = relative_terms(self.law.design, est[0], est[1], nbrs, self.spec.b, x0)
-        if self.own is not None:  # consensus terms only; the innovation keeps sy
+        if self.aligned:  # consensus terms only; the innovation keeps sy
             sx, sv = self.own.consensus_terms(stamped, float(est[0]), float(est[1]))
         u = float(self.law.control(est[1], est[2:], sx, sv))
         # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
@@ -468,7 +467,7 @@ class VehicleNode:
             "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
-            "aligned_fallbacks": self.own.fallbacks if self.own is not None else 0,
+            "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
             **process_usage(memory=final),
         }
