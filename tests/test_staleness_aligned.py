@@ -147,3 +147,17 @@ def test_design_reports_margins_and_delayed_stop_points_per_policy() -> None:
         with_delay_margin=False,
     )
     assert lf["predicted_agreement_delayed"] is None and lf["delay_margins"] is None
+
+
+def test_mailbox_peek_is_take_without_counting() -> None:
+    from rallypoint.runtime.mailbox import NewestMailbox
+
+    box: NewestMailbox[str] = NewestMailbox(depth=4)
+    for k in (1, 2, 4):
+        box.put("j", k, f"v{k}", 0)
+    hit = box.peek("j", 3)
+    assert hit is not None and (hit.k, hit.value) == (2, "v2")
+    assert box.peek("j", 0) is None
+    assert box.counters("j").used == 0
+    taken = box.take("j", 3, 0)
+    assert taken is not None and taken.k == 2 and box.counters("j").used == 1
