@@ -42,6 +42,7 @@ def build_briefs(
                 res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
             ),
             staleness=res.scenario.network.staleness,
+            **network_plan.aligned_fields(res.scenario.network, run.sample_period, run.clock),
         )
         for i in range(topo.n)
     ]

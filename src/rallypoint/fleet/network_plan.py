@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from rallypoint.runtime.impairment import LinkParams
+from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY
 
 if TYPE_CHECKING:
-    from rallypoint.scenario.schema import Scenario
+    from rallypoint.scenario.schema import LinkImpairment, NetworkSpec, Scenario
 
 
 def _params(scn: Scenario, src: int, dst: int, outages: list[tuple[float, float]]) -> LinkParams:
@@ -61,3 +63,41 @@ def control_links(scn: Scenario, n: int) -> dict[str, dict[str, Any]]:
         if p.active:
             links[f"control:{i}"] = asdict(p)
     return links
+
+
+#: Jitter as a bound: uniform ±j is bounded; normal σ = j and exponential mean j are not,
+#: so cover all but ~1e-4 of their mass.
+JITTER_SPAN = {"uniform": 1.0, "normal": 4.0, "exponential": 9.0}
+
+
+def worst_delay_periods(network: NetworkSpec, sample_period: float) -> int:
+    """The configured worst-case estimate delay over every link, in whole periods (as a
+    lockstep run rounds a delay: the next step boundary at or after it)."""
+    worst = 0.0
+    sources: list[NetworkSpec | LinkImpairment] = [network, *network.links]
+    for imp in sources:
+        span = JITTER_SPAN.get(imp.jitter_distribution, 4.0) * imp.jitter
+        worst = max(worst, imp.delay + span + (sample_period if imp.reorder else 0.0))
+    return math.ceil(worst / sample_period - 1e-9)
+
+
+def history_size(network: NetworkSpec, sample_period: float) -> int:
+    """Stamps of own history an aligned vehicle keeps for this network configuration."""
+    return min(MAX_HISTORY, worst_delay_periods(network, sample_period) + 1 + MARGIN_PERIODS)
+
+
+def aligned_fields(network: NetworkSpec, sample_period: float, clock: str) -> dict[str, int]:
+    """The vehicle brief's ``aligned_history`` and ``aligned_lag`` (zeros unless aligned).
+
+    Realtime adds one period to the lag: a message also spends the real network's latency
+    and the sender's step in flight, so stamp k − d is not reliably there at step k.
+    """
+    if network.staleness != "aligned":
+        return {"aligned_history": 0, "aligned_lag": 0}
+    lag = worst_delay_periods(network, sample_period)
+    if lag and clock == "realtime":
+        lag += 1
+    return {
+        "aligned_history": history_size(network, sample_period),
+        "aligned_lag": min(lag, MAX_HISTORY - 1 - MARGIN_PERIODS),
+    }

@@ -220,7 +220,7 @@ def design(
     if np.linalg.matrix_rank(obs) < n_obs:
         raise DesignError("(C_o, A_o) is not observable for this disturbance shape and g1, g2")
 
-    # Leader-follower needs only H = L + B ≻ 0 (ALGORITHM.md §1): each component of the
+    # Leader-follower needs only H = L + B ≻ 0 (docs/algorithm.md §1): each component of the
     # graph reaches the rally point through its own vehicles that hear the leader. The
     # other two agree on a point of their own, which needs one component.
     if ctrl is Controller.LEADER_FOLLOWER:

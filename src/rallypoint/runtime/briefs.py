@@ -157,7 +157,9 @@ class VehicleBrief:
     observer0: list[float]
     #: impaired input links ("estimate:<j>", "sensor") -> LinkParams fields; see network_plan
     impair: dict[str, dict[str, Any]] = field(default_factory=dict)
-    staleness: str = "hold"  # "hold" | "predict"
+    staleness: str = "hold"  # "hold" | "predict" | "aligned"
+    aligned_history: int = 0  # aligned: stamps of own estimates kept (own_history.py)
+    aligned_lag: int = 0  # aligned: consensus terms use neighbour stamps <= k - lag
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
+from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import (
@@ -83,7 +84,8 @@ class VehicleNode:
         self.law = spec.gains.law(spec.run.sample_period)
         self.neighbours = spec.neighbours
         self.uses_leader = self.law.design.controller is Controller.LEADER_FOLLOWER and spec.b > 0
-        self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=8)
+        depth = max(8, spec.aligned_lag + 2)  # aligned reads k − L: keep the newer stamps too
+        self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=depth)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
         self.sources = (
@@ -94,6 +96,8 @@ class VehicleNode:
         self.skipped_steps = 0
         self.u_last = 0.0
         self.predicted_uses = 0
+        self.aligned = spec.staleness == "aligned"
+        self.own = OwnHistory(spec.aligned_history or MARGIN_PERIODS if self.aligned else 1)
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
         self.script = FaultScript(spec.run.faults, f"vehicle-{spec.id}")
@@ -223,7 +227,8 @@ class VehicleNode:
         if now_k <= self.next_k:
             return
         assert self._put_estimate is not None
-        for _ in range(now_k - self.next_k):
+        for s in range(self.next_k, now_k):
+            self.own.record(s, self.est)  # aligned: the skipped stamps' estimates too
             self.est = self.law.observer_step(self.est, self.u_last, 0.0)
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
@@ -386,6 +391,8 @@ class VehicleNode:
         else:
             stale = True
         nbrs: list[tuple[float, float, float]] = []
+        stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
+        self.own.record(k, est)
         for j, w in self.neighbours:
             got = self.box.take(j, k, now)
             if got is None:
@@ -398,11 +405,15 @@ class VehicleNode:
                 nbrs.append((w, *self._predict(msg, k - got.k)))
             else:
                 nbrs.append((w, msg.x, msg.v))
+            if self.aligned and k >= self.spec.aligned_lag:  # both ends alike: from step L
+                self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag) or got)
         x0 = 0.0
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
         sx, sv, sy = relative_terms(self.law.design, est[0], est[1], nbrs, self.spec.b, x0)
+        if self.aligned:  # consensus terms only; the innovation keeps sy
+            sx, sv = self.own.consensus_terms(stamped, float(est[0]), float(est[1]))
         u = float(self.law.control(est[1], est[2:], sx, sv))
         # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
         eps = sy - float(sensor.value) if sensor is not None else 0.0  # type: ignore[arg-type]
@@ -468,6 +479,7 @@ class VehicleNode:
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
             "resent": self._part.resent if self._part is not None else 0,
+            "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
             **process_usage(memory=final),
         }
