@@ -98,7 +98,8 @@ def test_pick_leaves_an_edge_out_until_its_stamp_exists() -> None:
 
 
 def test_briefs_carry_the_history_only_for_aligned() -> None:
-    from rallypoint.runtime.briefs import RunInfo, build_briefs
+    from rallypoint.fleet.assemble import build_briefs
+    from rallypoint.runtime.briefs import RunInfo
     from rallypoint.scenario.resolve import resolve
 
     for policy, expect in (("hold", 0), ("aligned", 5 + 1 + MARGIN_PERIODS)):

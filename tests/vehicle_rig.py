@@ -35,6 +35,7 @@ from rallypoint.wire.messages import (
     LinkHealth,
     SensorMsg,
     StartMsg,
+    StopMsg,
 )
 from tests.fleet_run import config
 from tests.virtual_clock import VirtualClock, run_virtual
@@ -216,8 +217,20 @@ class Rig:
         return msg
 
     async def finish(self) -> HealthMsg:
-        """The node's own end of the run: exit code 0 and its one final health report."""
-        assert await asyncio.wait_for(asyncio.shield(self.task), 5.0) == 0, self.stops
+        """The node's own end of the run: exit code 0 and its one final health report.
+
+        A lockstep vehicle that has finished lingers, re-sending its last messages, until
+        the launcher says stop: the rig, playing the launcher, says it once the final
+        health report is in.
+        """
+        deadline = asyncio.get_running_loop().time() + 5.0
+        while not any(h.extra.get("final") == 1 for h in self.health):
+            assert not self.task.done(), self.stops
+            assert asyncio.get_running_loop().time() < deadline, "no final health report"
+            await asyncio.sleep(0.001)
+        self.peers.publisher(self.keys.stop).put(encode(StopMsg("run over")))
+        code = await asyncio.wait_for(asyncio.shield(self.task), 5.0)
+        assert code == 0, (code, self.stops)
         finals = [h for h in self.health if h.extra.get("final") == 1]
         assert len(finals) == 1
         return finals[0]
