@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import asyncio
 import ctypes
+import os
+import random
 import sys
 import threading
 import time
@@ -140,6 +142,24 @@ def subscribe(
     return BridgeSubscriber(session, key_expr, loop, on_sample)
 
 
+#: Test aid: the probability that a put is silently dropped *at the transport* (below the
+#: impairment layer), to prove that a lockstep fleet survives lost messages over real Zenoh.
+#: Read once per process from the environment; unset (the default) drops nothing.
+DROP_ENV = "RALLYPOINT_TEST_DROP_PUTS"
+
+
+def _test_drop() -> tuple[float, random.Random | None]:
+    raw = os.environ.get(DROP_ENV, "")
+    try:
+        p = float(raw) if raw else 0.0
+    except ValueError:
+        p = 0.0
+    return (p, random.Random(os.getpid())) if 0.0 < p < 1.0 else (0.0, None)
+
+
+_DROP_P, _DROP_RNG = _test_drop()
+
+
 class Publisher:
     """A declared Zenoh publisher for one key; ``sent`` counts successful puts."""
 
@@ -147,6 +167,7 @@ class Publisher:
         self.key = key
         self.reliable = reliable
         self.sent = 0
+        self.test_dropped = 0
         self._pub: Any = publisher
 
     def put(self, payload: bytes) -> None:
@@ -155,6 +176,9 @@ class Publisher:
         With ``reliable=True`` this may block the calling thread while Zenoh's transmit
         queue is full (congestion control BLOCK) instead of dropping the message.
         """
+        if _DROP_RNG is not None and _DROP_RNG.random() < _DROP_P:
+            self.test_dropped += 1
+            return
         self._pub.put(payload)
         self.sent += 1
 

@@ -47,7 +47,7 @@ class RunInfo:
     input_wait: float = 0.5
     #: lockstep: re-publish the last messages after this long without progress (a message
     #: lost on the way then costs this long, not the run)
-    lockstep_resend_s: float = 1.0
+    lockstep_resend_s: float = 0.25
     #: lockstep: give up (and fail the run) after this long without any progress
     lockstep_timeout_s: float = 60.0
     #: run seed: every impaired link draws its faults from a stream seeded by it
