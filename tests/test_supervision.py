@@ -229,3 +229,42 @@ def test_an_unwritable_runs_folder_is_one_line_and_exit_2(tmp_path: Path) -> Non
         f"rallypoint up: error: --runs {blocker / 'runs'}: cannot write there (Not a directory)"
     )
     assert "Traceback" not in out.stderr
+
+
+def test_a_second_fleet_of_the_same_name_on_one_router_refuses_to_start(tmp_path: Path) -> None:
+    port = free_tcp_port()
+    router = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rallypoint.cli.main",
+            "router",
+            "--listen",
+            loopback_endpoint(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    scenario = tmp_path / "routed.toml"
+    scenario.write_text(
+        Path(config("paper-leaderless")).read_text()
+        + f'\n[zenoh]\nconnect = ["{loopback_endpoint(port)}"]\nfleet = "twin-{port}"\n'
+    )
+    first = LiveUp(tmp_path / "a", str(scenario), "--clock", "lockstep", "--duration", "60")
+    try:
+        first.started()
+        second = subprocess.run(
+            [
+                *(sys.executable, "-m", "rallypoint.cli.main", "up", str(scenario)),
+                *("--no-dashboard", "--runs", str(tmp_path / "b"), "--clock", "lockstep"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        first.close()
+        router.send_signal(signal.SIGINT)
+        router.wait(timeout=15)
+    assert second.returncode == 2
+    assert f"fleet 'twin-{port}' is already running" in second.stderr

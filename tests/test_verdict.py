@@ -69,3 +69,13 @@ def test_converged_failed_interrupted_and_a_starved_launcher() -> None:
     )
     assert host.status == "host overloaded" and host.exit_code == 3
     assert judge(_summary(interrupted=True), TOL, max_stable_period=None).status == "interrupted"
+
+
+def test_a_contradicted_truth_is_never_converged() -> None:
+    v = judge(
+        _summary(converged=True, final_spread=0.0, final_max_speed=0.0, truth_conflicts=1),
+        TOL,
+        max_stable_period=None,
+    )
+    assert v.status == "failed" and v.exit_code == 1
+    assert "second publisher on the truth key" in v.reason

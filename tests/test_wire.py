@@ -263,7 +263,7 @@ def test_bad_vehicle_ids_in_key_builders_are_rejected(i: Any) -> None:
 # --- round trips -----------------------------------------------------------------------
 
 
-@settings(max_examples=400)
+@settings(max_examples=400, deadline=None)
 @given(any_message)
 def test_every_message_round_trips(msg: Message) -> None:
     payload = encode(msg)
@@ -463,7 +463,7 @@ def test_reject_counter_counts_by_reason() -> None:
     assert counter.total == 4
 
 
-@settings(max_examples=1000)
+@settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property
 @given(st.binary(max_size=200))
 def test_arbitrary_bytes_only_ever_raise_decode_error(payload: bytes) -> None:
     try:
@@ -473,7 +473,7 @@ def test_arbitrary_bytes_only_ever_raise_decode_error(payload: bytes) -> None:
     assert isinstance(msg, Message)  # astronomically unlikely, but valid if it happens
 
 
-@settings(max_examples=1000)
+@settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property
 @given(st.sampled_from(SAMPLES), st.data())
 def test_mutated_payloads_only_ever_raise_decode_error(msg: Message, data: st.DataObject) -> None:
     payload = bytearray(encode(msg))
@@ -499,7 +499,7 @@ msgpack_values = st.recursive(
 )
 
 
-@settings(max_examples=1000)
+@settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property
 @given(st.sampled_from(SAMPLES), st.data())
 def test_arbitrary_field_values_only_ever_raise_decode_error(
     msg: Message, data: st.DataObject

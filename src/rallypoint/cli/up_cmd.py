@@ -16,7 +16,7 @@ from rallypoint.cli.common import (
     network_overrides,
     positive_float,
 )
-from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
+from rallypoint.fleet.launcher import FleetNameTakenError, Launcher, LaunchOptions, LaunchResult
 from rallypoint.runtime.session import SessionError
 from rallypoint.wire.keys import ROLES
 
@@ -180,6 +180,9 @@ def run(args: argparse.Namespace) -> int:
     except SessionError as exc:  # e.g. a connect endpoint nobody listens on
         print(f"rallypoint up: error: {exc}", file=sys.stderr)
         return 1
+    except FleetNameTakenError as exc:
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 2
     from rallypoint.report.fleet_table import render_fleet_summary
 
     if args.json:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from rallypoint.dashboard.facts import dashboard_facts
 from rallypoint.fleet import network_plan
 from rallypoint.runtime.briefs import (
@@ -19,9 +21,25 @@ from rallypoint.runtime.briefs import (
     RunInfo,
     VehicleBrief,
 )
+from rallypoint.runtime.trust import value_bound
 from rallypoint.scenario.resolve import Resolved
 
-__all__ = ["build_briefs", "build_dashboard_brief"]
+__all__ = ["build_briefs", "build_dashboard_brief", "run_value_bound"]
+
+
+def run_value_bound(res: Resolved) -> float:
+    """The bound on every honest value of this run (:func:`rallypoint.runtime.trust.value_bound`).
+
+    The disturbance is bounded by its exosystem state's size (sinusoids keep |z|; a ramp
+    grows, so |z| is scaled by the duration): generous, which is all a bound against
+    forgeries must be.
+    """
+    plant = res.initial.plant
+    duration = res.scenario.timing.duration
+    c_d = float(np.abs(res.design.shape.C_d).max()) if res.design.shape.C_d.size else 0.0
+    z = np.abs(plant[:, 2:]).sum(axis=1) * c_d * (1.0 + duration)
+    steps = [float(x) for _, x in res.profile.steps] if res.profile is not None else []
+    return value_bound([*plant[:, 0].tolist(), *steps], plant[:, 1].tolist(), z.tolist(), duration)
 
 
 def build_briefs(

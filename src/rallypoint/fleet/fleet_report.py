@@ -34,13 +34,21 @@ class FleetReport:
         self.health: dict[int, HealthMsg] = {}
         self.physics_health: HealthMsg | None = None
         self.rejects = 0
+        #: second copies of truth[k] that differ from the first: a forger on the truth key
+        self.truth_conflicts = 0
         self._final = asyncio.Event()
 
     def add_truth(self, msg: TruthMsg) -> None:
-        """Record truth[k] (first copy wins)."""
-        if msg.k not in self.truth and len(msg.x) == self.n:
-            x, v, d = msg.as_arrays()
+        """Record truth[k] (first copy wins; a different second copy is a conflict)."""
+        if len(msg.x) != self.n:
+            return
+        x, v, d = msg.as_arrays()
+        held = self.truth.get(msg.k)
+        if held is None:
             self.truth[msg.k] = (x, v, d)
+        elif not (np.array_equal(held[0], x) and np.array_equal(held[1], v)):
+            # Two publishers on the truth key: the record cannot say which one is the physics.
+            self.truth_conflicts += 1
 
     def add_reference(self, msg: ReferenceMsg) -> None:
         """Record the rally point of step k."""
@@ -204,5 +212,6 @@ class FleetReport:
             "deadline_miss_rate": misses / steps_total if steps_total else None,
             "vehicle_period_p99_ms": _pcts(periods),
             "rejects_total": rejects + self.rejects,
+            "truth_conflicts": self.truth_conflicts,
             "launcher_rejects": self.rejects,
         }

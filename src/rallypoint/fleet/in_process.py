@@ -16,29 +16,34 @@ clock per process and the physics' stepping thread; ``rallypoint up`` runs those
 from __future__ import annotations
 
 import asyncio
+import secrets
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rallypoint.fleet.assemble import build_briefs
+from rallypoint.fleet.assemble import build_briefs, run_value_bound
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.leader_node import LeaderNode
-from rallypoint.runtime.memory_bus import Fault, MemoryBus
+from rallypoint.runtime.memory_bus import Fault, MemoryBus, MemoryTransport
 from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.physics_node import PhysicsNode
 from rallypoint.runtime.vehicle_node import VehicleNode
 from rallypoint.scenario.resolve import Resolved
-from rallypoint.wire.codec import decode, encode
+from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
-from rallypoint.wire.messages import StartMsg, StopMsg, TruthMsg
+from rallypoint.wire.messages import StartMsg, StopMsg
 
 __all__ = ["InProcessRun", "run_in_process"]
 
 FloatArray = NDArray[np.float64]
+#: a peer of its own on the bus, started with the run: ``rogue(endpoint, keys)``
+Rogue = Callable[[MemoryTransport, Keys], Coroutine[Any, Any, None]]
 
 
 @dataclass
@@ -49,6 +54,9 @@ class InProcessRun:
     x: FloatArray  # (steps + 1, N) true positions
     v: FloatArray  # (steps + 1, N) true velocities
     exit_codes: dict[str, int | None]  # per node; None: had to be cancelled
+    launcher_rejects: int = 0  # what the launcher's side refused to believe
+    truth_conflicts: int = 0  # truths contradicting an earlier copy of the same step
+    reference_final: float | None = None  # the leader's rally point heard last
     stop_reasons: dict[str, str] = field(default_factory=dict)
     bus: MemoryBus | None = None
     vehicles: list[VehicleNode] = field(default_factory=list)
@@ -63,11 +71,15 @@ async def run_in_process(
     lockstep_timeout_s: float = 20.0,
     lockstep_resend_s: float = 0.2,
     timeout_s: float = 600.0,
+    rogue: Rogue | None = None,
 ) -> InProcessRun:
     """Run ``res`` as a lockstep fleet on a :class:`MemoryBus` with ``fault`` scripted on it.
 
-    Raises ``ValueError`` for a realtime scenario and ``TimeoutError`` if the run is not
-    over within ``timeout_s`` wall seconds.
+    ``rogue(endpoint, keys)``, if given, runs from the start as a task on an endpoint of its
+    own: a peer that publishes whatever it likes (the attack tests). The launcher's side
+    applies the launcher's rules (:class:`~rallypoint.fleet.run_watch.RunWatch`), and start
+    and stop carry a run token. Raises ``ValueError`` for a realtime scenario and
+    ``TimeoutError`` if the run is not over within ``timeout_s`` wall seconds.
     """
     t = res.scenario.timing
     if t.clock != "lockstep":
@@ -86,6 +98,8 @@ async def run_in_process(
         lockstep_timeout_s=lockstep_timeout_s,
         lockstep_resend_s=lockstep_resend_s,
         seed=res.scenario.seed,
+        value_bound=run_value_bound(res),
+        run_token=secrets.token_hex(8),
     )
     physics_brief, vehicle_briefs, leader_brief = build_briefs(res, run)
     bus = MemoryBus(fault=fault)
@@ -112,18 +126,22 @@ async def run_in_process(
     for v in vehicles:
         coros[f"vehicle-{v.spec.id}"] = v.run_async()
 
-    truth: dict[int, TruthMsg] = {}
-    done = asyncio.Event()
-
-    def on_truth(_key: str, payload: bytes) -> None:
-        msg = decode(payload, TruthMsg)
-        truth.setdefault(msg.k, msg)
-        if msg.k >= run.steps:
-            done.set()
+    report = FleetReport(run.n)
+    watch = RunWatch(
+        report,
+        steps=run.steps,
+        sample_period=run.sample_period,
+        value_bound=run.value_bound,
+        physics_health_key=keys.physics_health,
+        out=None,
+    )
+    done = watch.done
+    rogue_task: asyncio.Task[None] | None = None
 
     launcher = bus.transport("launcher")
     async with launcher:
-        launcher.subscribe(keys.truth, on_truth)
+        launcher.subscribe(keys.truth, watch.on_truth)
+        launcher.subscribe(keys.reference, watch.on_reference)
         ready = launcher.alive_watcher(keys.ready_all)
         launcher.token(keys.alive("launcher"))
         put_start = launcher.publisher(keys.start)
@@ -137,11 +155,14 @@ async def run_in_process(
         try:
             async with asyncio.timeout(timeout_s):
                 await _until(ready.wait_for(expected, None), all_tasks)
-                put_start.put(encode(StartMsg(time.time_ns(), run.time_scale, run.sample_period)))
+                start = StartMsg(time.time_ns(), run.time_scale, run.sample_period, run.run_token)
+                put_start.put(encode(start))
+                if rogue is not None:
+                    rogue_task = asyncio.ensure_future(rogue(bus.transport("rogue"), keys))
                 await _until(done.wait(), all_tasks)
                 # Lockstep nodes linger (re-sending their last messages) until the stop,
                 # which is repeated until all have left: it can be lost like any message.
-                stop = encode(StopMsg("run over"))
+                stop = encode(StopMsg("run over", run.run_token))
                 for _ in range(50):
                     put_stop.put(stop)
                     _, pending = await asyncio.wait(all_tasks, timeout=0.1)
@@ -149,17 +170,22 @@ async def run_in_process(
                         break
         finally:
             if not all(task.done() for task in all_tasks):
-                put_stop.put(encode(StopMsg("in-process run over")))
+                put_stop.put(encode(StopMsg("in-process run over", run.run_token)))
                 await asyncio.wait(all_tasks, timeout=2.0)
-            for task in all_tasks:
+            for task in [*all_tasks, *([rogue_task] if rogue_task else [])]:
                 task.cancel()
             await asyncio.gather(*all_tasks, return_exceptions=True)
+            if rogue_task is not None:
+                await asyncio.gather(rogue_task, return_exceptions=True)
     codes = {name: _exit_code(task, reasons.get(name)) for name, task in tasks.items()}
-    ks = sorted(truth)
+    ks = sorted(report.truth)
     return InProcessRun(
         k=np.array(ks, dtype=np.int64),
-        x=np.array([truth[k].x for k in ks], dtype=np.float64),
-        v=np.array([truth[k].v for k in ks], dtype=np.float64),
+        x=np.array([report.truth[k][0] for k in ks], dtype=np.float64),
+        v=np.array([report.truth[k][1] for k in ks], dtype=np.float64),
+        launcher_rejects=report.rejects,
+        truth_conflicts=report.truth_conflicts,
+        reference_final=report.final_reference(),
         exit_codes=codes,
         stop_reasons=reasons,
         bus=bus,

@@ -21,12 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
-from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
+from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
+from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
@@ -41,15 +40,11 @@ from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
-from rallypoint.wire.codec import decode, encode
+from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import ROLES, Keys
 from rallypoint.wire.messages import (
-    DecodeError,
-    HealthMsg,
-    ReferenceMsg,
     StartMsg,
     StopMsg,
-    TruthMsg,
 )
 
 #: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
@@ -70,6 +65,10 @@ CHILD_ENV = {
     "MKL_NUM_THREADS": "1",
     "MALLOC_ARENA_MAX": "2",
 }
+
+
+class FleetNameTakenError(RuntimeError):
+    """Another launcher already runs a fleet of this name on the same network."""
 
 
 @dataclass
@@ -133,12 +132,11 @@ class Launcher:
         self.died: list[str] = []
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
-        self._last_progress = 0.0
-        self.sim_time: float | None = None  # the newest truth's t
+        self.watch: RunWatch | None = None  # what the launcher hears (set by _prepare)
         self.supervisor = Supervisor(
             self.scn.supervision,
             out=opts.out if opts.progress else None,
-            sim_time=lambda: self.sim_time,
+            sim_time=lambda: self.watch.sim_time if self.watch is not None else None,
             faults=self.scn.faults,
             lease_s=self.scn.zenoh.lease
             if self.scn.timing.clock == "realtime"
@@ -228,6 +226,8 @@ class Launcher:
             has_leader=self.res.profile is not None,
             dashboard=self.with_dashboard,
             seed=self.scn.seed,
+            value_bound=run_value_bound(self.res),
+            run_token=secrets.token_hex(16),
             faults=[
                 {
                     "process": f.process,
@@ -239,6 +239,15 @@ class Launcher:
             ],
         )
         self.run_info = run
+        self.watch = RunWatch(
+            self.report,
+            steps=run.steps,
+            sample_period=run.sample_period,
+            value_bound=run.value_bound,
+            physics_health_key=self.keys.physics_health,
+            out=self.opts.out if self.opts.progress else None,
+        )
+        self.done = self.watch.done
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
         # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
@@ -304,51 +313,16 @@ class Launcher:
 
     # --- live ---------------------------------------------------------------------------
 
-    def _on_truth(self, _key: str, payload: bytes) -> None:
-        try:
-            msg = decode(payload, TruthMsg)
-        except DecodeError:
-            self.report.rejects += 1
-            return
-        self.report.add_truth(msg)
-        self.sim_time = msg.t if self.sim_time is None else max(self.sim_time, msg.t)
-        if msg.k >= self.run_info.steps:
-            self.done.set()
-        self._progress(msg)
-
-    def _on_health(self, key: str, payload: bytes) -> None:
-        try:
-            msg = decode(payload, HealthMsg)
-        except DecodeError:
-            self.report.rejects += 1
-            return
-        self.report.add_health(msg, physics=key == self.keys.physics_health)
-
-    def _on_reference(self, _key: str, payload: bytes) -> None:
-        try:
-            msg = decode(payload, ReferenceMsg)
-        except DecodeError:
-            self.report.rejects += 1
-            return
-        self.report.add_reference(msg)
-
-    def _progress(self, msg: TruthMsg) -> None:
-        now = time.monotonic()
-        if not self.opts.progress or now - self._last_progress < 0.5:
-            return
-        self._last_progress = now
-        x, v = np.asarray(msg.x), np.asarray(msg.v)
-        total = self.run_info.steps * self.run_info.sample_period
-        line = (
-            f"t = {msg.t:7.2f} / {total:.1f} s   spread {x.max() - x.min():10.4g}   "
-            f"max|v| {np.abs(v).max():10.4g}"
-        )
-        out = self.opts.out
-        if out.isatty():
-            out.write("\r" + line)
-        else:
-            out.write(line + "\n")
-        out.flush()
+    def _refuse_a_taken_fleet(self, node: ZenohNode) -> None:
+        """Two fleets of one name on one network would mix their messages silently (both
+        "converged", each reading the other's estimates): the second one refuses to start."""
+        key = self.keys.alive("launcher")
+        replies = node.session.liveliness().get(key, timeout=1.0)
+        if any(reply.ok is not None for reply in replies):
+            raise FleetNameTakenError(
+                f"fleet {self.fleet!r} is already running on this Zenoh network (its launcher "
+                f"holds {key}): choose another --fleet"
+            )
 
     async def _supervise(self, children: ChildProcesses, respawn: Callable[[str], None]) -> None:
         """Every 0.1 s: exit codes, hung processes, due respawns; a failure ends the run."""
@@ -386,10 +360,12 @@ class Launcher:
         t_start = time.monotonic()
         children = ChildProcesses(grace_s=3.0)
         async with ZenohNode(mine) as node:
-            node.subscribe(self.keys.truth, self._on_truth)
-            node.subscribe(self.keys.all_health, self._on_health)
-            node.subscribe(self.keys.physics_health, self._on_health)
-            node.subscribe(self.keys.reference, self._on_reference)
+            heard = self.watch
+            assert heard is not None
+            node.subscribe(self.keys.truth, heard.on_truth)
+            node.subscribe(self.keys.all_health, heard.on_health)
+            node.subscribe(self.keys.physics_health, heard.on_health)
+            node.subscribe(self.keys.reference, heard.on_reference)
             sup = self.supervisor
             start_payload: list[bytes] = []
             put_start = node.publisher(self.keys.start)
@@ -399,6 +375,7 @@ class Launcher:
                 if rejoining is not None and start_payload:
                     put_start.put(start_payload[0])  # the run's epoch, for the newcomer
 
+            self._refuse_a_taken_fleet(node)
             node.alive_watcher(self.keys.alive_all, on_alive=sup.on_alive, on_lost=sup.on_lost)
             ready = node.alive_watcher(self.keys.ready_all, on_alive=on_ready)
             node.token(self.keys.alive("launcher"))
@@ -436,7 +413,12 @@ class Launcher:
                     lead_s = 0.3 + 0.01 * self.res.topology.n
                     epoch = time.time_ns() + int(lead_s * 1e9)
                     msg = encode(
-                        StartMsg(epoch, self.run_info.time_scale, self.run_info.sample_period)
+                        StartMsg(
+                            epoch,
+                            self.run_info.time_scale,
+                            self.run_info.sample_period,
+                            self.run_info.run_token,
+                        )
                     )
                     start_payload.append(msg)
                     sup.epoch_mono = time.monotonic() + lead_s
@@ -456,7 +438,7 @@ class Launcher:
                 watch.cancel()
                 if self.interrupted.is_set() or self.died:
                     why = "interrupted" if self.interrupted.is_set() else self.died[0]
-                    put_stop.put(encode(StopMsg(why)))
+                    put_stop.put(encode(StopMsg(why, self.run_info.run_token)))
                 # A clean finish: every process publishes its final health and exits by
                 # itself (exit 0); a stop covers the rest, signals (by pid) the stragglers.
                 await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
@@ -465,7 +447,7 @@ class Launcher:
                 await _exited(
                     children,
                     CLEAN_EXIT_S if started and not self.died else 0.0,
-                    lambda: put_stop.put(encode(StopMsg("run over"))),
+                    lambda: put_stop.put(encode(StopMsg("run over", self.run_info.run_token))),
                 )
                 children.stop_all()
             wall = time.monotonic() - t_start

@@ -94,6 +94,13 @@ def judge(
     """The verdict on a finished ``up`` run from its summary fields."""
     if summary.get("interrupted"):
         return Verdict("interrupted", "interrupted (Ctrl-C or SIGTERM)")
+    conflicts = summary.get("truth_conflicts") or 0
+    if conflicts:
+        return Verdict(
+            "failed",
+            f"{conflicts} truth message(s) contradicted earlier ones for the same step: a "
+            "second publisher on the truth key, so the record cannot be trusted",
+        )
     died = summary.get("died") or []
     if died and summary.get("failure_is_host"):
         return Verdict("host overloaded", f"{died[0]}: the result is the host's, not the fleet's")

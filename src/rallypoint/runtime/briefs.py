@@ -52,6 +52,10 @@ class RunInfo:
     lockstep_timeout_s: float = 60.0
     #: run seed: every impaired link draws its faults from a stream seeded by it
     seed: int = 0
+    #: every honest position, speed, control and reading is within ±this (runtime/trust.py)
+    value_bound: float = 1e6
+    #: the launcher's start and stop carry it; a stop without it is not obeyed ("" : any)
+    run_token: str = ""
     #: scripted process faults: {"process", "action", "at_step", "for_s"} (fault_script.py)
     faults: list[dict[str, Any]] = field(default_factory=list)
 

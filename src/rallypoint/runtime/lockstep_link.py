@@ -14,7 +14,9 @@ were interleaved, duplicated or reordered on the way. Two things make that so:
   stamp s delayed by d is available from step s + ⌈d / T_s⌉.
 
 Copies arriving twice at the transport (a resend, a re-established link) are the same
-message: only the first is admitted; the rest are counted in ``duplicates``.
+message: only the first is admitted; the rest are counted in ``duplicates``, and a second
+copy whose payload differs from the first — two senders claiming one stamp — in
+``conflicts`` (the first one stays: nothing on the wire says which is genuine).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ from rallypoint.runtime.impairment import LinkImpairment, periods
 
 __all__ = ["LockstepLink"]
 
+#: admitted stamps remembered for conflict checks (a resend is at most a few steps late)
+_RECENT = 16
+
 T = TypeVar("T")
 
 
@@ -40,7 +45,9 @@ class LockstepLink(Generic[T]):
         #: lowest stamp not yet admitted: every stamp below it has been decided
         self.next = 0
         self.duplicates = 0
+        self.conflicts = 0
         self._early: dict[int, tuple[T, int]] = {}
+        self._recent: dict[int, T] = {}  # the last admitted stamps' values, to spot conflicts
         self._pending: list[tuple[int, int, int, T, int]] = []
         self._seq = itertools.count()
 
@@ -48,11 +55,16 @@ class LockstepLink(Generic[T]):
         """A copy of stamp ``k`` reached the node; ``False`` if that stamp was already in."""
         if k < self.next or k in self._early:
             self.duplicates += 1
+            first = self._early[k][0] if k in self._early else self._recent.get(k, value)
+            if first != value:
+                self.conflicts += 1
             return False
         self._early[k] = (value, received_ns)
         while self.next in self._early:
             stamp = self.next
             item, when = self._early.pop(stamp)
+            self._recent[stamp] = item
+            self._recent.pop(stamp - _RECENT, None)
             delays = (
                 (0.0,)
                 if self.impairment is None

@@ -39,6 +39,7 @@ class LinkCounters:
 
     received: every arrival, duplicates included.
     duplicates: arrivals whose stamp was already held (ignored, first copy kept).
+    conflicts: duplicates whose value differs from the copy held (two senders, one stamp).
     out_of_order: arrivals stamped older than the newest already held.
     late: arrivals of a stamp that a ``wait_for`` had already given up on.
     missing: ``wait_for`` calls that timed out with this source not yet at the stamp.
@@ -48,6 +49,7 @@ class LinkCounters:
 
     received: int = 0
     duplicates: int = 0
+    conflicts: int = 0
     out_of_order: int = 0
     late: int = 0
     missing: int = 0
@@ -123,9 +125,12 @@ class NewestMailbox(Generic[T]):
         ring = self._rings.get(source)
         if ring is None:
             ring = self._rings[source] = deque(maxlen=self.depth)
-        if any(item.k == k for item in ring):
-            counters.duplicates += 1
-            return False
+        for item in ring:
+            if item.k == k:
+                counters.duplicates += 1
+                if item.value != value:
+                    counters.conflicts += 1
+                return False
         if k in counters._missed:
             counters.late += 1
             counters._missed.remove(k)

@@ -232,12 +232,18 @@ class Participant:
         gc.freeze()
         return self.start_msg
 
+    def _check_token(self, what: str, token: str) -> None:
+        if self.run.run_token and token != self.run.run_token:
+            raise DecodeError(f"{what}.token: not this run's launcher", "token")
+
     def _on_start(self, msg: StartMsg, _key: str, _now: int) -> None:
+        self._check_token("StartMsg", msg.token)
         if self.start_msg is None:
             self.start_msg = msg
             self._started.set()
 
     def _on_stop(self, msg: StopMsg, _key: str, _now: int) -> None:
+        self._check_token("StopMsg", msg.token)  # only the launcher may stop the run
         self.stopped.set()
         if self.on_stop is not None:
             self.on_stop(msg.reason)

@@ -31,6 +31,7 @@ from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
+from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
@@ -109,6 +110,8 @@ class PhysicsNode:
             raise DecodeError(
                 f"ControlMsg.vehicle: expected {i} (the key's id), got {msg.vehicle}", "key"
             )
+        check_stamp("ControlMsg", msg.k, self._step_now())
+        check_values("ControlMsg.u", (msg.u,), self.run.value_bound)
         sent = self._sensor_sent_ns.get(msg.k)
         # 0: a control computed before its sensor left (a realtime hold-last step) — no loop.
         if sent is not None and 0 < sent[i - 1] <= now and len(self.loop_latency_ns) < 1_000_000:
@@ -153,7 +156,14 @@ class PhysicsNode:
                 self.late_controls += 1
             self.switches[i - 1].append((min(max(q, 0), QUANTA), u))
 
+    def _step_now(self) -> int:
+        """The step an honest sender's stamps are measured against (runtime/trust.py)."""
+        return max(self.published, 0) if self._clock is None else self._period_k
+
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
+        # The leader publishes reference k+1 on truth k: one step more than a vehicle.
+        check_stamp("ReferenceMsg", msg.k, self._step_now() + 1)
+        check_values("ReferenceMsg.x0", (msg.x0,), self.run.value_bound)
         if self._clock is None:
             self._lockstep_input(LEADER, msg.k, msg.x0, now)
         else:
@@ -366,6 +376,7 @@ class PhysicsNode:
                         "final": 1,
                         "late_controls": self.late_controls,
                         "resent": part.resent,
+                        "conflicts": sum(link.conflicts for link in self.links.values()),
                         "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
                         "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
                         "work_max_ms": finite_or_zero(s["work"]["max_ms"]),

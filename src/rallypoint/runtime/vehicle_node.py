@@ -43,6 +43,7 @@ from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
+from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
@@ -128,6 +129,8 @@ class VehicleNode:
     # --- inputs (zenoh threads) ---------------------------------------------------------
 
     def _on_sensor(self, msg: SensorMsg, _key: str, now: int) -> None:
+        check_stamp("SensorMsg", msg.k, self._step_now())
+        check_values("SensorMsg.yr", (msg.yr,), self.run.value_bound)
         self._input(SENSOR, msg.k, msg.yr, now)
 
     def _on_estimate(self, msg: EstimateMsg, key: str, now: int) -> None:
@@ -137,10 +140,20 @@ class VehicleNode:
             raise DecodeError(
                 f"EstimateMsg.vehicle: expected {j} (the key's id), got {msg.vehicle}", "key"
             )
+        check_stamp("EstimateMsg", msg.k, self._step_now())
+        check_values("EstimateMsg", (msg.x, msg.v, msg.u, *msg.z), self.run.value_bound)
         self._input(j, msg.k, msg, now)
 
     def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
+        check_stamp("ReferenceMsg", msg.k, self._step_now())
+        check_values("ReferenceMsg.x0", (msg.x0,), self.run.value_bound)
         self._input(LEADER, msg.k, msg.x0, now)
+
+    def _step_now(self) -> int:
+        """The step an honest sender's stamps are measured against (runtime/trust.py)."""
+        k = self.next_k or 0
+        clock = self.clock
+        return k if self.lockstep or clock is None else max(k, clock.step_at())
 
     def _input(self, source: int, k: int, value: float | EstimateMsg, now: int) -> None:
         assert self._part is not None
@@ -479,6 +492,8 @@ class VehicleNode:
             "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
             "predicted_uses": self.predicted_uses,
             "resent": self._part.resent if self._part is not None else 0,
+            "conflicts": sum(self.box.counters(s).conflicts for s in self.sources)
+            + sum(link.conflicts for link in self.links.values()),
             "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
             **process_usage(memory=final),

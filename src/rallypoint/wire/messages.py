@@ -422,19 +422,23 @@ class StartMsg(Message):
         ("epoch_ns", _count),
         ("time_scale", _positive),
         ("sample_period", _positive),
+        ("token", _text),
     )
     epoch_ns: int
     time_scale: float
     sample_period: float
+    #: the run's token from the processes' briefs: who says start is this run's launcher
+    token: str = ""
 
 
 @dataclass(frozen=True, slots=True)
 class StopMsg(Message):
-    """Launcher -> all: stop now, for ``reason``."""
+    """Launcher -> all: stop now, for ``reason`` (obeyed only with the run's ``token``)."""
 
     TYPE: ClassVar[str] = "stop"
-    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (("reason", _text),)
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (("reason", _text), ("token", _text))
     reason: str
+    token: str = ""
 
 
 @dataclass(frozen=True, slots=True)

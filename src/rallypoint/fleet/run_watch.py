@@ -1,0 +1,106 @@
+"""What the launcher hears of a running fleet: truth, health, references — checked, recorded.
+
+Nothing on the wire is trusted (:mod:`rallypoint.runtime.trust`): a truth or reference
+stamped more than a step or two beyond the newest truth, or holding values beyond the run's
+bound, is rejected and counted (``launcher_rejects``), so one forged ``truth`` stamped
+k ≥ steps can no longer end a run as converged, nor a forged reference stamped 2^62 set the
+predicted stop point. The accepted messages go to the :class:`FleetReport` the summary is
+built from; the truth also drives the progress line and tells when the run is done.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import TextIO
+
+import numpy as np
+
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.runtime.trust import check_stamp, check_values
+from rallypoint.wire.codec import decode
+from rallypoint.wire.messages import DecodeError, HealthMsg, ReferenceMsg, TruthMsg
+
+__all__ = ["RunWatch"]
+
+
+class RunWatch:
+    """The launcher's subscriptions' handlers (on the asyncio loop)."""
+
+    def __init__(
+        self,
+        report: FleetReport,
+        *,
+        steps: int,
+        sample_period: float,
+        value_bound: float,
+        physics_health_key: str,
+        out: TextIO | None,
+    ) -> None:
+        self.report = report
+        self.steps = steps
+        self.sample_period = sample_period
+        self.value_bound = value_bound
+        self.physics_health_key = physics_health_key
+        self.out = out
+        #: set when the last step's truth is in
+        self.done = asyncio.Event()
+        self.newest_k = -1
+        self.sim_time: float | None = None
+        self._last_progress = 0.0
+
+    def _reject(self) -> None:
+        self.report.rejects += 1
+
+    def on_truth(self, _key: str, payload: bytes) -> None:
+        """truth[k]: record it; the last step's ends the run."""
+        try:
+            msg = decode(payload, TruthMsg)
+            check_stamp("TruthMsg", msg.k, self.newest_k)
+            check_values("TruthMsg", (*msg.x, *msg.v), self.value_bound)
+        except DecodeError:
+            self._reject()
+            return
+        self.report.add_truth(msg)
+        self.newest_k = max(self.newest_k, msg.k)
+        self.sim_time = msg.t if self.sim_time is None else max(self.sim_time, msg.t)
+        if msg.k >= self.steps:
+            self.done.set()
+        self._progress(msg)
+
+    def on_health(self, key: str, payload: bytes) -> None:
+        """A process's health (the final one of each goes into the summary)."""
+        try:
+            msg = decode(payload, HealthMsg)
+        except DecodeError:
+            self._reject()
+            return
+        self.report.add_health(msg, physics=key == self.physics_health_key)
+
+    def on_reference(self, _key: str, payload: bytes) -> None:
+        """The leader's rally point (the one in force at the end is the prediction)."""
+        try:
+            msg = decode(payload, ReferenceMsg)
+            check_stamp("ReferenceMsg", msg.k, self.newest_k + 1)
+            check_values("ReferenceMsg.x0", (msg.x0,), self.value_bound)
+        except DecodeError:
+            self._reject()
+            return
+        self.report.add_reference(msg)
+
+    def _progress(self, msg: TruthMsg) -> None:
+        now = time.monotonic()
+        if self.out is None or now - self._last_progress < 0.5:
+            return
+        self._last_progress = now
+        x, v = np.asarray(msg.x), np.asarray(msg.v)
+        total = self.steps * self.sample_period
+        line = (
+            f"t = {msg.t:7.2f} / {total:.1f} s   spread {x.max() - x.min():10.4g}   "
+            f"max|v| {np.abs(v).max():10.4g}"
+        )
+        if self.out.isatty():
+            self.out.write("\r" + line)
+        else:
+            self.out.write(line + "\n")
+        self.out.flush()
