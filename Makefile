@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench setup setup-dev clean
+.PHONY: run test test-fast lint bench setup setup-dev clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -25,8 +25,13 @@ lint: setup-dev
 	$(BIN)/mypy src
 	$(BIN)/lint-imports --no-cache
 
+# Everything, slow fleets included (CI runs this through .ci/run).
 test: setup-dev lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
+
+# While working: no lint, and no test that starts OS processes (marked in tests/conftest.py).
+test-fast: setup-dev
+	$(BIN)/python -m pytest -q -m "not slow and not processes"
 
 bench: setup-dev
 	$(BIN)/python bench/model_bench.py

@@ -16,10 +16,12 @@
    sparse solve) timed on the grid.
 
 ``--quick`` shrinks every case (a few seconds in all on a quiet machine) for the smoke
-test; its targets do not apply. Prints a table and writes JSON (default
-bench/results/model_bench.json, or model_bench_quick.json with --quick). Wall-clock numbers
-depend on the machine and on what else runs: the JSON records the machine and the load
-average. Targets are reported, not asserted.
+test; its targets do not apply. On a busy host run it with ``OPENBLAS_NUM_THREADS=1`` (the
+test suite does): OpenBLAS's spinning threads made it 5x slower at load 10 on 2 cores.
+Prints a table and writes JSON (default bench/results/model_bench.json, or
+model_bench_quick.json with --quick). Wall-clock numbers depend on the machine and on what
+else runs: the JSON records the machine and the load average. Targets are reported, not
+asserted.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Shared fixtures: free loopback ports, unique fleet prefixes, hermetic Zenoh sessions.
+"""Shared fixtures: free loopback ports, unique fleet prefixes, hermetic Zenoh sessions;
+and the ``processes`` marker, kept true by watching every test for process creation.
 
 Every Zenoh session made here has multicast scouting off and explicit
 ``tcp/127.0.0.1:<port>`` endpoints, and is closed at teardown (an open session keeps
@@ -7,8 +8,10 @@ zenoh threads alive and hangs interpreter exit).
 
 from __future__ import annotations
 
+import os
+import sys
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any
 
 import pytest
@@ -19,6 +22,151 @@ from rallypoint.runtime.session import ZenohSettings, open_session
 
 SettingsFactory = Callable[..., ZenohSettings]
 SessionFactory = Callable[..., tuple[zenoh.Session, int]]
+
+# Single-threaded BLAS in the test process and in every process it starts (they inherit
+# it), set before any test module imports numpy: the suite runs on few shared cores, where
+# OpenBLAS's spinning worker threads slow numpy-heavy work several-fold (measured at load
+# 10 on 2 cores: bench/model_bench.py --quick 20 s with them, 4 s without). The launcher
+# already gives fleet processes the same. A value the caller set wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+
+# ---------------------------------------------------------------- the processes marker
+
+ALL = frozenset({"*"})
+# The tests that start real OS processes (a fleet, the CLI, a probe interpreter, a linter,
+# a browser): file -> test function names, ALL for every test of the file. They get the
+# ``processes`` marker here, in one place, rather than in each file; ``make test-fast``
+# leaves them out. A test not listed that starts a process fails (see _audit below), so
+# the list cannot silently fall behind.
+PROCESS_TESTS: dict[str, frozenset[str]] = {
+    "test_bench_smoke.py": ALL,
+    # ALL: the module fixture's pool starts processes while any of the file's tests runs.
+    "test_cli.py": ALL,
+    "test_dashboard_fleet.py": ALL,
+    "test_dashboard_layout.py": frozenset(
+        {
+            "test_simulate_writes_reference_rrd_unless_told_not_to",
+            "test_up_with_spawn_and_no_display_exits_2_with_one_line",
+        }
+    ),
+    "test_fleet_garbage.py": ALL,
+    "test_fleet_impairment.py": ALL,
+    "test_fleet_lockstep.py": ALL,
+    "test_fleet_realtime.py": ALL,
+    "test_fleet_router.py": ALL,
+    "test_layers.py": frozenset(
+        {"test_the_tree_keeps_the_layer_contract", "test_an_upward_import_breaks_the_contract"}
+    ),
+    "test_public_api.py": frozenset({"test_a_vehicle_process_does_not_import_the_heavy_libraries"}),
+    "test_runtime_procs.py": ALL,
+    "test_runtime_session.py": frozenset(
+        {"test_sigkilled_child_token_vanishes", "test_hung_child_token_vanishes_after_its_lease"}
+    ),
+    "test_sweep.py": frozenset(
+        {"test_up_runner_processes", "test_real_sweep_2x2", "test_real_sweep_ctrl_c"}
+    ),
+    "test_zenoh_threads.py": frozenset(
+        {
+            "test_fleet_processes_run_one_receive_worker",
+            "test_zenoh_callbacks_keep_their_thread_state_between_samples",
+        }
+    ),
+}
+_SPAWN_EVENTS = frozenset(
+    {"subprocess.Popen", "os.posix_spawn", "os.spawn", "os.fork", "os.forkpty", "os.system"}
+)
+# Helpers some libraries run for themselves on a fresh machine (matplotlib's font cache,
+# ctypes.util.find_library): not the test starting a process.
+_LIBRARY_PROBES = frozenset({"fc-list", "fc-match", "ldconfig", "gcc", "cc", "ld", "objdump"})
+_SPAWNED = pytest.StashKey[list[str]]()
+_running: list[pytest.Item] = []
+
+
+def _program(event: str, args: tuple[Any, ...]) -> str:
+    if event in ("subprocess.Popen", "os.posix_spawn", "os.spawn") and len(args) >= 2:
+        argv = args[1]
+        first = argv[0] if isinstance(argv, list | tuple) and argv else argv
+        return os.path.basename(os.fsdecode(args[0] or first))
+    return event
+
+
+def _audit(event: str, args: tuple[Any, ...]) -> None:
+    if event not in _SPAWN_EVENTS or not _running:
+        return
+    program = _program(event, args)
+    if program not in _LIBRARY_PROBES:
+        _running[-1].stash.setdefault(_SPAWNED, []).append(program)
+
+
+sys.addaudithook(_audit)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    checked: set[str] = set()
+    for item in items:
+        names = PROCESS_TESTS.get(item.path.name)
+        if names is None or item.path.parent.name != "tests":
+            continue
+        module = getattr(item, "module", None)
+        if names is not ALL and item.path.name not in checked and module is not None:
+            checked.add(item.path.name)
+            stale = sorted(n for n in names if not hasattr(module, n))
+            if stale:
+                raise pytest.UsageError(f"PROCESS_TESTS[{item.path.name!r}] names no test: {stale}")
+        if names is ALL or getattr(item, "originalname", item.name) in names:
+            item.add_marker(pytest.mark.processes)
+
+
+def _check_spawns(item: pytest.Item) -> None:
+    spawned = item.stash.get(_SPAWNED, [])
+    if spawned and item.get_closest_marker("processes") is None:
+        item.stash[_SPAWNED] = []
+        pytest.fail(
+            f"{item.nodeid} started processes ({', '.join(sorted(set(spawned)))}) but is not "
+            f"in PROCESS_TESTS in tests/conftest.py (make test-fast must start none)",
+            pytrace=False,
+        )
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(
+    item: pytest.Item, nextitem: pytest.Item | None
+) -> Generator[None, object, object]:
+    _running.append(item)
+    try:
+        return (yield)
+    finally:
+        _running.pop()
+
+
+# Checked after each phase (a module fixture starts its processes in the setup of the
+# first test that uses it); a phase that failed anyway reports its own error first.
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> Generator[None, object, object]:
+    result = yield
+    _check_spawns(item)
+    return result
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Generator[None, object, object]:
+    result = yield
+    _check_spawns(item)
+    return result
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(
+    item: pytest.Item, nextitem: pytest.Item | None
+) -> Generator[None, object, object]:
+    result = yield
+    _check_spawns(item)
+    return result
+
+
+# ---------------------------------------------------------------- fixtures
 
 
 @pytest.fixture

@@ -2,19 +2,23 @@
 
 Every command runs as ``python -m rallypoint.cli.main ...`` with its working directory in a
 temporary directory (so nothing is written into the repository) and ``--out`` there too.
-All subprocesses are started up front, in parallel, by the module-scoped ``runs`` fixture;
-each test waits for the ones it asserts on.
+The module-scoped ``runs`` fixture runs them in a small pool, queued in the order of the
+selected tests (``NEEDS`` says which runs each test reads), so the pool works ahead of the
+tests and each test waits about as long as its own runs take; a run no selected test needs
+is never started.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
 import re
 import subprocess
 import sys
+import threading
 import tomllib
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -201,21 +205,30 @@ def run_cli(cwd: Path, *args: str | Path) -> Run:
     return Run(argv, proc.returncode, proc.stdout, proc.stderr)
 
 
-@dataclass(frozen=True)
-class Runs:
-    cwd: Path
-    jobs: dict[str, Future[Run]]
+# The runs each test reads, by test function; ``{param}`` is filled from its parameters.
+NEEDS: dict[str, tuple[str, ...]] = {
+    "test_design_json_worked_example": ("design_json",),
+    "test_design_table_is_readable_and_matches_json": ("design_table", "design_json"),
+    "test_design_leader_follower": ("design_lf_json",),
+    "test_simulate_leaderless_reaches_the_predicted_stop": ("simulate", "design_json"),
+    "test_simulate_writes_valid_pngs": ("simulate",),
+    "test_simulate_compare_conventional": ("simulate_compare",),
+    "test_simulate_conventional_fails": ("simulate_conventional",),
+    "test_simulate_default_output_dir_is_under_cwd": ("simulate_default_out",),
+    "test_top_level_help_lists_every_subcommand": ("help",),
+    "test_subcommand_help": ("help:{cmd}",),
+    "test_bad_config": ("bad:{command}:{name}",),
+    "test_unstable_sample_period_names_the_largest_stable_one": (
+        "bad:design:unstable_sample_period",
+        "design_json",
+    ),
+    "test_bad_cli_flag": ("bad_flag",),
+    "test_bad_override_names_the_key": ("bad_override",),
+}
 
-    def __getitem__(self, name: str) -> Run:
-        return self.jobs[name].result(timeout=TIMEOUT)
 
-
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Runs]:
-    """Every subprocess of this module, started at once (the slow ones first)."""
-    cwd = tmp_path_factory.mktemp("cli")
-    bad_dir = cwd / "bad"
-    bad_dir.mkdir()
+def _plan() -> dict[str, tuple[str | Path, ...]]:
+    """Every CLI run of this module, by name (paths relative to the fixture's directory)."""
     plan: dict[str, tuple[str | Path, ...]] = {
         "simulate_compare": (
             "simulate",
@@ -235,22 +248,81 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Runs]:
         "bad_override": ("simulate", LEADERLESS, "--sample-period", "0.2", "--out", "bad_ovr"),
         "help": ("--help",),
     }
-    for name, bad in BAD.items():
-        path = Path("bad") / f"{name}.toml"
-        if bad.text is not None:
-            (cwd / path).write_text(bad.text, encoding="utf-8")
     for command, name in BAD_RUNS:
         path = Path("bad") / f"{name}.toml"
         out = ("--out", f"out-{name}") if command == "simulate" else ()
         plan[f"bad:{command}:{name}"] = (command, path, *out)
     for cmd in SUBCOMMANDS:
         plan[f"help:{cmd}"] = (cmd, "--help")
+    return plan
+
+
+PLAN = _plan()
+
+
+class Runs:
+    """The module's CLI runs, each started at most once: queued ahead by the fixture, or
+    started when first asked for."""
+
+    def __init__(self, cwd: Path, pool: ThreadPoolExecutor) -> None:
+        self.cwd = cwd
+        self._pool = pool
+        self._lock = threading.Lock()
+        self.jobs: dict[str, Future[Run]] = {}
+
+    def start(self, name: str) -> Future[Run]:
+        with self._lock:
+            if name not in self.jobs:
+                self.jobs[name] = self._pool.submit(run_cli, self.cwd, *PLAN[name])
+            return self.jobs[name]
+
+    def __getitem__(self, name: str) -> Run:
+        return self.start(name).result(timeout=TIMEOUT)
+
+
+def _needs(item: pytest.Item) -> tuple[str, ...]:
+    templates = NEEDS.get(getattr(item, "originalname", item.name), ())
+    callspec = getattr(item, "callspec", None)
+    params = callspec.params if callspec is not None else {}
+    return tuple(t.format(**params) for t in templates)
+
+
+@pytest.fixture(scope="module")
+def runs(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Runs]:
+    """The CLI runs of the selected tests, queued in test order (once each)."""
+    cwd = tmp_path_factory.mktemp("cli")
+    bad_dir = cwd / "bad"
+    bad_dir.mkdir()
+    for name, bad in BAD.items():
+        if bad.text is not None:
+            (bad_dir / f"{name}.toml").write_text(bad.text, encoding="utf-8")
     workers = max(2, min(8, os.cpu_count() or 2))
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        jobs = {name: pool.submit(run_cli, cwd, *args) for name, args in plan.items()}
-        yield Runs(cwd, jobs)
-        for job in jobs.values():
+        found = Runs(cwd, pool)
+        here = Path(__file__).resolve()
+        for item in request.session.items:
+            if item.path.resolve() == here:
+                for name in _needs(item):
+                    found.start(name)
+        yield found
+        for job in found.jobs.values():
             job.cancel()
+
+
+def test_every_test_that_reads_runs_says_which() -> None:
+    # Without its NEEDS entry a test still passes, but waits for its runs unqueued.
+    module = sys.modules[__name__]
+    readers = {
+        name
+        for name, fn in vars(module).items()
+        if name.startswith("test_") and callable(fn) and "runs" in inspect.signature(fn).parameters
+    }
+    assert readers == set(NEEDS)
+    for templates in NEEDS.values():
+        for t in templates:
+            assert t in PLAN or "{" in t, t
 
 
 def ok_json(run: Run, code: int = 0) -> Any:

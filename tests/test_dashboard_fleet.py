@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from rallypoint.dashboard import layout
 from rallypoint.dashboard.layout import LayoutFacts, entity_paths
 from rallypoint.dashboard.readback import Recording
 from rallypoint.dashboard.screenshot import find_browser, screenshot
-from rallypoint.runtime.ports import free_tcp_port
+from rallypoint.runtime.ports import free_tcp_port, wait_for_listener
 from tests.fleet_run import (
     assert_no_children_left,
     interrupt,
@@ -144,6 +145,30 @@ def _wait_for_text(path: Path, text: str, timeout: float) -> None:
     raise TimeoutError(f"{text!r} did not appear in {path} within {timeout} s")
 
 
+def _wait_until(check: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if check():
+            return
+        time.sleep(0.2)
+    raise TimeoutError(f"{what}: not within {timeout} s")
+
+
+def _partial(path: Path) -> Recording | None:
+    """A recording another process is still writing, as far as it is readable (None while
+    it is not: a chunk may be half written)."""
+    with contextlib.suppress(Exception):
+        if path.exists():
+            return Recording(path, complete=False)
+    return None
+
+
+def _recorded_steps(path: Path) -> int:
+    """How many true positions a recording still being written already holds."""
+    rec = _partial(path)
+    return 0 if rec is None else int(rec.scalars(layout.POS_TRUE)[0].size)
+
+
 def _finish(proc: subprocess.Popen[str], timeout: float = 120.0) -> None:
     try:
         proc.communicate(timeout=timeout)
@@ -158,7 +183,18 @@ def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
     try:
         log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
         _wait_for_text(log, "run started", timeout=90)
-        time.sleep(2.0)
+        rrd = log.parent.parent / "recording.rrd"
+
+        def under_way_with_vehicle_3() -> bool:
+            # The dashboard has drawn vehicle 3 alive and 2 s of the run: a loss from here
+            # on is one it saw happen, not a vehicle it never met.
+            rec = _partial(rrd)
+            if rec is None:
+                return False
+            v3 = [st for _, st in rec.states(layout.process_path("vehicle", 3))]
+            return layout.ALIVE in v3 and rec.scalars(layout.POS_TRUE)[0].size >= 200
+
+        _wait_until(under_way_with_vehicle_3, 90, "vehicle 3 alive and 200 steps recorded")
         victim = _child_running(proc.pid, "vehicle-3.json")
         os.kill(victim, signal.SIGKILL)  # our grandchild, by pid
         _finish(proc)
@@ -185,7 +221,8 @@ def test_ctrl_c_leaves_a_complete_recording(tmp_path: Path) -> None:
     try:
         log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
         _wait_for_text(log, "run started", timeout=90)
-        time.sleep(3.0)
+        rrd = log.parent.parent / "recording.rrd"
+        _wait_until(lambda: _recorded_steps(rrd) >= 300, 90, "300 steps recorded")
         interrupt(proc)
         _finish(proc)
     finally:
@@ -216,15 +253,8 @@ def _rerun_binary() -> Path | None:
 def _wait_for_steps(path: Path, steps: int, timeout: float) -> None:
     """Poll a recording another process is still writing until it holds ``steps`` true
     positions (or the time is up: the assertions then say what is missing)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with contextlib.suppress(Exception):  # a chunk may be half written
-            if (
-                path.exists()
-                and Recording(path, complete=False).scalars(layout.POS_TRUE)[0].size >= steps
-            ):
-                return
-        time.sleep(0.2)
+    with contextlib.suppress(TimeoutError):
+        _wait_until(lambda: _recorded_steps(path) >= steps, timeout, f"{steps} steps in {path}")
 
 
 def test_connect_streams_the_run_to_a_viewer_elsewhere(tmp_path: Path) -> None:
@@ -240,7 +270,7 @@ def test_connect_streams_the_run_to_a_viewer_elsewhere(tmp_path: Path) -> None:
         argv, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "RERUN_ANALYTICS": "0"}
     )
     try:
-        time.sleep(1.0)
+        wait_for_listener(port, timeout=30.0)  # the run's sink connects once, at start
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         run = up(
             tmp_path,
@@ -340,7 +370,9 @@ def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path
         )
         assert f":{web}/" in url and f"%3A{grpc}%2F" in url
         _wait_for_text(log, "run started", timeout=120)
-        time.sleep(5.0)  # some simulated seconds of data
+        # Some simulated seconds of data, read back from the recording the sink tees into.
+        rrd = log.parent.parent / "recording.rrd"
+        _wait_until(lambda: _recorded_steps(rrd) >= 500, 120, "500 steps recorded")
         screenshot(
             url,
             shot,

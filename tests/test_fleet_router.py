@@ -16,7 +16,7 @@ import pytest
 
 from rallypoint.fleet.procs import stop_all
 from rallypoint.model.reference import simulate_sampled
-from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
+from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint, wait_for_listener
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
 from tests.fleet_run import config, pid_alive
@@ -43,8 +43,17 @@ def test_fleet_through_a_router_with_processes_started_by_hand(tmp_path: Path) -
         return p
 
     try:
-        start([*CLI, "router", "--listen", loopback_endpoint(port)], use_env=False)
-        time.sleep(0.5)
+        router = start([*CLI, "router", "--listen", loopback_endpoint(port)], use_env=False)
+        # Clients started before the router listens would retry their connect on their own
+        # schedule (or give up): start them once it accepts connections.
+        try:
+            wait_for_listener(port, timeout=30.0)
+        except TimeoutError:
+            router_code = router.poll()
+            raise AssertionError(
+                f"router (exit {router_code}) not listening on {port}:\n"
+                + (tmp_path / "procs.log").read_text()[-3000:]
+            ) from None
         launcher = start(
             [
                 *CLI,

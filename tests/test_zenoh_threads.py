@@ -54,8 +54,13 @@ _PROBE = textwrap.dedent(
             done.set()
 
     sub = a.declare_subscriber("probe/x", wrap(on_sample))
-    time.sleep(0.5)
     pub = b.declare_publisher("probe/x")
+    # Publish once b knows of a's subscriber (a put before that reaches no one).
+    deadline = time.monotonic() + 10
+    while not pub.matching_status.matching:
+        if time.monotonic() > deadline:
+            sys.exit("the publisher never matched the subscriber")
+        time.sleep(0.01)
     for _ in range(20):
         pub.put(b"x")
         time.sleep(0.01)
