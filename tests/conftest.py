@@ -59,7 +59,12 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_layers.py": frozenset(
         {"test_the_tree_keeps_the_layer_contract", "test_an_upward_import_breaks_the_contract"}
     ),
-    "test_public_api.py": frozenset({"test_a_vehicle_process_does_not_import_the_heavy_libraries"}),
+    "test_public_api.py": frozenset(
+        {
+            "test_every_public_module_imports_on_its_own",
+            "test_a_vehicle_process_does_not_import_the_heavy_libraries",
+        }
+    ),
     "test_runtime_procs.py": ALL,
     "test_runtime_session.py": frozenset(
         {"test_sigkilled_child_token_vanishes", "test_hung_child_token_vanishes_after_its_lease"}

@@ -14,6 +14,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -71,6 +72,38 @@ def test_every_listed_package_is_found_on_disk() -> None:
 def test_public_module_imports(name: str) -> None:
     module = importlib.import_module(name)
     assert module.__name__ == name
+
+
+def test_every_public_module_imports_on_its_own() -> None:
+    # Each module from a cold start of rallypoint (its modules dropped from sys.modules
+    # before each import; third-party ones stay loaded, so this is cheap), in a fresh
+    # interpreter with warnings as errors: an import that works only because another
+    # module was imported first fails here, not in a user's process.
+    probe = textwrap.dedent(
+        """
+        import importlib, json, sys
+        failed = {}
+        for name in sys.argv[1:]:
+            for m in [m for m in sys.modules if m.split(".")[0] == "rallypoint"]:
+                del sys.modules[m]
+            try:
+                importlib.import_module(name)
+            except Exception as exc:
+                failed[name] = f"{type(exc).__name__}: {exc}"
+        print(json.dumps(failed))
+        """
+    )
+    proc = subprocess.run(
+        [sys.executable, "-W", "error", "-c", probe, *PUBLIC],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    failed = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert failed == {}, failed
 
 
 @pytest.mark.parametrize("name", WITH_ALL)
