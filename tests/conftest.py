@@ -90,10 +90,15 @@ _running: list[pytest.Item] = []
 
 
 def _program(event: str, args: tuple[Any, ...]) -> str:
-    if event in ("subprocess.Popen", "os.posix_spawn", "os.spawn") and len(args) >= 2:
-        argv = args[1]
-        first = argv[0] if isinstance(argv, list | tuple) and argv else argv
-        return os.path.basename(os.fsdecode(args[0] or first))
+    # subprocess.Popen: (executable, args, cwd, env); os.posix_spawn: (path, argv, env).
+    # An audit hook must never raise (it would abort the spawn): anything else is the event.
+    try:
+        if event in ("subprocess.Popen", "os.posix_spawn"):
+            argv = args[1]
+            first = argv[0] if isinstance(argv, list | tuple) and argv else argv
+            return os.path.basename(os.fsdecode(args[0] or first).split()[0])
+    except (IndexError, TypeError, ValueError):
+        pass
     return event
 
 
