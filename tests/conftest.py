@@ -66,6 +66,18 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
         }
     ),
     "test_runtime_procs.py": ALL,
+    "test_scripted_faults.py": frozenset(
+        {
+            "test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice",
+            "test_a_scripted_hang_in_lockstep_changes_nothing_but_time",
+            "test_a_scripted_restart_in_realtime_rejoins",
+        }
+    ),
+    "test_staleness_aligned.py": frozenset(
+        {"test_up_with_aligned_leader_follower_is_a_one_line_exit_2"}
+    ),
+    "test_supervision.py": ALL,
+    "test_fleet_aligned.py": ALL,
     "test_runtime_session.py": frozenset(
         {"test_sigkilled_child_token_vanishes", "test_hung_child_token_vanishes_after_its_lease"}
     ),

@@ -867,9 +867,9 @@ def test_toml_duration_errors(value: object, fragment: str) -> None:
 
 
 def test_one_duration_parser() -> None:
-    from rallypoint.cli import sweep_grid
     from rallypoint.scenario import validate
     from rallypoint.scenario.durations import DurationError, parse_duration
+    from rallypoint.sweep import grid as sweep_grid
 
     assert parse_duration("20ms") == pytest.approx(0.02)
     assert parse_duration("-0ms") == 0.0

@@ -6,8 +6,8 @@ rules bound what a lie can do.
 
 **Stamps.** An honest sender is never more than one step ahead of a receiver: in lockstep a
 vehicle cannot compute step k+1 without our estimate k+1, the physics cannot publish
-sensor k+1 without our control k; in realtime everyone runs on one clock. So a stamp more
-than :data:`STAMP_AHEAD` steps beyond the receiver's own step (its current step, or the
+sensor k+1 without our control k; in realtime everyone runs on one clock (up to the skew
+between hosts' clocks). So a stamp more than :data:`STAMP_AHEAD` steps beyond the receiver's own step (its current step, or the
 realtime clock's, whichever is further) is rejected and counted: a stamp of 2^62 can then
 neither end a run, nor capture an actuator ("every genuine control looks older"), nor sit in
 a mailbox ahead of the genuine ones. Old stamps are let through: a delayed honest message is
@@ -31,8 +31,9 @@ from rallypoint.wire.messages import DecodeError
 
 __all__ = ["STAMP_AHEAD", "check_stamp", "check_values", "value_bound"]
 
-#: how many steps ahead of the receiver an honest stamp can be (one), plus one of slack
-STAMP_AHEAD = 2
+#: how many steps ahead of the receiver an honest stamp can be: one step of protocol lead,
+#: plus the wall-clock skew between hosts in realtime (50 ms is 5 steps at T_s = 10 ms)
+STAMP_AHEAD = 8
 
 
 def check_stamp(what: str, k: int, reference: int) -> None:
