@@ -95,6 +95,50 @@ def test_lockstep_recording_holds_the_layout_and_the_truth_sample_for_sample(
     assert {v["origin"] for v in views} >= {layout.ROAD, layout.PROCESSES}
 
 
+def test_link_loss_panel_agrees_with_summary_and_the_injected_rate(tmp_path: Path) -> None:
+    """Issue 15.6: the panel's per-link loss is summary.json's, and both are the injected
+    rate. Jitter and duplicates on top, so late and repeated stamps are exercised too."""
+    p = 0.2
+    run = up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "5",
+        "--loss",
+        str(p),
+        "--jitter",
+        "15ms",
+        "--duplicate",
+        "0.1",
+    )
+    s = run.summary
+    assert s["died"] == [], run.stderr
+    n = int(s["vehicles"])
+    facts = LayoutFacts(
+        n=n, sample_period=s["sample_period"], edges=((1, 2), (1, 3), (2, 4), (3, 4), (4, 5))
+    )
+    _, loss = Recording(run.run_dir / "recording.rrd").scalars(layout.LINK_LOSS)
+    injected = s["network"]["links"]
+    late = 0
+    for m, (src, dst) in enumerate(facts.links):
+        name = f"{src}->{dst}"
+        link, imp = s["links"][name], injected[name]
+        needed = link["received"] + link["lost"]
+        assert needed == s["steps_expected"]  # every stamp a step used, counted once
+        assert loss[-1, m] == link["loss"] == link["lost"] / needed  # the panel = summary
+        # The receiver sees what was injected, save the jittered copies of the last stamps
+        # that would have arrived after the run's end.
+        assert 0 <= link["lost"] - imp["dropped"] <= 2, (name, link, imp)
+        sigma = (p * (1 - p) / needed) ** 0.5
+        assert abs(link["loss"] - p) < 4 * sigma, (name, link["loss"])
+        late += link["late"]
+    assert late > 0  # jittered stamps came after their step: late, not lost
+    total = s["network"]["totals"]
+    assert abs(total["measured_loss"] - p) < 4 * (p * (1 - p) / total["sent"]) ** 0.5
+
+
 def test_realtime_ring_20_at_50_hz_logs_every_sample_it_receives(tmp_path: Path) -> None:
     run = up(tmp_path, "ring-20", "--duration", "20", timeout=300)
     s = run.summary

@@ -26,6 +26,7 @@ from rallypoint.dashboard.sinks import SinkError, check_sink, web_viewer_url
 from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, read_brief, write_brief
+from rallypoint.runtime.mailbox import NewestMailbox, link_loss
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
 from rallypoint.wire.codec import decode, encode
@@ -205,6 +206,53 @@ def test_node_logs_every_sample_it_receives_and_counts_the_rest(tmp_path: Path) 
     _, loss = rec.scalars(layout.LINK_LOSS)
     link = node.facts.links.index((2, 1))
     assert loss[-1][link] == pytest.approx(0.1)
+
+
+def test_link_counters_split_needed_stamps_into_arrived_and_lost() -> None:
+    """The counters the link-loss panel and summary.json share: a stamp a step needed and
+    did not have is missing; if it comes after all it is late (and received), else lost."""
+    box: NewestMailbox[int] = NewestMailbox()
+    for k in range(10):
+        if k not in (3, 4, 7):  # 3 arrives late, 4 and 7 never
+            box.put("j", k, k)
+        if k == 6:
+            box.put("j", 3, 3)
+        if k == 8:
+            box.put("j", 8, 8)  # a duplicate: not a second stamp
+        box.missed("j", k)  # step k uses stamp k: counts only if it is not there
+        box.missed("j", k)  # asked twice (a deadline and the step): still once
+    c = box.counters("j")
+    assert (c.received, c.duplicates, c.distinct) == (9, 1, 8)
+    assert (c.missing, c.late, c.lost) == (3, 1, 2)
+    assert link_loss(c.distinct, c.lost) == pytest.approx(0.2)  # 2 of 10 stamps needed
+    assert link_loss(0, 0) is None
+
+
+def test_link_loss_panel_is_the_summary_formula_since_the_start_and_recently(
+    tmp_path: Path,
+) -> None:
+    node = _node(tmp_path, 2)
+    keys = Keys("unit")
+
+    def health(k: int, received: int, lost: int) -> None:
+        links = (LinkHealth(2, received, lost, 0, 0.0, 0.0),)
+        msg = HealthMsg(1, k * 0.02, k, 0.02, 0.02, 0.02, 0, 0, links, 0, {})
+        _feed(node, k, 2)  # the network series are logged at the newest step seen
+        node.inbox.append((time.monotonic_ns(), keys.health(1), encode(msg)))
+        node.tick(final=True)
+
+    health(50, 45, 5)  # 10 % over the first 50 stamps
+    health(100, 95, 5)  # none of the next 50 lost
+    health(150, 120, 30)  # half of the next 50
+    node.finish()
+    rec = Recording(tmp_path / "unit.rrd")
+    link = node.facts.links.index((2, 1))
+    steps, total = rec.scalars(layout.LINK_LOSS)
+    _, recent = rec.scalars(layout.LINK_LOSS_RECENT)
+    np.testing.assert_array_equal(steps, [50, 100, 150])
+    np.testing.assert_allclose(total[:, link], [0.1, 0.05, 0.2])
+    np.testing.assert_allclose(recent[:, link], [0.1, 0.0, 0.5])
+    assert total[-1, link] == link_loss(120, 30)  # what summary.json says for 2->1
 
 
 def test_node_downsamples_when_behind_and_says_so(tmp_path: Path) -> None:

@@ -51,7 +51,8 @@ SPREAD = "/fleet/spread"  # max x - min x
 MAX_SPEED = "/fleet/max_speed"  # max |v|
 OBSERVER_ERROR = "/fleet/observer_error"  # ||(x̂ - x, v̂ - v, d̂ - d)||_2 over the fleet
 
-LINK_LOSS = "/network/links/loss"  # windowed loss fraction per directed link j->i
+LINK_LOSS = "/network/links/loss"  # loss fraction per directed link j->i since the start
+LINK_LOSS_RECENT = "/network/links/loss_recent"  # ... since the receiver's previous health
 LINK_AGE_P50 = "/network/links/age_p50_ms"  # age of information at use, median
 LINK_AGE_P99 = "/network/links/age_p99_ms"  # ... 99th percentile
 LATENCY = "/network/vehicles/latency_ms"  # estimate age when it reaches the dashboard
@@ -70,7 +71,15 @@ EVENTS = "/dashboard/events"  # TextLog: start, stop, process lost, falling behi
 
 VEHICLE_SERIES = (POS_TRUE, POS_EST, VEL_TRUE, VEL_EST, DIST_TRUE, DIST_EST, CONTROL)
 FLEET_SERIES = (SPREAD, MAX_SPEED, OBSERVER_ERROR)
-NETWORK_SERIES = (LINK_LOSS, LINK_AGE_P50, LINK_AGE_P99, LATENCY, JITTER, DEADLINE_MISSES)
+NETWORK_SERIES = (
+    LINK_LOSS,
+    LINK_LOSS_RECENT,
+    LINK_AGE_P50,
+    LINK_AGE_P99,
+    LATENCY,
+    JITTER,
+    DEADLINE_MISSES,
+)
 DASHBOARD_SERIES = (DASH_BACKLOG, DASH_LAG, DASH_DOWNSAMPLE)
 
 # process states shown in the state timeline, and their colours
@@ -288,7 +297,10 @@ def log_static(rec: rr.RecordingStream, facts: LayoutFacts, *, live: bool = True
     if live:
         links = [f"{s}→{d}" for s, d in facts.links]
         lc = vehicle_colors(max(len(links), 1))[: len(links)]
-        _series(rec, LINK_LOSS, links, lc, 1.5)
+        _series(rec, LINK_LOSS, links, lc, 2.0)
+        recent = lc.copy()
+        recent[:, 3] = 110
+        _series(rec, LINK_LOSS_RECENT, [f"{name} (recent)" for name in links], recent, 1.0)
         _series(rec, LINK_AGE_P50, links, lc, 1.5)
         _series(rec, LINK_AGE_P99, links, lc, 1.5)
         _series(rec, LATENCY, [f"latency {i}" for i in ids], colors, 1.5)
@@ -372,7 +384,12 @@ def blueprint(facts: LayoutFacts, *, live: bool = True) -> rrb.Blueprint:
     tabs: list[rrb.Container | rrb.View] = []
     if live:
         tabs += [
-            rrb.TimeSeriesView(origin=LINK_LOSS, name="Link loss", plot_legend=legend),
+            rrb.TimeSeriesView(
+                origin="/network/links",
+                contents=[LINK_LOSS, LINK_LOSS_RECENT],
+                name="Link loss (since start ━, recent ─)",
+                plot_legend=legend,
+            ),
             rrb.TimeSeriesView(
                 origin="/network/links",
                 contents=[LINK_AGE_P50, LINK_AGE_P99],

@@ -2,9 +2,12 @@
 
 Built from the health messages the vehicles and the physics publish, and from the lateness
 of the estimates: loss and message age per directed link, deadline jitter and misses per
-vehicle, estimate latency, the physics' late steps. :meth:`NetworkHealth.log` writes them
-as series, :meth:`NetworkHealth.color_links` colours the graph's edges by the worse
-direction of each.
+vehicle, estimate latency, the physics' late steps. A link's loss is
+:func:`~rallypoint.runtime.mailbox.link_loss` of the receiver's ``LinkHealth`` counters,
+the function and counters ``summary.json["links"][...]["loss"]`` comes from: over the whole
+run so far (its last value is the summary's), and over the last health interval.
+:meth:`NetworkHealth.log` writes them as series, :meth:`NetworkHealth.color_links` colours
+the graph's edges by the worse direction of each.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from rallypoint.dashboard import layout
 from rallypoint.dashboard.layout import LayoutFacts
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.runtime.briefs import RunInfo
+from rallypoint.runtime.mailbox import link_loss
 from rallypoint.wire.messages import DecodeError, HealthMsg
 
 __all__ = ["NetworkHealth"]
@@ -31,7 +35,8 @@ class NetworkHealth:
         self.n = run.n
         self._link_index = {link: m for m, link in enumerate(facts.links)}
         nl = len(self._link_index)
-        self.loss = np.full(nl, np.nan)
+        self.loss = np.full(nl, np.nan)  # since the start of the run
+        self.loss_recent = np.full(nl, np.nan)  # since the receiver's previous health
         self.age50 = np.full(nl, np.nan)
         self.age99 = np.full(nl, np.nan)
         self._link_prev: dict[int, tuple[int, int]] = {}
@@ -54,10 +59,13 @@ class NetworkHealth:
             m = self._link_index.get((link.peer, i))
             if m is None:
                 continue
+            self.loss[m] = _nan_if_none(link_loss(link.received, link.lost))
             prev_rx, prev_lost = self._link_prev.get(m, (0, 0))
-            d_rx, d_lost = link.received - prev_rx, link.lost - prev_lost
-            if d_rx + d_lost > 0:
-                self.loss[m] = d_lost / (d_rx + d_lost)
+            # A stamp counted lost last time may have arrived since (late): lost can shrink.
+            d_lost = max(link.lost - prev_lost, 0)
+            recent = link_loss(max(link.received - prev_rx, 0), d_lost)
+            if recent is not None:
+                self.loss_recent[m] = recent
             self._link_prev[m] = (link.received, link.lost)
             self.age50[m] = link.age_p50 * 1e3
             self.age99[m] = link.age_p99 * 1e3
@@ -70,8 +78,8 @@ class NetworkHealth:
         self._latency[vehicle - 1].append(seconds)
 
     def link_level(self, m: int) -> int:
-        """0 unknown, 1 good, 2 degraded, 3 bad."""
-        loss, age = self.loss[m], self.age99[m]
+        """0 unknown, 1 good, 2 degraded, 3 bad (by the recent loss: the link as it is now)."""
+        loss, age = self.loss_recent[m], self.age99[m]
         if math.isnan(loss) and math.isnan(age):
             return 0
         period_ms = self.run.sample_period / self.run.time_scale * 1e3
@@ -105,9 +113,14 @@ class NetworkHealth:
         self._dirty = False
         if len(self.loss):
             lg.series(layout.LINK_LOSS, k, self.loss)
+            lg.series(layout.LINK_LOSS_RECENT, k, self.loss_recent)
             lg.series(layout.LINK_AGE_P50, k, self.age50)
             lg.series(layout.LINK_AGE_P99, k, self.age99)
         lg.series(layout.JITTER, k, self.jitter)
         lg.series(layout.DEADLINE_MISSES, k, self.misses)
         if self._physics_misses is not None:
             lg.series(layout.PHYSICS_MISSES, k, [self._physics_misses])
+
+
+def _nan_if_none(value: float | None) -> float:
+    return math.nan if value is None else value

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from rallypoint.model.trajectory import Trajectory
+from rallypoint.runtime.mailbox import link_loss
 from rallypoint.wire.messages import HealthMsg, ReferenceMsg, TruthMsg
 
 
@@ -186,6 +187,7 @@ class FleetReport:
                     "received": link.received,
                     "lost": link.lost,
                     "late": link.late,
+                    "loss": link_loss(link.received, link.lost),
                     "age_p50_ms": link.age_p50 * 1e3,
                     "age_p99_ms": link.age_p99 * 1e3,
                 }

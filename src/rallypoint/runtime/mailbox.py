@@ -19,9 +19,24 @@ from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
-__all__ = ["LinkCounters", "NewestMailbox", "Stamped"]
+__all__ = ["MISSED_KEPT", "LinkCounters", "NewestMailbox", "Stamped", "link_loss"]
 
 T = TypeVar("T")
+
+MISSED_KEPT = 1024
+"""Missed stamps remembered per source; one arriving after more misses than this counts lost."""
+
+
+def link_loss(distinct: int, lost: int) -> float | None:
+    """The loss fraction of a link: stamps lost over stamps needed; ``None`` if none yet.
+
+    ``distinct`` are the stamps that arrived (on time or late, duplicates left out) and
+    ``lost`` those that were needed and never came (:attr:`LinkCounters.distinct`,
+    :attr:`LinkCounters.lost`, as a vehicle reports them in ``LinkHealth.received`` and
+    ``LinkHealth.lost``). One formula for ``summary.json["links"]`` and the dashboard.
+    """
+    needed = distinct + lost
+    return lost / needed if needed > 0 else None
 
 
 @dataclass(frozen=True)
@@ -37,13 +52,17 @@ class Stamped(Generic[T]):
 class LinkCounters:
     """What happened on one source's link.
 
-    received: every arrival, duplicates included.
+    received: every arrival, duplicates included (:attr:`distinct` leaves them out).
     duplicates: arrivals whose stamp was already held (ignored, first copy kept).
     out_of_order: arrivals stamped older than the newest already held.
-    late: arrivals of a stamp that a ``wait_for`` had already given up on.
-    missing: ``wait_for`` calls that timed out with this source not yet at the stamp.
+    missing: stamps that were not there when they were needed (:meth:`NewestMailbox.missed`,
+        a ``wait_for`` that timed out); a stamp can be missing and arrive later.
+    late: missing stamps that did arrive afterwards (also in ``received``).
     used / used_stale: values taken with ``take``; stale = an older stamp than asked.
     age_*: age of information (receive -> use) over ``take`` calls, in ns.
+
+    :attr:`lost` (missing and never arrived) and :attr:`distinct` are the pair
+    :func:`link_loss` takes: every stamp that was needed is in exactly one of them.
     """
 
     received: int = 0
@@ -56,7 +75,18 @@ class LinkCounters:
     age_sum_ns: int = 0
     age_max_ns: int = 0
     age_last_ns: int = 0
-    _missed: deque[int] = field(default_factory=lambda: deque(maxlen=64), repr=False)
+    # Stamps missed recently (insertion-ordered, bounded): an arrival of one of them is late.
+    _missed: dict[int, None] = field(default_factory=dict, repr=False)
+
+    @property
+    def lost(self) -> int:
+        """Stamps that were needed and have not arrived (so far)."""
+        return self.missing - self.late
+
+    @property
+    def distinct(self) -> int:
+        """Distinct stamps that arrived, on time or late (duplicates left out)."""
+        return self.received - self.duplicates
 
     @property
     def age_mean_ns(self) -> float:
@@ -71,6 +101,7 @@ class LinkCounters:
             "out_of_order": self.out_of_order,
             "late": self.late,
             "missing": self.missing,
+            "lost": self.lost,
             "used": self.used,
             "used_stale": self.used_stale,
             "age_mean_ms": self.age_mean_ns / 1e6,
@@ -128,7 +159,7 @@ class NewestMailbox(Generic[T]):
             return False
         if k in counters._missed:
             counters.late += 1
-            counters._missed.remove(k)
+            del counters._missed[k]
         item = Stamped(k, value, now)
         newest = self._newest_k.get(source)
         if newest is not None and k < newest:
@@ -155,6 +186,18 @@ class NewestMailbox(Generic[T]):
         """The highest-stamped value held from ``source``, or ``None``."""
         ring = self._rings.get(source)
         return ring[-1] if ring else None
+
+    def missed(self, source: Hashable, k: int) -> None:
+        """Stamp ``k`` of ``source`` was needed now and is not here: count it ``missing``
+        (and ``late`` if it comes after all). Once per stamp: a repeat is ignored."""
+        counters = self.counters(source)
+        missed = counters._missed
+        if k in missed or self.get(source, k) is not None:
+            return
+        counters.missing += 1
+        missed[k] = None
+        if len(missed) > MISSED_KEPT:
+            del missed[next(iter(missed))]
 
     def newest_k(self, source: Hashable) -> int | None:
         """The highest stamp ever received from ``source``, or ``None``."""
@@ -225,7 +268,5 @@ class NewestMailbox(Generic[T]):
             return True
         for source in wanted:
             if not self._ready(source, k):
-                counters = self.counters(source)
-                counters.missing += 1
-                counters._missed.append(k)
+                self.missed(source, k)
         return False

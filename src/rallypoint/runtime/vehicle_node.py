@@ -275,10 +275,6 @@ class VehicleNode:
                 self._loop.call_at(due / 1e9 + 1e-6, self._on_deadline, k)
                 return
             self.missed_inputs += 1
-            for s in self.sources:
-                newest = self.box.newest_k(s)
-                if newest is None or newest < k:
-                    self.box.counters(s).missing += 1
             self._run_step(k)
             self._advance()
 
@@ -371,6 +367,11 @@ class VehicleNode:
         now = time.monotonic_ns()
         stale = False
         ts = self.run.sample_period
+        if k >= 0:
+            # Counted at use, in both clocks: a stamp the step needs and does not have is
+            # missing (lost unless it turns up later, then late), whichever path ran it.
+            for s in self.sources:
+                self.box.missed(s, k)
         sensor = self.box.take(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
@@ -435,8 +436,8 @@ class VehicleNode:
             links.append(
                 LinkHealth(
                     peer=j,
-                    received=c.received,
-                    lost=c.missing,
+                    received=c.distinct,
+                    lost=c.lost,
                     late=c.late,
                     age_p50=_pct(self.ages[j], 50, recent),
                     age_p99=_pct(self.ages[j], 99, recent),
