@@ -356,6 +356,80 @@ def _shows_the_dashboard(f: dict[str, float]) -> bool:
     )
 
 
+def _http_status(url: str) -> int:
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=10) as reply:
+        return int(reply.status)
+
+
+def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
+    """Issue 15.6: a viewer that comes (or catches up) after the run still sees all of it;
+    `up` then stops on SIGINT, the dashboard with it, and fills in summary.json."""
+    web, grpc = free_tcp_port(), free_tcp_port()
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "4",
+        "--rerun",
+        "serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+        "--serve-after",
+        "300",
+    )
+    try:
+        summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
+        s = json.loads(summary_path.read_text())  # written at the run's end, before serving
+        assert s["dashboard"]["serving"] is True, s["dashboard"]
+        dash_pid = int(s["dashboard"]["pid"])
+        assert proc.poll() is None and pid_alive(dash_pid)
+        log = summary_path.parent / "logs" / "dashboard.log"
+        _wait_for_text(log, "still serving the recording until stopped", timeout=30)
+        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+        assert _http_status(url) == 200  # the web viewer, after the run
+        browser = find_browser()
+        if browser is not None:  # a viewer that connects only now gets the whole run
+            shot = tmp_path / "after.png"
+            screenshot(
+                url,
+                shot,
+                wait_s=10.0,
+                browser=browser,
+                log=tmp_path / "chromium.log",
+                until=lambda png: _shows_the_dashboard(_picture_facts(png)),
+                timeout_s=150.0,
+            )
+            assert _shows_the_dashboard(_picture_facts(shot.read_bytes())), shot
+        assert proc.poll() is None and pid_alive(dash_pid)  # still serving
+        interrupt(proc)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            interrupt(proc)
+            _finish(proc)
+    assert "run over; still serving the recording at http://127.0.0.1:" in err, err
+    assert "Ctrl-C" in err
+    assert not pid_alive(dash_pid)
+    s = json.loads(summary_path.read_text())
+    assert s["interrupted"] is False  # the Ctrl-C ended the serving, not the run
+    samples = s["dashboard"]["samples"]
+    assert samples["logged"] == samples["received"] > 0
+    assert s["exit_codes"]["dashboard"] is not None
+    rec = Recording(summary_path.parent / "recording.rrd")  # complete: footer written
+    steps, _ = rec.scalars(layout.POS_TRUE)
+    assert steps.size == s["steps_expected"] + 1
+    assert any("still serving" in t for t in rec.texts(layout.EVENTS))
+    assert_no_children_left(s)
+    with pytest.raises(OSError):
+        _http_status(url)  # the server went with the dashboard
+
+
 def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path) -> None:
     browser = find_browser()
     if browser is None:

@@ -15,6 +15,7 @@ from rallypoint.cli.common import (
     network_overrides,
     positive_float,
 )
+from rallypoint.dashboard.linger import default_serve_after, keep_serving
 from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
 from rallypoint.wire.keys import ROLES
 
@@ -61,6 +62,13 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--web-port", type=int, help="serve: the web viewer's HTTP port")
     p.add_argument("--grpc-port", type=int, help="serve/spawn: the recording's gRPC port")
+    p.add_argument(
+        "--serve-after",
+        type=_seconds,
+        metavar="SECONDS",
+        help="serve: keep serving the recording this long after the run (inf: until Ctrl-C); "
+        "default: until Ctrl-C when stdin and stdout are a terminal, else 0",
+    )
     add_network_arguments(p)
     p.add_argument(
         "--topology",
@@ -73,6 +81,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
     p.set_defaults(run=run)
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 (or inf), got {text!r}")
+    return value
 
 
 def _spawn_set(text: str) -> frozenset[str]:
@@ -119,10 +134,10 @@ def run(args: argparse.Namespace) -> int:
     }
     sink, url = _rerun(args)
     res = load_resolved(args.config, overrides)
+    chosen = sink or res.scenario.rerun.sink
     if not args.no_dashboard and "dashboard" in _spawn_set(args.spawn):
         from rallypoint.dashboard.sinks import SinkError, check_sink
 
-        chosen = sink or res.scenario.rerun.sink
         try:
             if chosen != "none":
                 check_sink(chosen, url or res.scenario.rerun.url)
@@ -143,6 +158,10 @@ def run(args: argparse.Namespace) -> int:
         web_port=args.web_port,
         grpc_port=args.grpc_port,
     )
+    serve_after = args.serve_after
+    if serve_after is None:
+        serve_after = default_serve_after(sys.stdin.isatty(), sys.stdout.isatty())
+    opts.keep_serving = chosen == "serve" and serve_after > 0
     launcher = Launcher(res, opts)
     print(
         f"rallypoint up: run {launcher.run_id}, fleet {launcher.fleet}, N = {res.topology.n}, "
@@ -157,9 +176,12 @@ def run(args: argparse.Namespace) -> int:
 
         from rallypoint.report.summary import json_safe
 
-        print(json.dumps(json_safe(result.summary), indent=2))
+        print(json.dumps(json_safe(result.summary), indent=2), flush=True)
     else:
-        print(render_fleet_summary(result.summary, result.run_dir))
+        print(render_fleet_summary(result.summary, result.run_dir), flush=True)
+    url = launcher.viewer_url()
+    if launcher.serving is not None and url is not None:
+        keep_serving(launcher.serving, url, result.run_dir, serve_after, sys.stderr)
     return result.exit_code
 
 

@@ -172,9 +172,17 @@ class DashboardNode(DashboardIngest):
     def _participant_stop(self, reason: str) -> None:
         """A StopMsg does not stop the dashboard: the fleet takes a moment to stop and it
         records that too (the StopMsg is an event); the launcher then stops it by pid,
-        and a dashboard started by hand stops when the launcher goes."""
-        if reason == "launcher lost" and self.on_stop is not None:
-            self.on_stop(reason)
+        and a dashboard started by hand stops when the launcher goes — unless it serves
+        a run that is over: then it keeps serving until stopped (docs/dashboard.md)."""
+        if reason != "launcher lost" or self.on_stop is None:
+            return
+        self._drain(len(self.inbox))  # the run's last truth may still be waiting
+        if self.run_complete and self.spec.sink == "serve":
+            # A viewer may trail the stream by tens of seconds: it must still see the end.
+            self._say("run over, launcher gone: still serving the recording until stopped")
+            self.tick()
+            return
+        self.on_stop(reason)
 
     def finish(self) -> None:
         """Stop receiving, log everything still waiting, close the recording, write the report."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import secrets
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from rallypoint.dashboard.linger import hand_over
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
@@ -80,6 +82,8 @@ class LaunchOptions:
     rerun_url: str | None = None
     web_port: int | None = None
     grpc_port: int | None = None
+    #: serve: leave the dashboard serving after the run (``Launcher.serving``; caller stops it)
+    keep_serving: bool = False
 
 
 @dataclass
@@ -119,6 +123,8 @@ class Launcher:
         self.died: list[str] = []
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
+        #: the dashboard still serving after the run (LaunchOptions.keep_serving)
+        self.serving: subprocess.Popen[bytes] | None = None
         self._last_progress = 0.0
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
@@ -239,6 +245,8 @@ class Launcher:
         """dashboard.json (the dashboard's own counters), or None without a dashboard."""
         if not self.with_dashboard:
             return None
+        if self.serving is not None:  # filled in when it stops (dashboard.linger)
+            return {"serving": True, "pid": self.serving.pid}
         path = self.run_dir / "dashboard.json"
         try:
             loaded: dict[str, Any] = json.loads(path.read_text())
@@ -388,6 +396,8 @@ class Launcher:
                 # Give processes a moment to publish their final health and exit on their own.
                 await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
                 watch.cancel()
+                if self.opts.keep_serving and started and not self.interrupted.is_set():
+                    self.serving = hand_over(children.procs, self.names)
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
