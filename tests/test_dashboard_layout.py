@@ -19,9 +19,11 @@ from rallypoint.dashboard import layout
 from rallypoint.dashboard.fast_decode import fast_control, fast_estimate
 from rallypoint.dashboard.from_trajectory import facts_of, steps_of, write_trajectory_rrd
 from rallypoint.dashboard.layout import LayoutFacts, entity_paths
+from rallypoint.dashboard.linger import default_serve_after
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.dashboard.node import DashboardNode
 from rallypoint.dashboard.readback import Recording
+from rallypoint.dashboard.road import nice_ticks
 from rallypoint.dashboard.sinks import SinkError, check_sink, web_viewer_url
 from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.model.reference import simulate_sampled
@@ -270,6 +272,48 @@ def test_node_downsamples_when_behind_and_says_so(tmp_path: Path) -> None:
     assert any("behind" in e for e in node.events)
     steps, _ = Recording(tmp_path / "unit.rrd").scalars(layout.POS_TRUE)
     assert np.all(steps % 2 == 0)
+
+
+def test_nice_ticks_are_round_and_cover_the_road() -> None:
+    np.testing.assert_allclose(nice_ticks(-30.0, 58.3), np.arange(-30.0, 51.0, 10.0))
+    np.testing.assert_allclose(nice_ticks(-18.0, 19.5), np.arange(-15.0, 16.0, 5.0))
+    np.testing.assert_allclose(nice_ticks(0.0, 1.0), np.linspace(0.0, 1.0, 11))
+    labels = [f"{t:g}" for t in nice_ticks(-0.3, 0.3)]
+    assert labels[:3] == ["-0.3", "-0.25", "-0.2"] and labels.count("0") == 1
+    assert nice_ticks(5.0, 5.0).tolist() == [5.0]
+
+
+def test_road_view_has_an_x_ruler_and_labels_clear_of_the_points(tmp_path: Path) -> None:
+    res = _resolved("paper-leaderless", 2.0)
+    sim = simulate_sampled(res.law, res.topology, res.initial, 2.0, profile=res.profile)
+    facts = facts_of(res)
+    lo, hi = facts.x_range or (0.0, 0.0)
+    assert lo <= float(sim.trajectory.x.min()) and hi >= float(sim.trajectory.x.max())
+    rec = Recording(write_trajectory_rrd(sim.trajectory, facts, tmp_path / "road.rrd"))
+    ticks = nice_ticks(lo, hi)
+    labels = rec.static(layout.ROAD_RULER, "Points2D:labels")
+    assert labels[0] == f"x = {ticks[0]:g} m" and labels[1:] == [f"{t:g}" for t in ticks[1:]]
+    ruler = np.asarray(rec.static(layout.ROAD_RULER, "Points2D:positions"))
+    lanes, s = facts.lanes(), facts.lane_spacing
+    np.testing.assert_allclose(ruler[:, 0], ticks)
+    assert np.all(ruler[:, 1] > lanes[-1] + 0.3 * s)  # under the last lane: no point there
+    assert len(rec.static(layout.ROAD_GRID, "LineStrips2D:strips")) == ticks.size
+    stop = rec.static(layout.ROAD_STOP_LABEL, "Points2D:labels")
+    assert stop == [f"stop point {facts.predicted_stop:.4g}"]
+    # The numbers sit on anchors above the vehicles, not on them (nor on the estimates).
+    assert rec.static(layout.ROAD_VEHICLES, "Points2D:show_labels") == [False]
+    assert rec.static(layout.ROAD_LABELS, "Points2D:show_labels") == [True]
+    vehicles, anchors = dict(rec.points(layout.ROAD_VEHICLES)), dict(rec.points(layout.ROAD_LABELS))
+    assert vehicles.keys() == anchors.keys() and len(anchors) > 100
+    for k, at in anchors.items():
+        np.testing.assert_allclose(at[:, 0], vehicles[k][:, 0])  # positions are float32:
+        np.testing.assert_allclose(vehicles[k][:, 1] - at[:, 1], layout.LABEL_LIFT * s, rtol=1e-5)
+    assert next(lab for _, lab in rec.labels(layout.ROAD_LABELS)) == ["1", "2", "3", "4", "5"]
+
+
+def test_serving_after_the_run_is_for_people_at_a_terminal_only() -> None:
+    assert default_serve_after(True, True) == float("inf")
+    assert default_serve_after(False, True) == default_serve_after(True, False) == 0.0
 
 
 def test_layout_paths_and_facts() -> None:

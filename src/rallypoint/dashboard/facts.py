@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from rallypoint.model.design import Controller
+from rallypoint.model.reference import simulate_sampled
 from rallypoint.scenario.resolve import Resolved
 
 __all__ = ["dashboard_facts"]
@@ -27,6 +28,7 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
         predicted = None
     if res.profile is not None:
         xs += [float(x) for _, x in res.profile.steps]
+    xs += _envelope(res)
     lo, hi = min(xs), max(xs)
     if hi - lo < 1e-9:
         lo, hi = lo - 1.0, hi + 1.0
@@ -57,3 +59,38 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
         "x_range": [lo, hi],
         "design": design,
     }
+
+
+ENVELOPE_HORIZON_S = 20.0
+"""Simulated seconds of the reference run whose positions frame the road view."""
+
+
+def _envelope(res: Resolved) -> list[float]:
+    """The lowest and highest position of the noise-free reference run's first seconds.
+
+    Vehicles overshoot their start and the stop point on the way (paper-leaderless: to
+    58 for a frame of −30..40), and a fixed road frame must hold them. The overshoot comes
+    early, so a short horizon bounds the cost (~0.3 s for the shipped scenarios).
+    """
+    horizon = min(res.scenario.timing.duration, ENVELOPE_HORIZON_S)
+    steps = max(1, round(horizon / res.law.sample_period))
+    try:
+        sim = simulate_sampled(
+            res.law,
+            res.topology,
+            res.initial,
+            horizon,
+            profile=res.profile,
+            record_every=max(1, steps // 400),
+        )
+    except (ValueError, FloatingPointError):  # an unstable design: frame the start only
+        return []
+    x = sim.trajectory.x
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return []
+    lo, hi = float(x.min()), float(x.max())
+    start = np.asarray(res.initial.x, dtype=np.float64)
+    span = max(float(start.max() - start.min()), 1.0)
+    # A design that diverges would shrink the fleet to a dot in an enormous frame.
+    return [lo, hi] if hi - lo <= 10.0 * span else []

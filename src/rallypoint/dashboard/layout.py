@@ -35,6 +35,10 @@ ROAD_LINKS = "/road/links"  # LineStrips2D, one per graph edge, coloured by link
 ROAD_RALLY = "/road/rally_point"  # LineStrips2D: the leader's x_0 (leader-follower)
 ROAD_STOP = "/road/stop_point"  # LineStrips2D, static, dashed: the predicted stop point
 ROAD_LANES = "/road/lanes"  # LineStrips2D, static: one faint line per lane
+ROAD_LABELS = "/road/labels"  # Points2D ×N, invisible anchors above the vehicles: their numbers
+ROAD_GRID = "/road/grid"  # LineStrips2D, static: a faint vertical line at every ruler value
+ROAD_RULER = "/road/ruler"  # Points2D, static: the ruler's values under the last lane
+ROAD_STOP_LABEL = "/road/stop_label"  # Points2D, static: the stop point's value under its line
 
 POS_TRUE = "/vehicles/position/true"
 POS_EST = "/vehicles/position/estimate"
@@ -106,6 +110,7 @@ UNKNOWN = (150, 150, 150, 160)
 DONE_COLOR = (120, 144, 156, 255)
 STOP_COLOR = (255, 255, 255, 200)
 RALLY_COLOR = (255, 213, 79, 255)
+LABEL_INK = (235, 235, 235, 255)
 
 
 def vehicle_colors(n: int) -> NDArray[np.uint8]:
@@ -122,6 +127,18 @@ def vehicle_colors(n: int) -> NDArray[np.uint8]:
     out[:, :3] = np.asarray(rgb, dtype=np.uint8).reshape(n, 3)
     return out
 
+
+# rows of the road view, in lane spacings: a label's anchor above its vehicle, the view's
+# top edge above the first lane; below the last lane, the ruler's values, the stop point's
+# value, the view's bottom edge
+# (Rerun draws a label box just below its anchor: 0.9 keeps the box clear of the point.)
+LABEL_LIFT = 0.9
+ROAD_TOP_ROW = 1.35
+RULER_ROW = 0.6
+STOP_ROW = 1.2
+ROAD_BOTTOM_ROW = 1.9
+MAX_LABELLED = 30
+"""Vehicles are numbered on the road up to this fleet size (beyond, labels are clutter)."""
 
 # --- what the layout needs to know about a fleet ----------------------------------------
 
@@ -154,6 +171,20 @@ class LayoutFacts:
         both = {(i, j) for i, j in self.edges} | {(j, i) for i, j in self.edges}
         return tuple(sorted(both, key=lambda e: (e[1], e[0])))
 
+    def x_extent(self) -> tuple[float, float]:
+        """The road's drawn x range: ``x_range`` and 5 % either side."""
+        lo, hi = self.x_range if self.x_range is not None else (-1.0, 1.0)
+        pad = 0.05 * (hi - lo)
+        return lo - pad, hi + pad
+
+    def road_top(self) -> float:
+        """The road view's upper edge: room above the first lane for its labels."""
+        return float(self.lanes()[0]) - ROAD_TOP_ROW * self.lane_spacing if self.n else 0.0
+
+    def road_bottom(self) -> float:
+        """The road view's lower edge: below the last lane, the ruler and stop-point rows."""
+        return float(self.lanes()[-1]) + ROAD_BOTTOM_ROW * self.lane_spacing if self.n else 1.0
+
     @property
     def lane_spacing(self) -> float:
         """Lane spacing on the road view, so the road is about 4:1 wide whatever N is."""
@@ -172,6 +203,9 @@ def entity_paths(facts: LayoutFacts, *, live: bool = True) -> list[str]:
         ROAD_ESTIMATES,
         ROAD_LINKS,
         ROAD_LANES,
+        ROAD_GRID,
+        ROAD_RULER,
+        *([ROAD_LABELS] if facts.n <= MAX_LABELLED else []),
         *VEHICLE_SERIES,
         *FLEET_SERIES,
         GRAPH,
@@ -181,7 +215,7 @@ def entity_paths(facts: LayoutFacts, *, live: bool = True) -> list[str]:
     if facts.has_leader:
         paths += [RALLY, ROAD_RALLY]
     if facts.predicted_stop is not None:
-        paths += [STOP, ROAD_STOP]
+        paths += [STOP, ROAD_STOP, ROAD_STOP_LABEL]
     if live:
         paths += [*NETWORK_SERIES, PHYSICS_MISSES, *DASHBOARD_SERIES]
         paths += [
@@ -211,11 +245,6 @@ def _series(
     rec.log(path, rr.SeriesLines(names=list(names), colors=colors, widths=width), static=True)
 
 
-def _dashes(x: float, y0: float, y1: float, pieces: int = 24) -> list[NDArray[np.float64]]:
-    edges = np.linspace(y0, y1, 2 * pieces + 1)
-    return [np.array([[x, edges[2 * p]], [x, edges[2 * p + 1]]]) for p in range(pieces)]
-
-
 def design_markdown(facts: LayoutFacts) -> str:
     """The design facts as a markdown document."""
     lines = [f"# {facts.title}", "", "| quantity | value |", "|---|---|"]
@@ -236,7 +265,7 @@ def design_markdown(facts: LayoutFacts) -> str:
 
 
 def log_static(rec: rr.RecordingStream, facts: LayoutFacts, *, live: bool = True) -> None:
-    """Series names and colours, the lanes, the dashed stop point, the graph, the design."""
+    """Series names and colours, the graph, the design (the road's statics: ``road``)."""
     n = facts.n
     colors = vehicle_colors(n)
     faint = colors.copy()
@@ -258,32 +287,7 @@ def log_static(rec: rr.RecordingStream, facts: LayoutFacts, *, live: bool = True
     if facts.has_leader:
         rally = np.array([RALLY_COLOR], dtype=np.uint8)
         _series(rec, RALLY, ["rally point x₀"], rally, 2.5)
-    lanes = facts.lanes()
-    lo, hi = facts.x_range if facts.x_range is not None else (-1.0, 1.0)
-    rec.log(
-        ROAD_LANES,
-        rr.LineStrips2D(
-            [np.array([[lo, y], [hi, y]]) for y in lanes],
-            colors=[(255, 255, 255, 28)],
-            radii=rr.Radius.ui_points(0.75),
-            draw_order=0.0,
-        ),
-        static=True,
-    )
     if facts.predicted_stop is not None:
-        y0, y1 = 0.0, float(lanes[-1] + lanes[0]) if n else 1.0
-        rec.log(
-            ROAD_STOP,
-            rr.LineStrips2D(
-                _dashes(facts.predicted_stop, y0, y1),
-                colors=[STOP_COLOR],
-                radii=rr.Radius.ui_points(1.5),
-                labels=["predicted stop point"],
-                show_labels=False,
-                draw_order=1.0,
-            ),
-            static=True,
-        )
         rec.log(
             STOP,
             rr.SeriesPoints(
@@ -345,18 +349,14 @@ def blueprint(facts: LayoutFacts, *, live: bool = True) -> rrb.Blueprint:
     # same in every plot), small fleets only; the others off (hover shows the series).
     legend = rrb.PlotLegend(rrb.Corner2D.RightBottom, visible=facts.n <= 10)
     hidden = rrb.PlotLegend(visible=False)
-    lanes = facts.lanes()
     bounds = None
     if facts.x_range is not None:
-        lo, hi = facts.x_range
-        pad = 0.05 * (hi - lo)
         bounds = rrb.VisualBounds2D(
-            x_range=[lo - pad, hi + pad],
-            y_range=[0.0, float(lanes[-1] + lanes[0])],
+            x_range=list(facts.x_extent()), y_range=[facts.road_top(), facts.road_bottom()]
         )
     road = rrb.Spatial2DView(
         origin=ROAD,
-        name="Road: vehicles (•), estimates (·), links by health, stop point (┆)",
+        name="Road: vehicles (•) and estimates (·) along x, links by health, stop point (┆)",
         visual_bounds=bounds,
         background=(18, 20, 24, 255),
     )

@@ -16,7 +16,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from rallypoint.dashboard import layout
+from rallypoint.dashboard import layout, road
 from rallypoint.dashboard.layout import LayoutFacts
 
 FloatArray = NDArray[np.float64]
@@ -99,6 +99,8 @@ class DashboardLogger:
         self.stats = LoggerStats()
         self._buf: dict[str, _Rows] = {}
         self._lanes = facts.lanes()
+        self._labelled = facts.n <= layout.MAX_LABELLED
+        self._label_y = self._lanes - layout.LABEL_LIFT * facts.lane_spacing
         self._edges = np.asarray(facts.edges, dtype=np.int64).reshape(-1, 2) - 1
         self._n_edges = int(self._edges.shape[0])
         self.link_colors = np.tile(np.array(layout.UNKNOWN, dtype=np.uint8), (self._n_edges, 1))
@@ -118,14 +120,24 @@ class DashboardLogger:
     def start(self) -> None:
         """Log the static part of the layout (names, colours, lanes, graph, design)."""
         layout.log_static(self.rec, self.facts, live=self.live)
-        show = self.n <= 30
+        road.log_road_static(self.rec, self.facts)
+        # The numbers go on anchors above the points (labels are drawn centred on their
+        # point and would cover it); the points keep theirs for hovering.
         self.rec.log(
             layout.ROAD_VEHICLES,
             rr.Points2D.from_fields(
-                radii=rr.Radius.ui_points(7.0), show_labels=show, draw_order=10.0
+                radii=rr.Radius.ui_points(7.0), show_labels=False, draw_order=10.0
             ),
             static=True,
         )
+        if self._labelled:
+            self.rec.log(
+                layout.ROAD_LABELS,
+                rr.Points2D.from_fields(
+                    radii=rr.Radius.ui_points(0.0), show_labels=True, draw_order=12.0
+                ),
+                static=True,
+            )
         self.rec.log(
             layout.ROAD_ESTIMATES,
             rr.Points2D.from_fields(radii=rr.Radius.ui_points(3.0), draw_order=11.0),
@@ -169,6 +181,9 @@ class DashboardLogger:
         self._add(layout.MAX_SPEED, k, np.abs(V).max(axis=1).reshape(-1, 1))
         lanes = np.broadcast_to(self._lanes, X.shape)
         self._add(layout.ROAD_VEHICLES, k, np.stack([X, lanes], axis=-1).reshape(len(k), -1))
+        if self._labelled:
+            above = np.broadcast_to(self._label_y, X.shape)
+            self._add(layout.ROAD_LABELS, k, np.stack([X, above], axis=-1).reshape(len(k), -1))
         if self._n_edges:
             a, b = self._edges[:, 0], self._edges[:, 1]
             strips = np.stack(
@@ -257,6 +272,12 @@ class DashboardLogger:
     def _style_vehicles(self, k: int) -> None:
         cols = rr.Points2D.columns(colors=self.vehicle_colors, labels=self.vehicle_labels)
         self._single(layout.ROAD_VEHICLES, k, cols.partition([self.n]))
+        if self._labelled:
+            # Light text reads on the label's grey box; a vehicle's colour there did not.
+            lost = np.array(["LOST" in text for text in self.vehicle_labels])
+            ink = np.where(lost[:, None], np.array(layout.BAD), np.array(layout.LABEL_INK))
+            cols = rr.Points2D.columns(colors=ink.astype(np.uint8), labels=self.vehicle_labels)
+            self._single(layout.ROAD_LABELS, k, cols.partition([self.n]))
         faint = self.vehicle_colors.copy()
         faint[:, 3] = 170
         self._single(
@@ -308,7 +329,7 @@ class DashboardLogger:
             ks, block, extra = got
             rows, width = block.shape
             self.stats.values += block.size
-            if path in (layout.ROAD_VEHICLES, layout.ROAD_ESTIMATES):
+            if path in (layout.ROAD_VEHICLES, layout.ROAD_ESTIMATES, layout.ROAD_LABELS):
                 cols = rr.Points2D.columns(positions=block.reshape(-1, 2))
                 self._send(path, ks, cols.partition([width // 2] * rows))
             elif path in (layout.ROAD_LINKS, layout.ROAD_RALLY):

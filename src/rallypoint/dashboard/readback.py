@@ -70,6 +70,21 @@ class Recording:
         rows.sort(key=lambda r: r[0])
         return rows
 
+    def static(self, entity: str, component: str) -> Any:
+        """A static component's value (the last logged), e.g. ``Points2D:labels``; or None."""
+        found: Any = None
+        for chunk in self.chunks:
+            if chunk.entity_path == entity and chunk.is_static:
+                values = _column(chunk, component)
+                if values:
+                    found = values[-1]
+        return found
+
+    def points(self, entity: str) -> list[tuple[int, NDArray[np.float64]]]:
+        """A points entity's position rows: (step, (instances, 2) positions)."""
+        rows = self._temporal(entity, "Points2D:positions")
+        return [(k, np.asarray(v, dtype=np.float64).reshape(-1, 2)) for k, v in rows]
+
     def scalars(self, entity: str) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """A scalar entity's rows in step order: steps (K,) and values (K, instances)."""
         rows = self._temporal(entity, "Scalars:scalars")
