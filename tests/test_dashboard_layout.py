@@ -214,19 +214,21 @@ def test_link_counters_split_needed_stamps_into_arrived_and_lost() -> None:
     """The counters the link-loss panel and summary.json share: a stamp a step needed and
     did not have is missing; if it comes after all it is late (and received), else lost."""
     box: NewestMailbox[int] = NewestMailbox()
-    for k in range(10):
+    for k in range(12):
         if k not in (3, 4, 7):  # 3 arrives late, 4 and 7 never
             box.put("j", k, k)
         if k == 6:
             box.put("j", 3, 3)
         if k == 8:
             box.put("j", 8, 8)  # a duplicate: not a second stamp
-        box.missed("j", k)  # step k uses stamp k: counts only if it is not there
-        box.missed("j", k)  # asked twice (a deadline and the step): still once
+        if k in (10, 11):
+            continue  # steps skipped (an overloaded host): stamps 10, 11 nobody needs
+        assert box.need("j", k) == (k not in (3, 4, 7))
+        box.need("j", k)  # asked twice: still one stamp
     c = box.counters("j")
-    assert (c.received, c.duplicates, c.distinct) == (9, 1, 8)
-    assert (c.missing, c.late, c.lost) == (3, 1, 2)
-    assert link_loss(c.distinct, c.lost) == pytest.approx(0.2)  # 2 of 10 stamps needed
+    assert (c.received, c.duplicates, c.needed) == (11, 1, 10)
+    assert (c.missing, c.late, c.lost, c.arrived) == (3, 1, 2, 8)
+    assert link_loss(c.arrived, c.lost) == pytest.approx(0.2)  # 2 of 10 stamps needed
     assert link_loss(0, 0) is None
 
 

@@ -27,15 +27,15 @@ MISSED_KEPT = 1024
 """Missed stamps remembered per source; one arriving after more misses than this counts lost."""
 
 
-def link_loss(distinct: int, lost: int) -> float | None:
+def link_loss(arrived: int, lost: int) -> float | None:
     """The loss fraction of a link: stamps lost over stamps needed; ``None`` if none yet.
 
-    ``distinct`` are the stamps that arrived (on time or late, duplicates left out) and
-    ``lost`` those that were needed and never came (:attr:`LinkCounters.distinct`,
-    :attr:`LinkCounters.lost`, as a vehicle reports them in ``LinkHealth.received`` and
-    ``LinkHealth.lost``). One formula for ``summary.json["links"]`` and the dashboard.
+    Of the stamps the receiver's steps needed, ``arrived`` came (on time or late) and
+    ``lost`` never did (:attr:`LinkCounters.arrived`, :attr:`LinkCounters.lost`, as a
+    vehicle reports them in ``LinkHealth.received`` and ``LinkHealth.lost``). One formula
+    for ``summary.json["links"]`` and the dashboard's link-loss panel.
     """
-    needed = distinct + lost
+    needed = arrived + lost
     return lost / needed if needed > 0 else None
 
 
@@ -52,23 +52,26 @@ class Stamped(Generic[T]):
 class LinkCounters:
     """What happened on one source's link.
 
-    received: every arrival, duplicates included (:attr:`distinct` leaves them out).
+    received: every arrival, duplicates included.
     duplicates: arrivals whose stamp was already held (ignored, first copy kept).
     out_of_order: arrivals stamped older than the newest already held.
-    missing: stamps that were not there when they were needed (:meth:`NewestMailbox.missed`,
-        a ``wait_for`` that timed out); a stamp can be missing and arrive later.
-    late: missing stamps that did arrive afterwards (also in ``received``).
+    needed: stamps a step needed (:meth:`NewestMailbox.need`), each counted once.
+    missing: needed stamps that were not there at the time (also a ``wait_for`` that
+        timed out); a missing stamp may still arrive.
+    late: missing stamps that did arrive afterwards.
     used / used_stale: values taken with ``take``; stale = an older stamp than asked.
     age_*: age of information (receive -> use) over ``take`` calls, in ns.
 
-    :attr:`lost` (missing and never arrived) and :attr:`distinct` are the pair
-    :func:`link_loss` takes: every stamp that was needed is in exactly one of them.
+    Every needed stamp is either :attr:`arrived` or :attr:`lost`, the pair
+    :func:`link_loss` takes. Arrivals nothing needed (a step skipped by an overloaded
+    host, the run's last stamps) are in ``received`` only.
     """
 
     received: int = 0
     duplicates: int = 0
     out_of_order: int = 0
     late: int = 0
+    needed: int = 0
     missing: int = 0
     used: int = 0
     used_stale: int = 0
@@ -77,6 +80,7 @@ class LinkCounters:
     age_last_ns: int = 0
     # Stamps missed recently (insertion-ordered, bounded): an arrival of one of them is late.
     _missed: dict[int, None] = field(default_factory=dict, repr=False)
+    _needed_upto: int = field(default=-1, repr=False)
 
     @property
     def lost(self) -> int:
@@ -84,9 +88,9 @@ class LinkCounters:
         return self.missing - self.late
 
     @property
-    def distinct(self) -> int:
-        """Distinct stamps that arrived, on time or late (duplicates left out)."""
-        return self.received - self.duplicates
+    def arrived(self) -> int:
+        """Needed stamps that arrived, on time or late."""
+        return self.needed - self.lost
 
     @property
     def age_mean_ns(self) -> float:
@@ -100,6 +104,7 @@ class LinkCounters:
             "duplicates": self.duplicates,
             "out_of_order": self.out_of_order,
             "late": self.late,
+            "needed": self.needed,
             "missing": self.missing,
             "lost": self.lost,
             "used": self.used,
@@ -187,14 +192,24 @@ class NewestMailbox(Generic[T]):
         ring = self._rings.get(source)
         return ring[-1] if ring else None
 
-    def missed(self, source: Hashable, k: int) -> None:
-        """Stamp ``k`` of ``source`` was needed now and is not here: count it ``missing``
-        (and ``late`` if it comes after all). Once per stamp: a repeat is ignored."""
+    def need(self, source: Hashable, k: int) -> bool:
+        """A step needs stamp ``k`` of ``source`` now: count it ``needed`` (once per stamp,
+        in stamp order), and ``missing`` if it is not here (``late`` if it comes after).
+        Returns whether it is here."""
         counters = self.counters(source)
-        missed = counters._missed
-        if k in missed or self.get(source, k) is not None:
-            return
+        here = self.get(source, k) is not None
+        if k <= counters._needed_upto:
+            return here
+        counters._needed_upto = k
+        counters.needed += 1
+        if not here:
+            self._miss(counters, k)
+        return here
+
+    @staticmethod
+    def _miss(counters: LinkCounters, k: int) -> None:
         counters.missing += 1
+        missed = counters._missed
         missed[k] = None
         if len(missed) > MISSED_KEPT:
             del missed[next(iter(missed))]
@@ -268,5 +283,5 @@ class NewestMailbox(Generic[T]):
             return True
         for source in wanted:
             if not self._ready(source, k):
-                self.missed(source, k)
+                self.need(source, k)
         return False

@@ -368,10 +368,10 @@ class VehicleNode:
         stale = False
         ts = self.run.sample_period
         if k >= 0:
-            # Counted at use, in both clocks: a stamp the step needs and does not have is
-            # missing (lost unless it turns up later, then late), whichever path ran it.
+            # Counted at use, in both clocks and whichever path ran the step: each stamp
+            # a step needs, once; missing if not here (lost unless it turns up: late).
             for s in self.sources:
-                self.box.missed(s, k)
+                self.box.need(s, k)
         sensor = self.box.take(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
@@ -436,7 +436,7 @@ class VehicleNode:
             links.append(
                 LinkHealth(
                     peer=j,
-                    received=c.distinct,
+                    received=c.arrived,
                     lost=c.lost,
                     late=c.late,
                     age_p50=_pct(self.ages[j], 50, recent),

@@ -355,11 +355,11 @@ class TruthMsg(Message):
 class LinkHealth:
     """One input link's counters as seen by the receiving vehicle.
 
-    ``peer`` is the sending vehicle's id, or 0 for the leader reference. ``received``:
-    distinct stamps that arrived (on time or late); ``lost``: stamps a step needed that
-    have not arrived; ``late``: stamps that arrived after the step that needed them ran
-    (also in ``received``); loss = lost / (received + lost). Ages (seconds) are receive
-    time minus the sample time the message is stamped with.
+    ``peer`` is the sending vehicle's id, or 0 for the leader reference. Of the stamps
+    the receiver's steps needed (each once): ``received`` arrived (on time or late),
+    ``lost`` have not; ``late`` arrived after the step that needed them ran (also in
+    ``received``); loss = lost / (received + lost). Ages (seconds) are receive time minus
+    the sample time the message is stamped with.
     """
 
     _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
