@@ -119,7 +119,8 @@ def test_link_loss_panel_agrees_with_summary_and_the_injected_rate(tmp_path: Pat
     facts = LayoutFacts(
         n=n, sample_period=s["sample_period"], edges=((1, 2), (1, 3), (2, 4), (3, 4), (4, 5))
     )
-    _, loss = Recording(run.run_dir / "recording.rrd").scalars(layout.LINK_LOSS)
+    steps, loss = Recording(run.run_dir / "recording.rrd").scalars(layout.LINK_LOSS)
+    assert steps.size >= 8  # lockstep vehicles report every 0.5 simulated s: a curve
     injected = s["network"]["links"]
     late = 0
     for m, (src, dst) in enumerate(facts.links):

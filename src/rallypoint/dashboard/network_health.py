@@ -15,12 +15,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rallypoint.dashboard import layout
 from rallypoint.dashboard.layout import LayoutFacts
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.mailbox import link_loss
+from rallypoint.runtime.vehicle_node import HEALTH_EVERY_S
 from rallypoint.wire.messages import DecodeError, HealthMsg
 
 __all__ = ["NetworkHealth"]
@@ -43,14 +45,18 @@ class NetworkHealth:
         self.jitter = np.full(self.n, np.nan)
         self.misses = np.full(self.n, np.nan)
         self._latency: list[list[float]] = [[] for _ in range(self.n)]
-        self._dirty = False
         self._physics_misses: float | None = None
+        # One row per health period of simulated time (the newest state in it), at the
+        # step it was reported: a lockstep run's reports arrive in bursts faster than the
+        # flushes, and one row per flush would keep only the last of each burst.
+        self._every = max(1, round(HEALTH_EVERY_S / run.sample_period))
+        self._rows: dict[int, tuple[int, list[NDArray[np.float64]]]] = {}
 
     def on_health(self, msg: HealthMsg, *, physics: bool) -> None:
         """Take in a vehicle's (or the physics') health; ``DecodeError`` if not of this fleet."""
         if physics:
             self._physics_misses = float(msg.late_steps)
-            self._dirty = True
+            self._keep(msg.k)
             return
         i = msg.vehicle
         if not 1 <= i <= self.n:
@@ -71,7 +77,14 @@ class NetworkHealth:
             self.age99[m] = link.age_p99 * 1e3
         self.jitter[i - 1] = float(msg.extra.get("lateness_p99_ms", 0.0))
         self.misses[i - 1] = float(msg.late_steps)
-        self._dirty = True
+        self._keep(msg.k)
+
+    def _keep(self, k: int) -> None:
+        bucket = k // self._every
+        newest = max(k, self._rows[bucket][0]) if bucket in self._rows else k
+        arrays = [self.loss, self.loss_recent, self.age50, self.age99, self.jitter, self.misses]
+        phys = np.array([math.nan if self._physics_misses is None else self._physics_misses])
+        self._rows[bucket] = (newest, [a.copy() for a in arrays] + [phys])
 
     def latency(self, vehicle: int, seconds: float) -> None:
         """One estimate of ``vehicle`` (1-based) arrived ``seconds`` after its step's deadline."""
@@ -103,23 +116,22 @@ class NetworkHealth:
             lg.link_colors[e] = palette[level]
 
     def log(self, lg: DashboardLogger, k: int) -> None:
-        """Write the latency, and the other series if a health message came since, at step k."""
+        """Write the latency at step k, and the health rows kept since, at their steps."""
         if any(self._latency[j] for j in range(self.n)):
             lat = np.array([np.mean(v) * 1e3 if v else np.nan for v in self._latency])
             lg.series(layout.LATENCY, k, lat)
             self._latency = [[] for _ in range(self.n)]
-        if not self._dirty:
-            return
-        self._dirty = False
-        if len(self.loss):
-            lg.series(layout.LINK_LOSS, k, self.loss)
-            lg.series(layout.LINK_LOSS_RECENT, k, self.loss_recent)
-            lg.series(layout.LINK_AGE_P50, k, self.age50)
-            lg.series(layout.LINK_AGE_P99, k, self.age99)
-        lg.series(layout.JITTER, k, self.jitter)
-        lg.series(layout.DEADLINE_MISSES, k, self.misses)
-        if self._physics_misses is not None:
-            lg.series(layout.PHYSICS_MISSES, k, [self._physics_misses])
+        rows, self._rows = self._rows, {}
+        for _, (at, (loss, recent, a50, a99, jitter, misses, phys)) in sorted(rows.items()):
+            if len(loss):
+                lg.series(layout.LINK_LOSS, at, loss)
+                lg.series(layout.LINK_LOSS_RECENT, at, recent)
+                lg.series(layout.LINK_AGE_P50, at, a50)
+                lg.series(layout.LINK_AGE_P99, at, a99)
+            lg.series(layout.JITTER, at, jitter)
+            lg.series(layout.DEADLINE_MISSES, at, misses)
+            if self._physics_misses is not None:
+                lg.series(layout.PHYSICS_MISSES, at, phys)
 
 
 def _nan_if_none(value: float | None) -> float:

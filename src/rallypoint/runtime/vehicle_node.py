@@ -114,6 +114,7 @@ class VehicleNode:
         self.stats: LoopStats | None = None
         self.clock: RealtimeClock | None = None
         self._put_control: Put | None = None
+        self._put_health: Put | None = None
         self._put_estimate: Put | None = None
         self._part: Participant | None = None
         self._finished: asyncio.Event | None = None
@@ -244,6 +245,12 @@ class VehicleNode:
         self._put_estimate(self._estimate_msg(k + 1, self.est, u))
         self.stats.record(k, t0, time.monotonic_ns())
         self.next_k = k + 1
+        if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
+            # Lockstep has no health tick: report every HEALTH_EVERY_S of simulated time,
+            # so the dashboard's link panels move during the run, not only at its end.
+            every = max(1, round(HEALTH_EVERY_S / ts))
+            if self.next_k % every == 0:
+                self._put_health(self._health(final=False))
         if self.next_k >= self.run.steps and self._loop is not None:
             finished = self._finished
             assert finished is not None
@@ -320,6 +327,7 @@ class VehicleNode:
             self._put_control = part.publisher(keys.control(spec.id))
             self._put_estimate = part.publisher(keys.estimate(spec.id))
             put_health = part.publisher(keys.health(spec.id), express=False)
+            self._put_health = put_health
             part.on_direct(keys.sensor(spec.id), SensorMsg, self._on_sensor)
             for j, _ in self.neighbours:
                 part.on_direct(keys.estimate(j), EstimateMsg, self._on_estimate)
