@@ -431,6 +431,41 @@ def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
         _http_status(url)  # the server went with the dashboard
 
 
+def test_a_serving_dashboard_whose_up_is_killed_does_not_serve_on(tmp_path: Path) -> None:
+    web, grpc = free_tcp_port(), free_tcp_port()
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "2",
+        "--rerun",
+        "serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+        "--serve-after",
+        "inf",
+    )
+    try:
+        summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
+        dash_pid = int(json.loads(summary_path.read_text())["dashboard"]["pid"])
+        _wait_for_text(summary_path.parent / "logs" / "dashboard.log", "still serving", timeout=30)
+        proc.kill()  # our child, by pid: no chance to stop the dashboard
+        proc.wait(10)
+        deadline = time.monotonic() + 30
+        while pid_alive(dash_pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not pid_alive(dash_pid), "the dashboard served on as an orphan"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    Recording(summary_path.parent / "recording.rrd")  # it closed the recording on its way
+
+
 def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path) -> None:
     browser = find_browser()
     if browser is None:

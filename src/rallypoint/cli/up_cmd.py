@@ -15,7 +15,7 @@ from rallypoint.cli.common import (
     network_overrides,
     positive_float,
 )
-from rallypoint.dashboard.linger import default_serve_after, keep_serving
+from rallypoint.dashboard.linger import default_serve_after, keep_serving, stop_serving
 from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
 from rallypoint.wire.keys import ROLES
 
@@ -169,9 +169,22 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     result = asyncio.run(_launch(launcher))
+    try:
+        _print_result(result, as_json=args.json)
+    except BaseException:
+        if launcher.serving is not None:  # never leave a server behind
+            stop_serving(launcher.serving, result.run_dir)
+        raise
+    url = launcher.viewer_url()
+    if launcher.serving is not None and url is not None:
+        keep_serving(launcher.serving, url, result.run_dir, serve_after, sys.stderr)
+    return result.exit_code
+
+
+def _print_result(result: LaunchResult, *, as_json: bool) -> None:
     from rallypoint.report.fleet_table import render_fleet_summary
 
-    if args.json:
+    if as_json:
         import json
 
         from rallypoint.report.summary import json_safe
@@ -179,10 +192,6 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(json_safe(result.summary), indent=2), flush=True)
     else:
         print(render_fleet_summary(result.summary, result.run_dir), flush=True)
-    url = launcher.viewer_url()
-    if launcher.serving is not None and url is not None:
-        keep_serving(launcher.serving, url, result.run_dir, serve_after, sys.stderr)
-    return result.exit_code
 
 
 def up_supports(flag: str) -> bool:

@@ -30,7 +30,7 @@ from typing import Any, TextIO
 
 from rallypoint.report.summary import write_json
 
-__all__ = ["STOP_GRACE_S", "default_serve_after", "hand_over", "keep_serving"]
+__all__ = ["STOP_GRACE_S", "default_serve_after", "hand_over", "keep_serving", "stop_serving"]
 
 STOP_GRACE_S = 20.0
 """How long the dashboard may take to close its recording after SIGINT (then SIGTERM, KILL)."""
@@ -79,6 +79,15 @@ def _fill_summary(run_dir: Path, code: int | None) -> None:
     write_json(path, summary)
 
 
+def stop_serving(
+    proc: subprocess.Popen[bytes], run_dir: Path, *, grace_s: float = STOP_GRACE_S
+) -> int | None:
+    """Stop the serving dashboard now (by pid) and fill in summary.json; its exit code."""
+    code = _stop(proc, grace_s)
+    _fill_summary(run_dir, code)
+    return code
+
+
 def keep_serving(
     proc: subprocess.Popen[bytes],
     url: str,
@@ -113,9 +122,8 @@ def keep_serving(
         # on that one rather than interrupting its close with a second.
         with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(0.5 if stop.is_set() else 0.0)
-        code = _stop(proc, grace_s)
     finally:
+        code = stop_serving(proc, run_dir, grace_s=grace_s)
         for sig, handler in before.items():
             signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
-    _fill_summary(run_dir, code)
     return code

@@ -110,6 +110,8 @@ class DashboardNode(DashboardIngest):
         self._t_ready = 0.0
         self._cpu_ready = 0.0
         self._closed = False
+        self._parent = os.getppid()
+        self._serving_on = False  # serving a finished run after the launcher went
 
     # --- the data subscription ------------------------------------------------------
 
@@ -161,6 +163,10 @@ class DashboardNode(DashboardIngest):
                     while True:
                         await asyncio.sleep(self.tick_s)
                         self.tick()
+                        # `up` died without stopping us: never serve on as an orphan.
+                        orphan = self._serving_on and os.getppid() != self._parent
+                        if orphan and self.on_stop is not None:
+                            self.on_stop("parent gone")
                 except asyncio.CancelledError:
                     pass
                 finally:
@@ -181,6 +187,7 @@ class DashboardNode(DashboardIngest):
             # A viewer may trail the stream by tens of seconds: it must still see the end.
             self._say("run over, launcher gone: still serving the recording until stopped")
             self.tick()
+            self._serving_on = True
             return
         self.on_stop(reason)
 
