@@ -96,6 +96,51 @@ def test_lockstep_recording_holds_the_layout_and_the_truth_sample_for_sample(
     assert {v["origin"] for v in views} >= {layout.ROAD, layout.PROCESSES}
 
 
+def test_link_loss_panel_agrees_with_summary_and_the_injected_rate(tmp_path: Path) -> None:
+    """Issue 15.6: the panel's per-link loss is summary.json's, and both are the injected
+    rate. Jitter and duplicates on top, so late and repeated stamps are exercised too."""
+    p = 0.2
+    run = up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "5",
+        "--loss",
+        str(p),
+        "--jitter",
+        "15ms",
+        "--duplicate",
+        "0.1",
+    )
+    s = run.summary
+    assert s["died"] == [], run.stderr
+    n = int(s["vehicles"])
+    facts = LayoutFacts(
+        n=n, sample_period=s["sample_period"], edges=((1, 2), (1, 3), (2, 4), (3, 4), (4, 5))
+    )
+    steps, loss = Recording(run.run_dir / "recording.rrd").scalars(layout.LINK_LOSS)
+    assert steps.size >= 8  # lockstep vehicles report every 0.5 simulated s: a curve
+    injected = s["network"]["links"]
+    late = 0
+    for m, (src, dst) in enumerate(facts.links):
+        name = f"{src}->{dst}"
+        link, imp = s["links"][name], injected[name]
+        needed = link["received"] + link["lost"]
+        assert needed == s["steps_expected"]  # every stamp a step used, counted once
+        assert loss[-1, m] == link["loss"] == link["lost"] / needed  # the panel = summary
+        # The receiver sees what was injected, save the jittered copies of the last stamps
+        # that would have arrived after the run's end.
+        assert 0 <= link["lost"] - imp["dropped"] <= 2, (name, link, imp)
+        sigma = (p * (1 - p) / needed) ** 0.5
+        assert abs(link["loss"] - p) < 4 * sigma, (name, link["loss"])
+        late += link["late"]
+    assert late > 0  # jittered stamps came after their step: late, not lost
+    total = s["network"]["totals"]
+    assert abs(total["measured_loss"] - p) < 4 * (p * (1 - p) / total["sent"]) ** 0.5
+
+
 def test_realtime_ring_20_at_50_hz_logs_every_sample_it_receives(tmp_path: Path) -> None:
     run = up(tmp_path, "ring-20", "--duration", "20", timeout=300)
     s = run.summary
@@ -340,6 +385,115 @@ def _shows_the_dashboard(f: dict[str, float]) -> bool:
         and f["road_background"] > 0.3
         and f["vehicle_colours_drawn"] >= 4
     )
+
+
+def _http_status(url: str) -> int:
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=10) as reply:
+        return int(reply.status)
+
+
+def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
+    """Issue 15.6: a viewer that comes (or catches up) after the run still sees all of it;
+    `up` then stops on SIGINT, the dashboard with it, and fills in summary.json."""
+    web, grpc = free_tcp_port(), free_tcp_port()
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "4",
+        "--rerun",
+        "serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+        "--serve-after",
+        "300",
+    )
+    try:
+        summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
+        s = json.loads(summary_path.read_text())  # written at the run's end, before serving
+        assert s["dashboard"]["serving"] is True, s["dashboard"]
+        dash_pid = int(s["dashboard"]["pid"])
+        assert proc.poll() is None and pid_alive(dash_pid)
+        log = summary_path.parent / "logs" / "dashboard.log"
+        _wait_for_text(log, "still serving the recording until stopped", timeout=30)
+        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+        assert _http_status(url) == 200  # the web viewer, after the run
+        browser = find_browser()
+        if browser is not None:  # a viewer that connects only now gets the whole run
+            shot = tmp_path / "after.png"
+            screenshot(
+                url,
+                shot,
+                wait_s=10.0,
+                browser=browser,
+                log=tmp_path / "chromium.log",
+                until=lambda png: _shows_the_dashboard(_picture_facts(png)),
+                timeout_s=150.0,
+            )
+            assert _shows_the_dashboard(_picture_facts(shot.read_bytes())), shot
+        assert proc.poll() is None and pid_alive(dash_pid)  # still serving
+        interrupt(proc)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            interrupt(proc)
+            _finish(proc)
+    assert "run over; still serving the recording at http://127.0.0.1:" in err, err
+    assert "Ctrl-C" in err
+    assert not pid_alive(dash_pid)
+    s = json.loads(summary_path.read_text())
+    assert s["interrupted"] is False  # the Ctrl-C ended the serving, not the run
+    samples = s["dashboard"]["samples"]
+    assert samples["logged"] == samples["received"] > 0
+    assert s["exit_codes"]["dashboard"] is not None
+    rec = Recording(summary_path.parent / "recording.rrd")  # complete: footer written
+    steps, _ = rec.scalars(layout.POS_TRUE)
+    assert steps.size == s["steps_expected"] + 1
+    assert any("still serving" in t for t in rec.texts(layout.EVENTS))
+    assert_no_children_left(s)
+    with pytest.raises(OSError):
+        _http_status(url)  # the server went with the dashboard
+
+
+def test_a_serving_dashboard_whose_up_is_killed_does_not_serve_on(tmp_path: Path) -> None:
+    web, grpc = free_tcp_port(), free_tcp_port()
+    proc, runs = start_up(
+        tmp_path,
+        "paper-leaderless",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "2",
+        "--rerun",
+        "serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+        "--serve-after",
+        "inf",
+    )
+    try:
+        summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
+        dash_pid = int(json.loads(summary_path.read_text())["dashboard"]["pid"])
+        _wait_for_text(summary_path.parent / "logs" / "dashboard.log", "still serving", timeout=30)
+        proc.kill()  # our child, by pid: no chance to stop the dashboard
+        proc.wait(10)
+        deadline = time.monotonic() + 30
+        while pid_alive(dash_pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not pid_alive(dash_pid), "the dashboard served on as an orphan"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    Recording(summary_path.parent / "recording.rrd")  # it closed the recording on its way
 
 
 def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path) -> None:

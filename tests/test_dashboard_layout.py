@@ -19,13 +19,16 @@ from rallypoint.dashboard import layout
 from rallypoint.dashboard.fast_decode import fast_control, fast_estimate
 from rallypoint.dashboard.from_trajectory import facts_of, steps_of, write_trajectory_rrd
 from rallypoint.dashboard.layout import LayoutFacts, entity_paths
+from rallypoint.dashboard.linger import default_serve_after
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.dashboard.node import DashboardNode
 from rallypoint.dashboard.readback import Recording
+from rallypoint.dashboard.road import nice_ticks
 from rallypoint.dashboard.sinks import SinkError, check_sink, web_viewer_url
 from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, read_brief, write_brief
+from rallypoint.runtime.mailbox import NewestMailbox, link_loss
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
 from rallypoint.wire.codec import decode, encode
@@ -207,6 +210,55 @@ def test_node_logs_every_sample_it_receives_and_counts_the_rest(tmp_path: Path) 
     assert loss[-1][link] == pytest.approx(0.1)
 
 
+def test_link_counters_split_needed_stamps_into_arrived_and_lost() -> None:
+    """The counters the link-loss panel and summary.json share: a stamp a step needed and
+    did not have is missing; if it comes after all it is late (and received), else lost."""
+    box: NewestMailbox[int] = NewestMailbox()
+    for k in range(12):
+        if k not in (3, 4, 7):  # 3 arrives late, 4 and 7 never
+            box.put("j", k, k)
+        if k == 6:
+            box.put("j", 3, 3)
+        if k == 8:
+            box.put("j", 8, 8)  # a duplicate: not a second stamp
+        if k in (10, 11):
+            continue  # steps skipped (an overloaded host): stamps 10, 11 nobody needs
+        assert box.need("j", k) == (k not in (3, 4, 7))
+        box.need("j", k)  # asked twice: still one stamp
+    c = box.counters("j")
+    assert (c.received, c.duplicates, c.needed) == (11, 1, 10)
+    assert (c.missing, c.late, c.lost, c.arrived) == (3, 1, 2, 8)
+    assert link_loss(c.arrived, c.lost) == pytest.approx(0.2)  # 2 of 10 stamps needed
+    assert link_loss(0, 0) is None
+
+
+def test_link_loss_panel_is_the_summary_formula_since_the_start_and_recently(
+    tmp_path: Path,
+) -> None:
+    node = _node(tmp_path, 2)
+    keys = Keys("unit")
+
+    def health(k: int, received: int, lost: int) -> None:
+        links = (LinkHealth(2, received, lost, 0, 0.0, 0.0),)
+        msg = HealthMsg(1, k * 0.02, k, 0.02, 0.02, 0.02, 0, 0, links, 0, {})
+        _feed(node, k, 2)  # the network series are logged at the newest step seen
+        node.inbox.append((time.monotonic_ns(), keys.health(1), encode(msg)))
+        node.tick(final=True)
+
+    health(50, 45, 5)  # 10 % over the first 50 stamps
+    health(100, 95, 5)  # none of the next 50 lost
+    health(150, 120, 30)  # half of the next 50
+    node.finish()
+    rec = Recording(tmp_path / "unit.rrd")
+    link = node.facts.links.index((2, 1))
+    steps, total = rec.scalars(layout.LINK_LOSS)
+    _, recent = rec.scalars(layout.LINK_LOSS_RECENT)
+    np.testing.assert_array_equal(steps, [50, 100, 150])
+    np.testing.assert_allclose(total[:, link], [0.1, 0.05, 0.2])
+    np.testing.assert_allclose(recent[:, link], [0.1, 0.0, 0.5])
+    assert total[-1, link] == link_loss(120, 30)  # what summary.json says for 2->1
+
+
 def test_node_downsamples_when_behind_and_says_so(tmp_path: Path) -> None:
     n = 3
     node = _node(tmp_path, n)
@@ -222,6 +274,48 @@ def test_node_downsamples_when_behind_and_says_so(tmp_path: Path) -> None:
     assert any("behind" in e and "logging every 2nd step" in e for e in node.events)
     steps, _ = Recording(tmp_path / "unit.rrd").scalars(layout.POS_TRUE)
     assert np.all(steps % 2 == 0)
+
+
+def test_nice_ticks_are_round_and_cover_the_road() -> None:
+    np.testing.assert_allclose(nice_ticks(-30.0, 58.3), np.arange(-30.0, 51.0, 10.0))
+    np.testing.assert_allclose(nice_ticks(-18.0, 19.5), np.arange(-15.0, 16.0, 5.0))
+    np.testing.assert_allclose(nice_ticks(0.0, 1.0), np.linspace(0.0, 1.0, 11))
+    labels = [f"{t:g}" for t in nice_ticks(-0.3, 0.3)]
+    assert labels[:3] == ["-0.3", "-0.25", "-0.2"] and labels.count("0") == 1
+    assert nice_ticks(5.0, 5.0).tolist() == [5.0]
+
+
+def test_road_view_has_an_x_ruler_and_labels_clear_of_the_points(tmp_path: Path) -> None:
+    res = _resolved("paper-leaderless", 2.0)
+    sim = simulate_sampled(res.law, res.topology, res.initial, 2.0, profile=res.profile)
+    facts = facts_of(res)
+    lo, hi = facts.x_range or (0.0, 0.0)
+    assert lo <= float(sim.trajectory.x.min()) and hi >= float(sim.trajectory.x.max())
+    rec = Recording(write_trajectory_rrd(sim.trajectory, facts, tmp_path / "road.rrd"))
+    ticks = nice_ticks(lo, hi)
+    labels = rec.static(layout.ROAD_RULER, "Points2D:labels")
+    assert labels[0] == f"x = {ticks[0]:g} m" and labels[1:] == [f"{t:g}" for t in ticks[1:]]
+    ruler = np.asarray(rec.static(layout.ROAD_RULER, "Points2D:positions"))
+    lanes, s = facts.lanes(), facts.lane_spacing
+    np.testing.assert_allclose(ruler[:, 0], ticks)
+    assert np.all(ruler[:, 1] > lanes[-1] + 0.3 * s)  # under the last lane: no point there
+    assert len(rec.static(layout.ROAD_GRID, "LineStrips2D:strips")) == ticks.size
+    stop = rec.static(layout.ROAD_STOP_LABEL, "Points2D:labels")
+    assert stop == [f"stop point {facts.predicted_stop:.4g}"]
+    # The numbers sit on anchors above the vehicles, not on them (nor on the estimates).
+    assert rec.static(layout.ROAD_VEHICLES, "Points2D:show_labels") == [False]
+    assert rec.static(layout.ROAD_LABELS, "Points2D:show_labels") == [True]
+    vehicles, anchors = dict(rec.points(layout.ROAD_VEHICLES)), dict(rec.points(layout.ROAD_LABELS))
+    assert vehicles.keys() == anchors.keys() and len(anchors) > 100
+    for k, at in anchors.items():
+        np.testing.assert_allclose(at[:, 0], vehicles[k][:, 0])  # positions are float32:
+        np.testing.assert_allclose(vehicles[k][:, 1] - at[:, 1], layout.LABEL_LIFT * s, rtol=1e-5)
+    assert next(lab for _, lab in rec.labels(layout.ROAD_LABELS)) == ["1", "2", "3", "4", "5"]
+
+
+def test_serving_after_the_run_is_for_people_at_a_terminal_only() -> None:
+    assert default_serve_after(True, True) == float("inf")
+    assert default_serve_after(False, True) == default_serve_after(True, False) == 0.0
 
 
 def test_ordinals() -> None:

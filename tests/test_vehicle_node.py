@@ -118,9 +118,9 @@ def test_lockstep_controls_do_not_depend_on_arrival_order_or_duplicates(
         h = await rig.finish()
         assert rig.control_ks() == list(range(6))
         np.testing.assert_allclose([rig.u(k) for k in range(6)], us, rtol=0, atol=TOL)
-        # Every arrival is counted (a duplicate too); none makes a step stale.
+        # Each stamp a step needed counts once, however often it came; none is stale.
         for j in (2, 3):
-            assert link(h, j).received == sum(s == j for s, _ in items)
+            assert (link(h, j).received, link(h, j).lost) == (6, 0)
         assert h.extra["sensor_received"] == sum(s == "s" for s, _ in items)
         assert h.extra["stale_steps"] == 0
 
@@ -226,7 +226,8 @@ def test_realtime_missing_estimate_runs_at_the_deadline_with_hold_last(
         np.testing.assert_allclose([rig.u(k) for k in range(3)], us, rtol=0, atol=TOL)
         assert_estimate(rig.estimate_at(3), ests[3], us[2])
         assert h.missed_inputs == 1 and h.extra["stale_steps"] == 1
-        assert (link(h, 2).lost, link(h, 3).lost) == (0, 1)
+        # 3[1] came after its step: late (and received), not lost (issue 15.6).
+        assert (link(h, 2).lost, link(h, 3).lost) == (0, 0)
         assert (link(h, 2).received, link(h, 3).received) == (3, 3)
         assert h.extra["sensor_missing"] == 0
 

@@ -14,6 +14,7 @@ import asyncio
 import json
 import os
 import secrets
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from rallypoint.dashboard.linger import hand_over
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
@@ -93,6 +95,8 @@ class LaunchOptions:
     rerun_url: str | None = None
     web_port: int | None = None
     grpc_port: int | None = None
+    #: serve: leave the dashboard serving after the run (``Launcher.serving``; caller stops it)
+    keep_serving: bool = False
 
 
 @dataclass
@@ -133,6 +137,8 @@ class Launcher:
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
         self.watch: RunWatch | None = None  # what the launcher hears (set by _prepare)
+        #: the dashboard still serving after the run (LaunchOptions.keep_serving)
+        self.serving: subprocess.Popen[bytes] | None = None
         self.supervisor = Supervisor(
             self.scn.supervision,
             out=opts.out if opts.progress else None,
@@ -296,6 +302,8 @@ class Launcher:
         """dashboard.json (the dashboard's own counters), or None without a dashboard."""
         if not self.with_dashboard:
             return None
+        if self.serving is not None:  # filled in when it stops (dashboard.linger)
+            return {"serving": True, "pid": self.serving.pid}
         path = self.run_dir / "dashboard.json"
         try:
             loaded: dict[str, Any] = json.loads(path.read_text())
@@ -449,6 +457,12 @@ class Launcher:
                     CLEAN_EXIT_S if started and not self.died else 0.0,
                     lambda: put_stop.put(encode(StopMsg("run over", self.run_info.run_token))),
                 )
+                if (
+                    self.opts.keep_serving
+                    and started
+                    and not (self.interrupted.is_set() or self.died)
+                ):
+                    self.serving = hand_over(children.procs, self.names)
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)

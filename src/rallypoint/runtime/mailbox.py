@@ -19,9 +19,24 @@ from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
-__all__ = ["LinkCounters", "NewestMailbox", "Stamped"]
+__all__ = ["MISSED_KEPT", "LinkCounters", "NewestMailbox", "Stamped", "link_loss"]
 
 T = TypeVar("T")
+
+MISSED_KEPT = 1024
+"""Missed stamps remembered per source; one arriving after more misses than this counts lost."""
+
+
+def link_loss(arrived: int, lost: int) -> float | None:
+    """The loss fraction of a link: stamps lost over stamps needed; ``None`` if none yet.
+
+    Of the stamps the receiver's steps needed, ``arrived`` came (on time or late) and
+    ``lost`` never did (:attr:`LinkCounters.arrived`, :attr:`LinkCounters.lost`, as a
+    vehicle reports them in ``LinkHealth.received`` and ``LinkHealth.lost``). One formula
+    for ``summary.json["links"]`` and the dashboard's link-loss panel.
+    """
+    needed = arrived + lost
+    return lost / needed if needed > 0 else None
 
 
 @dataclass(frozen=True)
@@ -41,10 +56,16 @@ class LinkCounters:
     duplicates: arrivals whose stamp was already held (ignored, first copy kept).
     conflicts: duplicates whose value differs from the copy held (two senders, one stamp).
     out_of_order: arrivals stamped older than the newest already held.
-    late: arrivals of a stamp that a ``wait_for`` had already given up on.
-    missing: ``wait_for`` calls that timed out with this source not yet at the stamp.
+    needed: stamps a step needed (:meth:`NewestMailbox.need`), each counted once.
+    missing: needed stamps that were not there at the time (also a ``wait_for`` that
+        timed out); a missing stamp may still arrive.
+    late: missing stamps that did arrive afterwards.
     used / used_stale: values taken with ``take``; stale = an older stamp than asked.
     age_*: age of information (receive -> use) over ``take`` calls, in ns.
+
+    Every needed stamp is either :attr:`arrived` or :attr:`lost`, the pair
+    :func:`link_loss` takes. Arrivals nothing needed (a step skipped by an overloaded
+    host, the run's last stamps) are in ``received`` only.
     """
 
     received: int = 0
@@ -52,13 +73,26 @@ class LinkCounters:
     conflicts: int = 0
     out_of_order: int = 0
     late: int = 0
+    needed: int = 0
     missing: int = 0
     used: int = 0
     used_stale: int = 0
     age_sum_ns: int = 0
     age_max_ns: int = 0
     age_last_ns: int = 0
-    _missed: deque[int] = field(default_factory=lambda: deque(maxlen=64), repr=False)
+    # Stamps missed recently (insertion-ordered, bounded): an arrival of one of them is late.
+    _missed: dict[int, None] = field(default_factory=dict, repr=False)
+    _needed_upto: int = field(default=-1, repr=False)
+
+    @property
+    def lost(self) -> int:
+        """Stamps that were needed and have not arrived (so far)."""
+        return self.missing - self.late
+
+    @property
+    def arrived(self) -> int:
+        """Needed stamps that arrived, on time or late."""
+        return self.needed - self.lost
 
     @property
     def age_mean_ns(self) -> float:
@@ -72,7 +106,9 @@ class LinkCounters:
             "duplicates": self.duplicates,
             "out_of_order": self.out_of_order,
             "late": self.late,
+            "needed": self.needed,
             "missing": self.missing,
+            "lost": self.lost,
             "used": self.used,
             "used_stale": self.used_stale,
             "age_mean_ms": self.age_mean_ns / 1e6,
@@ -133,7 +169,7 @@ class NewestMailbox(Generic[T]):
                 return False
         if k in counters._missed:
             counters.late += 1
-            counters._missed.remove(k)
+            del counters._missed[k]
         item = Stamped(k, value, now)
         newest = self._newest_k.get(source)
         if newest is not None and k < newest:
@@ -160,6 +196,28 @@ class NewestMailbox(Generic[T]):
         """The highest-stamped value held from ``source``, or ``None``."""
         ring = self._rings.get(source)
         return ring[-1] if ring else None
+
+    def need(self, source: Hashable, k: int) -> bool:
+        """A step needs stamp ``k`` of ``source`` now: count it ``needed`` (once per stamp,
+        in stamp order), and ``missing`` if it is not here (``late`` if it comes after).
+        Returns whether it is here."""
+        counters = self.counters(source)
+        here = self.get(source, k) is not None
+        if k <= counters._needed_upto:
+            return here
+        counters._needed_upto = k
+        counters.needed += 1
+        if not here:
+            self._miss(counters, k)
+        return here
+
+    @staticmethod
+    def _miss(counters: LinkCounters, k: int) -> None:
+        counters.missing += 1
+        missed = counters._missed
+        missed[k] = None
+        if len(missed) > MISSED_KEPT:
+            del missed[next(iter(missed))]
 
     def newest_k(self, source: Hashable) -> int | None:
         """The highest stamp ever received from ``source``, or ``None``."""
@@ -194,13 +252,6 @@ class NewestMailbox(Generic[T]):
         counters.age_max_ns = max(counters.age_max_ns, age)
         counters.age_last_ns = age
         return best
-
-    def missed(self, source: Hashable, k: int) -> None:
-        """Step ``k`` went ahead without ``source``'s stamp ``k``: count it missing, and late
-        if it still arrives."""
-        counters = self.counters(source)
-        counters.missing += 1
-        counters._missed.append(k)
 
     def _ready(self, source: Hashable, k: int) -> bool:
         newest = self._newest_k.get(source)
@@ -245,5 +296,5 @@ class NewestMailbox(Generic[T]):
             return True
         for source in wanted:
             if not self._ready(source, k):
-                self.missed(source, k)
+                self.need(source, k)
         return False

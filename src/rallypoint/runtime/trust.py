@@ -7,8 +7,9 @@ rules bound what a lie can do.
 **Stamps.** An honest sender is never more than one step ahead of a receiver: in lockstep a
 vehicle cannot compute step k+1 without our estimate k+1, the physics cannot publish
 sensor k+1 without our control k; in realtime everyone runs on one clock (up to the skew
-between hosts' clocks). So a stamp more than :data:`STAMP_AHEAD` steps beyond the receiver's own step (its current step, or the
-realtime clock's, whichever is further) is rejected and counted: a stamp of 2^62 can then
+between hosts' clocks). So a stamp more than :data:`STAMP_AHEAD` steps beyond the
+receiver's own step (its current step, or the realtime clock's, whichever is further) is
+rejected and counted: a stamp of 2^62 can then
 neither end a run, nor capture an actuator ("every genuine control looks older"), nor sit in
 a mailbox ahead of the genuine ones. Old stamps are let through: a delayed honest message is
 old, and an old stamp displaces nothing (the newest is used).

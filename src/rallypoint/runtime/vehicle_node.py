@@ -121,6 +121,7 @@ class VehicleNode:
         self.stats: LoopStats | None = None
         self.clock: RealtimeClock | None = None
         self._put_control: Put | None = None
+        self._put_health: Put | None = None
         self._put_estimate: Put | None = None
         self._part: Participant | None = None
         self._finished: asyncio.Event | None = None
@@ -264,6 +265,12 @@ class VehicleNode:
         self._put_estimate(self._estimate_msg(k + 1, self.est, u))
         self.stats.record(k, t0, time.monotonic_ns())
         self.next_k = k + 1
+        if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
+            # Lockstep has no health tick: report every HEALTH_EVERY_S of simulated time,
+            # so the dashboard's link panels move during the run, not only at its end.
+            every = max(1, round(HEALTH_EVERY_S / ts))
+            if self.next_k % every == 0:
+                self._put_health(self._health(final=False))
         if self.next_k >= self.run.steps and self._loop is not None:
             finished = self._finished
             assert finished is not None
@@ -295,9 +302,6 @@ class VehicleNode:
                 self._loop.call_at(due / 1e9 + 1e-6, self._on_deadline, k)
                 return
             self.missed_inputs += 1
-            for s in self.sources:
-                if self.box.get(s, k) is None:
-                    self.box.missed(s, k)
             self._run_step(k)
             self._advance()
 
@@ -344,6 +348,7 @@ class VehicleNode:
             self._put_control = part.publisher(keys.control(spec.id), remember=remember)
             self._put_estimate = part.publisher(keys.estimate(spec.id), remember=remember)
             put_health = part.publisher(keys.health(spec.id), express=False)
+            self._put_health = put_health
             part.on_direct(keys.sensor(spec.id), SensorMsg, self._on_sensor)
             for j, _ in self.neighbours:
                 part.on_direct(keys.estimate(j), EstimateMsg, self._on_estimate)
@@ -397,6 +402,11 @@ class VehicleNode:
         now = time.monotonic_ns()
         stale = False
         ts = self.run.sample_period
+        if k >= 0:
+            # Counted at use, in both clocks and whichever path ran the step: each stamp
+            # a step needs, once; missing if not here (lost unless it turns up: late).
+            for s in self.sources:
+                self.box.need(s, k)
         sensor = self.box.take(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
@@ -467,8 +477,8 @@ class VehicleNode:
             links.append(
                 LinkHealth(
                     peer=j,
-                    received=c.received,
-                    lost=c.missing,
+                    received=c.arrived,
+                    lost=c.lost,
                     late=c.late,
                     age_p50=_pct(self.ages[j], 50, recent),
                     age_p99=_pct(self.ages[j], 99, recent),
