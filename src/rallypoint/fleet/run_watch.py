@@ -4,7 +4,9 @@ Nothing on the wire is trusted (:mod:`rallypoint.runtime.trust`): a truth or ref
 stamped more than a step or two beyond the newest truth, or holding values beyond the run's
 bound, is rejected and counted (``launcher_rejects``), so one forged ``truth`` stamped
 k ≥ steps can no longer end a run as converged, nor a forged reference stamped 2^62 set the
-predicted stop point. The accepted messages go to the :class:`FleetReport` the summary is
+predicted stop point, and a forged "last" truth cannot end the run before the real one's
+predecessor is in (at most one step early, and then contradicted by the genuine copy: a
+counted conflict that fails the verdict). The accepted messages go to the :class:`FleetReport` the summary is
 built from; the truth also drives the progress line and tells when the run is done.
 """
 
@@ -64,7 +66,11 @@ class RunWatch:
         self.report.add_truth(msg)
         self.newest_k = max(self.newest_k, msg.k)
         self.sim_time = msg.t if self.sim_time is None else max(self.sim_time, msg.t)
-        if msg.k >= self.steps:
+        # Done on the last step's truth only once the step before it is in too: a forged
+        # "last" truth inside the stamp window could otherwise cut the run short. (The
+        # physics re-sends its last two truths while it waits for the stop, so a lost
+        # genuine one still arrives.)
+        if msg.k >= self.steps and (self.steps - 1) in self.report.truth:
             self.done.set()
         self._progress(msg)
 
