@@ -72,6 +72,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    p.add_argument("--force", action="store_true", help="run even if a pre-flight check FAILs")
     p.set_defaults(run=run)
 
 
@@ -129,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
         except SinkError as exc:
             print(f"rallypoint up: error: {exc}", file=sys.stderr)
             return 2
+    from rallypoint.cli.check_cmd import up_gate
+
+    if not up_gate(res, args):  # before anything is written (rallypoint check)
+        return 2
     opts = LaunchOptions(
         runs_root=args.runs,
         fleet=args.fleet,

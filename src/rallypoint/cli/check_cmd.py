@@ -1,0 +1,141 @@
+"""`rallypoint check CONFIG [up's flags]`: can this machine run this fleet, as asked?
+
+One line per check (ok / warn / FAIL with the numbers). Exit 0 when nothing FAILs, 2 when
+something does (``--force`` turns FAILs into warnings). ``up`` and ``sweep`` run the same
+checks through :func:`gate` before they spawn or write anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rallypoint.cli import up_cmd
+from rallypoint.cli.common import load_resolved
+from rallypoint.fleet.preflight import FleetPlan, preflight
+from rallypoint.report.design_checks import Check, failed, forced
+from rallypoint.report.summary import json_safe
+from rallypoint.scenario.resolve import Resolved
+from rallypoint.wire.keys import ROLES
+
+FORCE_HELP = "run even if a pre-flight check FAILs (rallypoint check); FAILs become warnings"
+
+
+def _up_parser() -> argparse.ArgumentParser:
+    sub = argparse.ArgumentParser(add_help=False).add_subparsers()
+    up_cmd.add_parser(sub)
+    return sub.choices["up"]
+
+
+def add_parser(sub: Any) -> None:
+    """Register the sub-command, with every flag of ``up`` (so a check sees what a run
+    would; the flags that do not change the fleet's needs are accepted and ignored)."""
+    p = sub.add_parser(
+        "check",
+        parents=[_up_parser()],
+        conflict_handler="resolve",
+        help="pre-flight: will the fleet fit this machine, and will it do what is meant?",
+        description="Check, without writing or spawning anything, what `rallypoint up` with "
+        "the same flags would need against what the machine has (memory, processes, open "
+        "files, realtime CPU, ports, the run directory), and the scenario against its design "
+        "(T_s against the largest stable one, network delay against each staleness policy's "
+        "delay margin, timing.duration against the slowest mode's settling). Exit 0 unless "
+        "a check FAILs, 2 if one does (--force: FAILs become warnings).",
+    )
+    p.add_argument("--json", action="store_true", help="print the checks as JSON")
+    p.set_defaults(run=run)
+
+
+def plan_of(args: argparse.Namespace) -> FleetPlan:
+    """The :class:`FleetPlan` of ``up``'s (or ``check``'s) parsed flags."""
+    sink, _url = up_cmd._rerun(args)
+    return FleetPlan(
+        spawn=up_cmd._spawn_set(args.spawn),
+        dashboard=not args.no_dashboard,
+        rerun=sink,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+        listen=tuple(args.listen),
+        topology=args.topology,
+        runs_root=args.runs,
+    )
+
+
+def up_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario overrides of ``up``'s flags (as ``up`` applies them)."""
+    from rallypoint.cli.common import network_overrides
+
+    return {
+        "vehicles": args.vehicles,
+        "timing.duration": args.duration,
+        "timing.clock": args.clock,
+        "timing.time_scale": args.time_scale,
+        **network_overrides(args),
+    }
+
+
+def gate(checks: list[Check], prog: str, *, force: bool) -> bool:
+    """Print every check that is not ok to stderr; True if the run may go on."""
+    if force:
+        checks = forced(checks)
+    for c in checks:
+        if c.status != "ok":
+            print(f"{prog}: {c.line()}", file=sys.stderr)
+    bad = failed(checks)
+    if bad:
+        names = ", ".join(c.name for c in bad)
+        print(
+            f"{prog}: error: pre-flight failed ({names}); nothing written. "
+            "See `rallypoint check`; --force runs anyway",
+            file=sys.stderr,
+        )
+    return not bad
+
+
+def up_gate(res: Resolved, args: argparse.Namespace) -> bool:
+    """``up``'s pre-flight (quick delay check); True if it may spawn."""
+    return gate(preflight(res, plan_of(args), quick=True), "rallypoint up", force=args.force)
+
+
+def sweep_gate(res: Resolved, runs_root: Path, jobs: int, *, force: bool) -> bool:
+    """``sweep``'s pre-flight: ``jobs`` fleets at once without dashboards, no delay check
+    (crossing the delay margin is what a sweep is for)."""
+    plan = FleetPlan(
+        spawn=frozenset(ROLES) - {"dashboard"},
+        dashboard=False,
+        runs_root=runs_root,
+        concurrent=jobs,
+        check_delay=False,
+    )
+    return gate(preflight(res, plan, quick=True), "rallypoint sweep", force=force)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the checks; exit 0, or 2 if one FAILs (unless --force)."""
+    res = load_resolved(args.config, up_overrides(args))
+    checks = preflight(res, plan_of(args), quick=False)
+    if args.force:
+        checks = forced(checks)
+    code = 2 if failed(checks) else 0
+    if args.json:
+        doc = {
+            "scenario": res.scenario.name,
+            "vehicles": res.topology.n,
+            "ok": code == 0,
+            "checks": [c.to_json() for c in checks],
+        }
+        print(json.dumps(json_safe(doc), indent=2))
+    else:
+        print(
+            f"rallypoint check: {res.scenario.name}, N = {res.topology.n}, "
+            f"{res.scenario.timing.clock}"
+        )
+        for c in checks:
+            print(c.line())
+    if code:
+        names = ", ".join(c.name for c in failed(checks))
+        print(f"rallypoint check: FAIL ({names}); --force to run anyway", file=sys.stderr)
+    return code

@@ -1,0 +1,289 @@
+"""Pre-flight checks that need only the maths: T_s, network delay against the delay margin,
+and whether the run is long enough to settle.
+
+Each check is a :class:`Check` (ok / warn / FAIL with the numbers); the fleet-level checks
+(memory, processes, ports, run directory) are in :mod:`rallypoint.fleet.preflight`, and both
+are shared by ``rallypoint check``, ``up``, ``sweep`` and ``design``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+from rallypoint.model.design import Controller
+from rallypoint.model.margins import (
+    delay_margin_periods,
+    delayed_radius,
+    max_stable_sample_period,
+    sampled_stability,
+)
+from rallypoint.scenario.resolve import Resolved
+from rallypoint.scenario.schema import STALENESS, LinkImpairment
+
+Status = Literal["ok", "warn", "FAIL"]
+
+#: T_s above this fraction of the largest stable one leaves little room for model error.
+SAMPLE_PERIOD_WARN_FRACTION = 0.8
+#: e^-4.6 ≈ 1 %: the slowest mode has shed 99 % of its amplitude after 4.6 time constants.
+MIN_TIME_CONSTANTS = 4.6
+#: Quantiles for jitter without an upper bound (normal: 3 σ; exponential: 99 %).
+JITTER_WORST = {"uniform": 1.0, "normal": 3.0, "exponential": 4.6}
+#: Up to this many periods of delay `up` tests stability at the configured delay alone
+#: (one small eigenproblem) instead of searching for the whole margin.
+QUICK_DELAY_PERIODS = 64
+
+
+@dataclass(frozen=True)
+class Check:
+    """One pre-flight result: ``name`` (e.g. "memory"), status, a one-line message with the
+    numbers, and the same numbers as data for ``--json``."""
+
+    name: str
+    status: Status
+    message: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def line(self) -> str:
+        """``ok    memory: ...`` as printed by ``rallypoint check``."""
+        return f"{self.status:<5} {self.name}: {self.message}"
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON form: name, status, message, data."""
+        return {"name": self.name, "status": self.status, "message": self.message, **self.data}
+
+
+def forced(checks: list[Check]) -> list[Check]:
+    """``--force``: every FAIL becomes a warning (its message says it was forced)."""
+    return [
+        replace(c, status="warn", message=c.message + " (forced)") if c.status == "FAIL" else c
+        for c in checks
+    ]
+
+
+def failed(checks: list[Check]) -> list[Check]:
+    """The checks that refuse the run."""
+    return [c for c in checks if c.status == "FAIL"]
+
+
+# --- T_s ---------------------------------------------------------------------------------
+
+
+def sample_period_check(res: Resolved, limit: float | None = None) -> Check:
+    """T_s against the largest stable sample period (``limit`` if already computed)."""
+    ts = res.law.sample_period
+    limit = max_stable_sample_period(res.design) if limit is None else limit
+    ratio = ts / limit if limit > 0 else math.inf
+    data = {"sample_period": ts, "max_stable_sample_period": limit, "ratio": ratio}
+    text = f"T_s = {ts * 1e3:g} ms, largest stable {limit * 1e3:.3f} ms ({ratio:.0%} of it)"
+    if ratio >= 1.0:
+        return Check("sample period", "FAIL", text + ": the sampled loop is unstable", data)
+    if ratio > SAMPLE_PERIOD_WARN_FRACTION:
+        return Check(
+            "sample period",
+            "warn",
+            text + f": above {SAMPLE_PERIOD_WARN_FRACTION:.0%}, little margin for model error",
+            data,
+        )
+    return Check("sample period", "ok", text, data)
+
+
+# --- delay against the delay margin -------------------------------------------------------
+
+
+def _worst_delay(link: LinkImpairment) -> float:
+    return link.delay + JITTER_WORST.get(link.jitter_distribution, 1.0) * link.jitter
+
+
+def worst_delay_s(res: Resolved) -> float:
+    """The largest delay a neighbour estimate meets: fixed delay plus the jitter's worst
+    case (uniform: +j; normal: 3 σ; exponential: 99 %), over the default and every link."""
+    net = res.scenario.network
+    default = net.impairment(0, 0)
+    return max([_worst_delay(default), *(_worst_delay(link) for link in net.links)])
+
+
+#: policy -> margin in periods (None: not computed for this fleet).
+MarginFn = Callable[[Resolved], int | None]
+
+
+def _supports_policy() -> bool:
+    # The per-policy margins land in model.margins as a `policy=` keyword; until then the
+    # model only knows hold-last.
+    return "policy" in inspect.signature(delay_margin_periods).parameters
+
+
+def margin_function(policy: str) -> MarginFn | None:
+    """How to compute the delay margin of ``policy``, or None if the model cannot yet."""
+    if _supports_policy():
+        kw: dict[str, Any] = {"policy": policy}
+        return lambda res: delay_margin_periods(
+            res.design, res.topology, res.law.sample_period, **kw
+        )
+    if policy == "hold":
+        return lambda res: delay_margin_periods(res.design, res.topology, res.law.sample_period)
+    return None
+
+
+def _stable_at(res: Resolved, periods: int, policy: str) -> float | None:
+    """Spectral radius with ``periods``-old neighbour estimates, or None if not computable."""
+    if policy != "hold" and not _supports_policy():
+        return None
+    kw: dict[str, Any] = {"policy": policy} if _supports_policy() else {}
+    return delayed_radius(res.design, res.topology, res.law.sample_period, periods, **kw)
+
+
+def _periods(k: int) -> str:
+    return f"{k} period" if k == 1 else f"{k} periods"
+
+
+def delay_checks(
+    res: Resolved,
+    *,
+    policies: tuple[str, ...] | None = None,
+    margins: dict[str, int | None] | None = None,
+    quick: bool = False,
+) -> list[Check]:
+    """The scenario's worst network delay (in periods) against each policy's delay margin.
+
+    ``policies`` default: the scenario's own policy, and every known one when not ``quick``.
+    ``margins`` already computed (e.g. by ``design``) are used as they are. ``quick`` (what
+    ``up`` does): with no delay nothing is computed, and a small delay is tested directly
+    (one eigenproblem) rather than searching for the whole margin.
+    """
+    own = res.scenario.network.staleness
+    if policies is None:
+        policies = (own,) if quick else (own, *(p for p in STALENESS if p != own))
+    margins = dict(margins or {})
+    ts = res.law.sample_period
+    worst = worst_delay_s(res)
+    need = math.ceil(worst / ts - 1e-9) if worst > 0 else 0
+    data_base = {"worst_delay_s": worst, "delay_periods": need, "sample_period": ts}
+    text = f"worst delay {worst * 1e3:g} ms = {_periods(need)} of T_s = {ts * 1e3:g} ms"
+    if res.design.controller is Controller.CONVENTIONAL:
+        return [Check("delay", "ok", text + "; no margin for the conventional baseline", data_base)]
+    out: list[Check] = []
+    for policy in policies:
+        name = f"delay ({policy})" + ("" if policy == own else ", not this run's policy")
+        data = {**data_base, "policy": policy}
+        if quick and need == 0:
+            out.append(Check(name, "ok", "no network delay configured", data))
+            continue
+        if quick and policy not in margins and res.topology.n <= 200:
+            probe = min(need, QUICK_DELAY_PERIODS)
+            radius = _stable_at(res, probe, policy)
+            # Stability is lost once as the delay grows: unstable at `probe` <= need means
+            # beyond the margin; stable at need itself means within it.
+            if radius is not None and (radius >= 1.0 or probe == need):
+                data["radius"] = radius
+                data["radius_at_periods"] = probe
+                if radius < 1.0:
+                    status: Status = "ok"
+                    verdict = f"spectral radius {radius:.4f} < 1 at {need} periods, stable"
+                else:
+                    status = "warn"
+                    verdict = (
+                        f"spectral radius {radius:.4f} >= 1 already at {probe} periods: "
+                        "beyond the delay margin, the loop may go unstable"
+                    )
+                out.append(Check(name, status, f"{text}: {verdict}", data))
+                continue
+        if policy not in margins:
+            fn = margin_function(policy)
+            margins[policy] = fn(res) if fn is not None else None
+            if fn is None:
+                out.append(
+                    Check(name, "ok", f"{text}; this model has no margin for {policy!r}", data)
+                )
+                continue
+        margin = margins[policy]
+        data["margin_periods"] = margin
+        if margin is None:
+            out.append(Check(name, "ok", f"{text}; margin not computed (N > 200)", data))
+            continue
+        within = need <= margin
+        msg = f"{text}, margin {_periods(margin)} ({margin * ts * 1e3:g} ms)"
+        out.append(
+            Check(
+                name,
+                "ok" if within else "warn",
+                msg if within else msg + ": beyond the margin, the loop may go unstable",
+                data,
+            )
+        )
+    return out
+
+
+# --- duration against settling ------------------------------------------------------------
+
+
+def settling_estimate(res: Resolved) -> dict[str, float] | None:
+    """How long the slowest sampled mode takes to settle, or None (no stationary state).
+
+    The slowest mode's radius r gives the time constant τ = T_s / −ln r. The run needs
+    ln(initial spread / criteria.spread) time constants for the spread to fall within the
+    criteria, and at least :data:`MIN_TIME_CONSTANTS`.
+    """
+    if res.design.controller is Controller.CONVENTIONAL:
+        return None
+    ts = res.law.sample_period
+    stab = sampled_stability(res.design, ts)
+    r = stab.radius
+    if not 0.0 < r < 1.0:
+        return None
+    tau = ts / -math.log(r)
+    x = res.initial.x
+    spread0 = float(x.max() - x.min()) if x.size else 0.0
+    tol = res.scenario.criteria.spread
+    constants = max(MIN_TIME_CONSTANTS, math.log(spread0 / tol) if spread0 > tol else 0.0)
+    return {
+        "slowest_radius": r,
+        "time_constant_s": tau,
+        "time_constants": constants,
+        "settling_s": constants * tau + res.scenario.criteria.settle_window,
+    }
+
+
+def _radius(r: float) -> str:
+    # Slow modes sit within 1e-6 of the unit circle: print the distance to it instead.
+    return f"{r:.6f}" if r < 0.9999 else f"1 - {1.0 - r:.3g}"
+
+
+def duration_check(res: Resolved) -> Check:
+    """``timing.duration`` against the settling estimate of :func:`settling_estimate`."""
+    duration = res.scenario.timing.duration
+    est = settling_estimate(res)
+    if est is None:
+        return Check(
+            "duration",
+            "ok",
+            f"{duration:g} s; no stationary state to wait for",
+            {"duration": duration},
+        )
+    data = {"duration": duration, **est}
+    text = (
+        f"timing.duration = {duration:g} s, settling ≈ {est['settling_s']:.3g} s "
+        f"({est['time_constants']:.1f} × τ = {est['time_constant_s']:.3g} s of the slowest "
+        f"sampled mode, |z| = {_radius(est['slowest_radius'])})"
+    )
+    if duration < est["settling_s"]:
+        return Check("duration", "warn", text + ": too short to settle", data)
+    return Check("duration", "ok", text, data)
+
+
+def design_checks(
+    res: Resolved,
+    *,
+    margins: dict[str, int | None] | None = None,
+    max_stable: float | None = None,
+    quick: bool = False,
+) -> list[Check]:
+    """T_s, delay and duration checks (what ``design`` prints and ``check`` starts with)."""
+    return [
+        sample_period_check(res, max_stable),
+        *delay_checks(res, margins=margins, quick=quick),
+        duration_check(res),
+    ]
