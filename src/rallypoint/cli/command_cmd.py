@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rallypoint.fleet.runs import RunLookupError, find_run
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
@@ -23,7 +24,10 @@ def add_parser(sub: Any) -> None:
         description="Publish a rally-point command on <prefix>/leader/command. The fleet's "
         "Zenoh endpoint is found from runs/*/run.json unless --connect is given.",
     )
-    p.add_argument("--fleet", required=True, help="fleet name of the running fleet")
+    p.add_argument(
+        "--fleet",
+        help="fleet name or run id (prefix) of the fleet; default: the newest running fleet",
+    )
     p.add_argument("--rally-point", type=float, required=True, help="new rally point x0")
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint of the fleet")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where to look for run.json")
@@ -42,6 +46,25 @@ def _endpoints(fleet: str, runs: Path) -> list[str]:
     return []
 
 
+def _which_fleet(ref: str | None, runs: Path, connect_given: bool) -> str | None:
+    """The fleet to command: ``ref`` as a fleet name, else as a run id (prefix); without
+    ``ref`` the newest running fleet under ``runs`` (None, said in one line, if none)."""
+    if ref is not None and (connect_given or _endpoints(ref, runs)):
+        return ref
+    try:
+        rec = find_run(runs, ref, running=ref is None)
+    except RunLookupError as exc:
+        if ref is not None:
+            return ref  # not a run id either: the endpoint error below names it
+        print(f"rallypoint command: {exc}; start one with `rallypoint up`", file=sys.stderr)
+        return None
+    if rec.fleet is None:
+        return ref
+    if ref is None:
+        print(f"rallypoint command: fleet {rec.fleet} (run {rec.run_id})", file=sys.stderr)
+    return rec.fleet
+
+
 async def _send(keys: Keys, settings: ZenohSettings, x0: float, timeout: float) -> bool:
     async with ZenohNode(settings) as node:
         watcher = node.alive_watcher(keys.alive("leader"))
@@ -54,7 +77,12 @@ async def _send(keys: Keys, settings: ZenohSettings, x0: float, timeout: float) 
 
 
 def run(args: argparse.Namespace) -> int:
-    """Send the command; exit 0 if the leader was there to hear it, 1 if not, 2 bad input."""
+    """Send the command; exit 0 if the leader was there to hear it, 1 if not (or no fleet
+    is running), 2 bad input."""
+    fleet = _which_fleet(args.fleet, args.runs, bool(args.connect))
+    if fleet is None:
+        return 1
+    args.fleet = fleet
     try:
         keys = Keys(args.fleet)
     except ValueError as exc:

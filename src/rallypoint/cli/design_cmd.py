@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.report.design_checks import design_checks
 from rallypoint.report.design_report import design_report, render_design
 from rallypoint.report.summary import json_safe
 
@@ -32,4 +34,14 @@ def run(args: argparse.Namespace) -> int:
     res = load_resolved(args.config, {"timing.sample_period": args.sample_period})
     rep = design_report(res, with_delay_margin=not args.no_delay_margin)
     print(json.dumps(json_safe(rep), indent=2) if args.json else render_design(rep))
+    margins = {"hold": rep["delay_margin_periods"]} if not args.no_delay_margin else None
+    checks = design_checks(
+        res,
+        margins=margins,
+        max_stable=rep["max_stable_sample_period"],
+        quick=args.no_delay_margin,
+    )
+    for c in checks:
+        if c.status != "ok":  # the same warnings `rallypoint check` and `up` print
+            print(f"rallypoint design: {c.line()}", file=sys.stderr)
     return 0

@@ -121,6 +121,7 @@ def add_parser(sub: Any) -> None:
         help="wall seconds before one run is stopped and counted as failed (default 600)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="run even if a pre-flight check FAILs")
     p.set_defaults(run=run)
 
 
@@ -172,6 +173,11 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out or Path("sweeps") / (
         f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:4]}"
     )
+    from rallypoint.cli.check_cmd import sweep_gate
+
+    at_once = min(args.jobs, len(args.loss) * len(args.delay) * args.seeds)
+    if not sweep_gate(res, out / "runs", at_once, force=args.force):
+        return 2
     meta = SweepMeta(
         scenario=scn.name,
         config=str(args.config),

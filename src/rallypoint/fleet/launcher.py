@@ -22,6 +22,7 @@ import numpy as np
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
+from rallypoint.fleet.runs import launcher_fields
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
@@ -324,7 +325,7 @@ class Launcher:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
         (self.run_dir / "run.json").write_text(
-            json.dumps({"fleet": self.fleet, "connect": self.seeds})
+            json.dumps({"fleet": self.fleet, "connect": self.seeds, **launcher_fields(self.scn)})
         )
         reference = simulate_sampled(
             self.res.law,
