@@ -273,3 +273,25 @@ def test_design_prints_the_same_warnings(tmp_path: Path) -> None:
     run = run_cli(tmp_path, "design", LEADERLESS, "--no-delay-margin", "--sample-period", "0.07")
     assert run.returncode == 0, run.stderr
     assert "rallypoint design: warn  sample period:" in run.stderr
+
+
+def test_sweep_refuses_before_writing_when_its_runs_folder_cannot_be_made(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rallypoint.cli.main import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "sweep"
+    code = main(["sweep", str(LEADERLESS), "--loss", "0", "--delay", "0", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "FAIL  run directory" in err and "not a directory" in err
+    assert "pre-flight failed (run directory)" in err
+
+
+def test_check_reports_the_rerun_sink(leaderless: Any) -> None:
+    checks = preflight(leaderless, FleetPlan(rerun="connect"), BIG, quick=True)
+    sink = by_name(checks, "rerun sink")
+    assert sink.status == "FAIL" and "--rerun connect" in sink.message
+    assert by_name(preflight(leaderless, FleetPlan(), BIG, quick=True), "rerun sink").status == "ok"

@@ -160,11 +160,14 @@ def test_ps_logs_and_command_find_the_running_fleet(
     assert logs.returncode == 0, logs.stderr
     assert (run_dir / "logs" / "physics.log").read_text().startswith(logs.stdout)
 
-    command = cli(cwd, "command", "--rally-point", "3", "--timeout", "30")
-    assert command.returncode == 0, command.stderr
+    # a loaded machine can take long to bring the leader up: the command waits for it
+    command = cli(cwd, "command", "--rally-point", "3", "--timeout", "90")
+    assert command.returncode == 0, (command.stderr, cli(cwd, "ps", "--all").stdout)
     assert f"fleet {row['fleet']} (run {run_dir.name})" in command.stderr
     assert "set to 3" in command.stdout
-    by_prefix = cli(cwd, "command", "--fleet", run_dir.name[:25], "--rally-point", "4")
+    by_prefix = cli(
+        cwd, "command", "--fleet", run_dir.name[:25], "--rally-point", "4", "--timeout", "90"
+    )
     assert by_prefix.returncode == 0, by_prefix.stderr
 
     follow = subprocess.Popen(

@@ -51,11 +51,12 @@ def add_parser(sub: Any) -> None:
 
 def plan_of(args: argparse.Namespace) -> FleetPlan:
     """The :class:`FleetPlan` of ``up``'s (or ``check``'s) parsed flags."""
-    sink, _url = up_cmd._rerun(args)
+    sink, url = up_cmd._rerun(args)
     return FleetPlan(
         spawn=up_cmd._spawn_set(args.spawn),
         dashboard=not args.no_dashboard,
         rerun=sink,
+        rerun_url=url,
         web_port=args.web_port,
         grpc_port=args.grpc_port,
         listen=tuple(args.listen),

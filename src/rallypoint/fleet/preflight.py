@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rallypoint.dashboard.sinks import SinkError, check_sink
 from rallypoint.fleet.launcher import MESH_MAX
 from rallypoint.fleet.machine import Machine, dir_problem, port_problem
 from rallypoint.report.design_checks import Check, design_checks
@@ -68,6 +69,7 @@ class FleetPlan:
     spawn: frozenset[str] = frozenset(ROLES)
     dashboard: bool = True
     rerun: str | None = None  # overrides the scenario's rerun.sink
+    rerun_url: str | None = None
     web_port: int | None = None
     grpc_port: int | None = None
     listen: tuple[str, ...] = ()
@@ -274,6 +276,19 @@ def port_checks(res: Resolved, plan: FleetPlan, probe: PortProbe = port_problem)
     return out
 
 
+def sink_check(res: Resolved, plan: FleetPlan) -> list[Check]:
+    """The dashboard's Rerun sink can work here (a display for spawn, a URL for connect)."""
+    if not with_dashboard(res, plan):
+        return []
+    rs = res.scenario.rerun
+    sink = plan.rerun or rs.sink
+    try:
+        check_sink(sink, plan.rerun_url or rs.url)
+    except SinkError as exc:
+        return [Check("rerun sink", "FAIL", str(exc), {"sink": sink})]
+    return [Check("rerun sink", "ok", sink, {"sink": sink})]
+
+
 def run_dir_check(res: Resolved, plan: FleetPlan) -> Check:
     """The runs folder (or the parent it will be made in) is writable and has room."""
     need = demand(res, plan).disk_bytes
@@ -305,6 +320,7 @@ def preflight(
     machine = machine or Machine.probe()
     checks = resource_checks(res, plan, machine)
     checks += port_checks(res, plan)
+    checks += sink_check(res, plan)
     checks.append(run_dir_check(res, plan))
     maths = design_checks(res, margins=margins, quick=quick)
     if not plan.check_delay:
