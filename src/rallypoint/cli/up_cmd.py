@@ -101,8 +101,8 @@ def _rerun(args: argparse.Namespace) -> tuple[str | None, str | None]:
     choices = ("save", "spawn", "serve", "connect", "none")
     if sink not in choices or len(rest) > (1 if sink == "connect" else 0):
         print(
-            f"rallypoint up: error: --rerun: expected one of {', '.join(choices)} "
-            f"(connect takes a URL), got {' '.join(args.rerun)!r}",
+            f"rallypoint {getattr(args, 'command', 'up')}: error: --rerun: expected one of "
+            f"{', '.join(choices)} (connect takes a URL), got {' '.join(args.rerun)!r}",
             file=sys.stderr,
         )
         raise SystemExit(2)
