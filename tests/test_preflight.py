@@ -236,18 +236,22 @@ def test_a_hundred_thousand_vehicles_are_refused_before_anything_is_written(
     assert "pre-flight failed (memory" in run.stderr
 
 
-def test_check_cli_busy_port_fails_and_force_lets_it_through(
+def test_check_cli_busy_port_fails_delay_warns_and_force_lets_it_through(
     tmp_path: Path, busy_port: int
 ) -> None:
     listen = f"tcp/127.0.0.1:{busy_port}"
-    args = ("check", LEADERLESS, "--clock", "lockstep", "--duration", "2", "--listen", listen)
+    args = (
+        "check", LEADERLESS, "--clock", "lockstep", "--duration", "2", "--listen", listen,
+        "--delay", "10s",
+    )  # fmt: skip
     bad = run_cli(tmp_path, *args, "--json")
     assert bad.returncode == 2, bad.stderr
     doc = json.loads(bad.stdout)
     port = by_name(doc["checks"], f"port {busy_port}")
     assert port["status"] == "FAIL" and port["port"] == busy_port
     hold = by_name(doc["checks"], "delay (hold)")
-    assert hold["status"] == "ok" and hold["margin_periods"] == 41
+    assert hold["status"] == "warn" and hold["margin_periods"] == 41  # docs/algorithm.md §7
+    assert hold["delay_periods"] == 1000 and "beyond the margin" in hold["message"]
     dur = by_name(doc["checks"], "duration")
     assert dur["status"] == "warn" and dur["duration"] == 2.0
     forced_run = run_cli(tmp_path, *args, "--force")

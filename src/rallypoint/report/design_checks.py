@@ -140,6 +140,29 @@ def _periods(k: int) -> str:
     return f"{k} period" if k == 1 else f"{k} periods"
 
 
+def _probe_delay(
+    res: Resolved, need: int, policy: str, name: str, text: str, data: dict[str, Any]
+) -> Check | None:
+    """The quick verdict: one eigenproblem at min(need, QUICK_DELAY_PERIODS) periods, or
+    None when that does not decide (stable at the probe, but the probe is short of need)."""
+    probe = min(need, QUICK_DELAY_PERIODS)
+    radius = _stable_at(res, probe, policy)
+    # Stability is lost once as the delay grows: unstable at probe <= need is beyond the
+    # margin; stable at need itself is within it.
+    if radius is None or (radius < 1.0 and probe < need):
+        return None
+    data = {**data, "radius": radius, "radius_at_periods": probe}
+    if radius < 1.0:
+        return Check(name, "ok", f"{text}: spectral radius {radius:.4f} < 1, stable", data)
+    return Check(
+        name,
+        "warn",
+        f"{text}: spectral radius {radius:.4f} >= 1 already at {_periods(probe)}: beyond "
+        "the delay margin, the loop may go unstable",
+        data,
+    )
+
+
 def delay_checks(
     res: Resolved,
     *,
@@ -173,23 +196,9 @@ def delay_checks(
             out.append(Check(name, "ok", "no network delay configured", data))
             continue
         if quick and policy not in margins and res.topology.n <= 200:
-            probe = min(need, QUICK_DELAY_PERIODS)
-            radius = _stable_at(res, probe, policy)
-            # Stability is lost once as the delay grows: unstable at `probe` <= need means
-            # beyond the margin; stable at need itself means within it.
-            if radius is not None and (radius >= 1.0 or probe == need):
-                data["radius"] = radius
-                data["radius_at_periods"] = probe
-                if radius < 1.0:
-                    status: Status = "ok"
-                    verdict = f"spectral radius {radius:.4f} < 1 at {need} periods, stable"
-                else:
-                    status = "warn"
-                    verdict = (
-                        f"spectral radius {radius:.4f} >= 1 already at {probe} periods: "
-                        "beyond the delay margin, the loop may go unstable"
-                    )
-                out.append(Check(name, status, f"{text}: {verdict}", data))
+            probed = _probe_delay(res, need, policy, name, text, data)
+            if probed is not None:
+                out.append(probed)
                 continue
         if policy not in margins:
             fn = margin_function(policy)
