@@ -13,9 +13,12 @@ from collections.abc import Sequence
 
 from rallypoint import __version__
 from rallypoint.cli import (
+    check_cmd,
     command_cmd,
     design_cmd,
+    logs_cmd,
     process_cmd,
+    ps_cmd,
     router_cmd,
     simulate_cmd,
     sweep_cmd,
@@ -23,7 +26,18 @@ from rallypoint.cli import (
 )
 from rallypoint.scenario.errors import ConfigError
 
-COMMANDS = (design_cmd, simulate_cmd, up_cmd, sweep_cmd, command_cmd, router_cmd, process_cmd)
+COMMANDS = (
+    design_cmd,
+    simulate_cmd,
+    check_cmd,
+    up_cmd,
+    sweep_cmd,
+    ps_cmd,
+    logs_cmd,
+    command_cmd,
+    router_cmd,
+    process_cmd,
+)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -90,6 +90,7 @@ def add_parser(sub: Any) -> None:
         "--quiet", action="store_true", help="no status lines (started/ready/died) and no progress"
     )
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    p.add_argument("--force", action="store_true", help="run even if a pre-flight check FAILs")
     p.set_defaults(run=run)
 
 
@@ -138,8 +139,8 @@ def _rerun(args: argparse.Namespace) -> tuple[str | None, str | None]:
     choices = ("save", "spawn", "serve", "connect", "none")
     if sink not in choices or len(rest) > (1 if sink == "connect" else 0):
         print(
-            f"rallypoint up: error: --rerun: expected one of {', '.join(choices)} "
-            f"(connect takes a URL), got {' '.join(args.rerun)!r}",
+            f"rallypoint {getattr(args, 'command', 'up')}: error: --rerun: expected one of "
+            f"{', '.join(choices)} (connect takes a URL), got {' '.join(args.rerun)!r}",
             file=sys.stderr,
         )
         raise SystemExit(2)
@@ -168,6 +169,10 @@ def run(args: argparse.Namespace) -> int:
         except SinkError as exc:
             print(f"rallypoint up: error: {exc}", file=sys.stderr)
             return 2
+    from rallypoint.cli.check_cmd import up_gate
+
+    if not up_gate(res, args):  # before anything is written (rallypoint check)
+        return 2
     opts = LaunchOptions(
         runs_root=args.runs,
         fleet=args.fleet,

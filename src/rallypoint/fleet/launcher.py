@@ -28,6 +28,7 @@ from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_watch import RunWatch
+from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
@@ -355,7 +356,7 @@ class Launcher:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
         (self.run_dir / "run.json").write_text(
-            json.dumps({"fleet": self.fleet, "connect": self.seeds})
+            json.dumps({"fleet": self.fleet, "connect": self.seeds, **launcher_fields(self.scn)})
         )
         reference = simulate_sampled(
             self.res.law,

@@ -6,8 +6,9 @@ bound, is rejected and counted (``launcher_rejects``), so one forged ``truth`` s
 k ≥ steps can no longer end a run as converged, nor a forged reference stamped 2^62 set the
 predicted stop point, and a forged "last" truth cannot end the run before the real one's
 predecessor is in (at most one step early, and then contradicted by the genuine copy: a
-counted conflict that fails the verdict). The accepted messages go to the :class:`FleetReport` the summary is
-built from; the truth also drives the progress line and tells when the run is done.
+counted conflict that fails the verdict). The accepted messages go to the
+:class:`FleetReport` the summary is built from; the truth also drives the progress line and
+tells when the run is done.
 """
 
 from __future__ import annotations
