@@ -1,4 +1,4 @@
-"""`rallypoint design CONFIG [--json]`: gains, spectra, margins and the predicted stop point."""
+"""`rallypoint design CONFIG [--json] [--n-minus-1]`: gains, spectra, margins, stop point, N−1."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.model.vehicle_loss import N_MINUS_1_AUTO_LIMIT
 from rallypoint.report.design_report import design_report, render_design
 from rallypoint.report.summary import json_safe
 
@@ -18,18 +19,28 @@ def add_parser(sub: Any) -> None:
         help="design and certify the gains; report margins and the predicted stop point",
         description="Design the consensus and observer gains for a scenario, certify every "
         "mode, and report spectra, the largest stable sample period, the delay margin in "
-        "periods and where the fleet will stop.",
+        "periods and where the fleet will stop. The N-1 table checks, for each single-vehicle "
+        "loss, whether the survivors stay connected (H > 0) and stay certified by the same "
+        f"gains; it is computed by default only for N <= {N_MINUS_1_AUTO_LIMIT}.",
     )
     p.add_argument("config", help="scenario TOML file")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--sample-period", type=positive_float, help="override timing.sample_period [s]")
     p.add_argument("--no-delay-margin", action="store_true", help="skip the delay-margin search")
+    p.add_argument(
+        "--n-minus-1",
+        action="store_true",
+        help=f"compute the N-1 table (one row per lost vehicle) also for N > {N_MINUS_1_AUTO_LIMIT}"
+        ", where it is skipped by default to keep design fast",
+    )
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the design report; exit 0."""
     res = load_resolved(args.config, {"timing.sample_period": args.sample_period})
-    rep = design_report(res, with_delay_margin=not args.no_delay_margin)
+    rep = design_report(
+        res, with_delay_margin=not args.no_delay_margin, with_n_minus_1=args.n_minus_1 or None
+    )
     print(json.dumps(json_safe(rep), indent=2) if args.json else render_design(rep))
     return 0

@@ -277,6 +277,37 @@ def _certify(
     closed_form_err: float | None,
 ) -> Certification:
     """Max real part of every per-mode closed loop; a failure raises DesignError."""
+    cert = certify_modes(ctrl, spec, alpha, k_c, a_o, c_o, k_o, closed_form_err)
+    if cert.controller_max_real >= STABILITY_EPS:
+        raise DesignError(
+            f"certification failed: a consensus mode has max Re = {cert.controller_max_real:.3g}"
+            " >= 0 (increase r_c or alpha_v, or change Q_c)"
+        )
+    if cert.observer_max_real >= STABILITY_EPS:
+        raise DesignError(
+            f"certification failed: an observer mode has max Re = {cert.observer_max_real:.3g}"
+            " >= 0 (change Q_o or r_o)"
+        )
+    return cert
+
+
+def certify_modes(
+    ctrl: Controller,
+    spec: Spectra,
+    alpha: float,
+    k_c: FloatArray,
+    a_o: FloatArray,
+    c_o: FloatArray,
+    k_o: FloatArray,
+    closed_form_err: float | None = None,
+) -> Certification:
+    """Max real part of every per-mode closed loop (docs/algorithm.md §3 "Checking every
+    λ_i and μ_i"), without judging it: a mode is stable when its value is below
+    STABILITY_EPS. The design's own check, and the N−1 check of given gains on a reduced
+    graph (``rallypoint.model.vehicle_loss``), both call this.
+
+    Needs a graph the controller can run on (λ2 > 0, resp. μ1 > 0).
+    """
     exhaustive = spec.full
     if ctrl is Controller.LEADER_FOLLOWER:
         c_modes = _mode_values(spec.mu, spec.mu1, spec.muN, exhaustive)
@@ -310,14 +341,4 @@ def _certify(
         exhaustive=exhaustive,
         closed_form_check=closed_form_err,
     )
-    if c_max >= STABILITY_EPS:
-        raise DesignError(
-            f"certification failed: a consensus mode has max Re = {c_max:.3g} >= 0 "
-            "(increase r_c or alpha_v, or change Q_c)"
-        )
-    if o_max >= STABILITY_EPS:
-        raise DesignError(
-            f"certification failed: an observer mode has max Re = {o_max:.3g} >= 0 "
-            "(change Q_o or r_o)"
-        )
     return cert

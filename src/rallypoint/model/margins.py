@@ -56,9 +56,15 @@ def _probe(full: FloatArray, lo: float, hi: float, exhaustive: bool) -> FloatArr
     return np.unique(np.concatenate([[lo, hi], np.geomspace(lo, hi, INTERVAL_PROBES)]))
 
 
-def sampled_stability(design: Design, sample_period: float) -> SampledStability:
-    """Per-mode spectral radius of the sampled closed loop at T_s."""
-    law = SampledLaw.build(design, sample_period)
+def sampled_stability(
+    design: Design, sample_period: float, law: SampledLaw | None = None
+) -> SampledStability:
+    """Per-mode spectral radius of the sampled closed loop at T_s.
+
+    ``law``, when given, is the design's gains discretised at ``sample_period`` (it does not
+    depend on the graph, so a caller checking many graphs builds it once).
+    """
+    law = law if law is not None else SampledLaw.build(design, sample_period)
     spec = design.spectra
     phi2 = law.Phi[:2, :2]
     g2 = law.Gamma_u[:2]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
 from typing import Any
 
 from rallypoint.model.agreement import observer_free_agreement
@@ -14,6 +15,7 @@ from rallypoint.model.margins import (
     max_stable_sample_period,
     sampled_stability,
 )
+from rallypoint.model.vehicle_loss import N_MINUS_1_AUTO_LIMIT, n_minus_1
 from rallypoint.runtime.impairment import periods
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import NetworkSpec
@@ -79,8 +81,23 @@ def _margins(res: Resolved, ts: float) -> dict[str, int | None]:
     return {p: delay_margin_periods(res.design, res.topology, ts, policy=p) for p in POLICIES}
 
 
-def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str, Any]:
-    """A JSON-able description of the design (the `rallypoint design --json` document)."""
+def n_minus_1_rows(res: Resolved) -> list[dict[str, Any]] | None:
+    """The N−1 table (docs/algorithm-notes.md, "Losing a vehicle (N−1)"): one row per lost
+    vehicle, the existing gains checked on the survivors' graph; None for N < 3."""
+    if res.topology.n < 3:
+        return None
+    rows = n_minus_1(res.design, res.topology, res.law, res.initial)
+    return [{**asdict(r), "cut_off": list(r.cut_off), "verdict": r.verdict.value} for r in rows]
+
+
+def design_report(
+    res: Resolved, *, with_delay_margin: bool = True, with_n_minus_1: bool | None = False
+) -> dict[str, Any]:
+    """A JSON-able description of the design (the `rallypoint design --json` document).
+
+    ``with_n_minus_1``: True computes the N−1 table, None only for N ≤ N_MINUS_1_AUTO_LIMIT
+    (what `design` does unless asked), False never (`n_minus_1` is then None).
+    """
     d, spec, cert = res.design, res.design.spectra, res.design.certification
     ts = res.law.sample_period
     stab = sampled_stability(d, ts)
@@ -88,6 +105,7 @@ def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str,
     full = spec.full and n <= FULL_SPECTRA_LIMIT
     margins = _margins(res, ts) if with_delay_margin else None
     delay, plain = fixed_delay(res.scenario.network, ts)
+    want_n1 = n <= N_MINUS_1_AUTO_LIMIT if with_n_minus_1 is None else with_n_minus_1
     report: dict[str, Any] = {
         "scenario": res.scenario.name,
         "controller": d.controller.value,
@@ -143,6 +161,7 @@ def design_report(res: Resolved, *, with_delay_margin: bool = True) -> dict[str,
             if d.controller is Controller.LEADERLESS
             else None
         ),
+        "n_minus_1": n_minus_1_rows(res) if want_n1 else None,
     }
     return report
 
@@ -196,7 +215,44 @@ def render_design(rep: dict[str, Any]) -> str:
     else:
         lines.append("  stop point  none: the conventional baseline drifts (paper §5.2)")
     lines += _delayed_lines(rep)
+    lines += n_minus_1_lines(rep)
     return "\n".join(lines)
+
+
+def n_minus_1_lines(rep: dict[str, Any]) -> list[str]:
+    """The N−1 table: per lost vehicle, the survivors' structure and whether the gains
+    above still certify every mode (continuous, and sampled at T_s)."""
+    rows = rep.get("n_minus_1")
+    if rows is None:
+        n = rep["vehicles"]
+        why = "N < 3" if n < 3 else f"N > {N_MINUS_1_AUTO_LIMIT}: rallypoint design --n-minus-1"
+        return [f"  N-1         not computed ({why})"]
+
+    def yn(x: bool | None) -> str:
+        return "-" if x is None else ("yes" if x else "no")
+
+    def num(x: float | None, fmt: str) -> str:
+        width = fmt[1:].split(".")[0]  # "<9.4g": a missing value keeps the column's width
+        return format("-", "<" + width) if x is None else format(x, fmt)
+
+    leaderless = rep["controller"] == "leaderless"
+    lines = [
+        f"  N-1         one vehicle lost, these gains kept (sampled at T_s = "
+        f"{rep['sample_period'] * 1e3:g} ms):",
+        "    lost  connected  H'>0  lambda2'   mu1'       continuous  sampled"
+        + ("  stop (sampled)" if leaderless else "")
+        + "  verdict",
+    ]
+    for r in rows:
+        cut = f" (cuts off {', '.join(map(str, r['cut_off']))})" if r["cut_off"] else ""
+        lines.append(
+            f"    {r['vehicle']:>4}  {yn(r['connected']):<9}  {yn(r['h_positive']):<4}  "
+            f"{num(r['lambda2'], '<9.4g')}  {num(r['mu1'], '<9.4g')}  "
+            f"{yn(r['certified_continuous']):<10}  {yn(r['certified_sampled']):<7}"
+            + (f"  {num(r['stop_sampled'], '<14.6f')}" if leaderless else "")
+            + f"  {r['verdict']}{cut}"
+        )
+    return lines
 
 
 def _delayed_lines(rep: dict[str, Any]) -> list[str]:
