@@ -65,6 +65,16 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
             "test_a_vehicle_process_does_not_import_the_heavy_libraries",
         }
     ),
+    "test_preflight.py": frozenset(
+        {
+            "test_a_hundred_thousand_vehicles_are_refused_before_anything_is_written",
+            "test_check_cli_busy_port_fails_delay_warns_and_force_lets_it_through",
+            "test_up_refuses_a_busy_port_before_writing_and_force_would_run",
+            "test_design_prints_the_same_warnings",
+            "test_sweep_refuses_before_writing_when_its_runs_folder_cannot_be_made",
+        }
+    ),
+    "test_runs_cli.py": ALL,
     "test_runtime_procs.py": ALL,
     "test_scripted_faults.py": frozenset(
         {
