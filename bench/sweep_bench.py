@@ -1,13 +1,16 @@
 """Sweep benchmark (network-impairment issue): the issue's 4 × 4 sweep of paper-leaderless.
 
     .venv/bin/python bench/sweep_bench.py [--jobs N] [--seeds 1] [--duration S] [--clock lockstep]
+        [--staleness hold,predict,aligned --name sweep_bench_policies]
 
 Runs ``rallypoint sweep configs/paper-leaderless.toml --loss 0,0.1,0.3,0.5
 --delay 0,20ms,50ms,100ms`` (lockstep, the scenario's own 40 s duration unless --duration)
 as a subprocess, times it from start to exit, and writes bench/results/sweep_bench.json
 (wall time against the 2-minute target, per-run wall times, per-cell outcome, the machine's
 core count and load average) plus the sweep's CSV, JSON and heatmaps into
-bench/results/sweep_bench/. Wall-clock numbers depend on the machine and on what else runs.
+bench/results/sweep_bench/. With ``--staleness`` the policy is a third axis (three heatmaps
+per policy); ``--name`` renames the JSON and the folder. Wall-clock numbers depend on the
+machine and on what else runs.
 """
 
 from __future__ import annotations
@@ -45,7 +48,12 @@ def main() -> None:
     ap.add_argument("--duration", type=float, help="simulated s per run (default: scenario's)")
     ap.add_argument("--clock", default="lockstep")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results")
+    ap.add_argument("--staleness", help="policies to sweep, e.g. hold,predict,aligned")
+    ap.add_argument("--name", default="sweep_bench", help="results file and folder name")
     args = ap.parse_args()
+    from rallypoint.sweep.outputs import heatmap_files
+
+    policies = args.staleness.split(",") if args.staleness else [None]
 
     load_start = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="rallypoint-sweep-bench-") as tmp:
@@ -71,6 +79,8 @@ def main() -> None:
         ]
         if args.duration is not None:
             cmd += ["--duration", f"{args.duration:g}"]
+        if args.staleness:
+            cmd += ["--staleness", args.staleness]
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
@@ -82,20 +92,17 @@ def main() -> None:
             sys.stderr.write(proc.stderr)
             raise SystemExit(f"sweep_bench: the sweep exited {proc.returncode}")
         doc: dict[str, Any] = json.loads((out / "sweep.json").read_text())
-        keep = args.out / "sweep_bench"
+        keep = args.out / args.name
         keep.mkdir(parents=True, exist_ok=True)
-        for name in (
-            "sweep.csv",
-            "sweep.json",
-            "heatmap_converged.png",
-            "heatmap_settling.png",
-            "heatmap_stop_error.png",
-        ):
+        pngs = [n for p in policies for n in heatmap_files(p)]
+        for name in ("sweep.csv", "sweep.json", *pngs):
             shutil.copy2(out / name, keep / name)
 
     run_walls = [r["wall_s"] for r in doc["runs"]]
     result = {
-        "benchmark": "4x4 sweep of paper-leaderless",
+        "benchmark": "4x4 sweep of paper-leaderless"
+        + (f" x staleness {args.staleness}" if args.staleness else ""),
+        # The 2-minute target is for the single-policy 4x4 grid.
         "command": " ".join(["rallypoint", *cmd[3:]]).replace(str(REPO) + "/", ""),
         "wall_time_s": round(wall, 2),
         "target_s": TARGET_S,
@@ -119,8 +126,10 @@ def main() -> None:
         "converged_runs": sum(1 for r in doc["runs"] if r["converged"]),
         "delay_margin_periods": doc["delay_margin_periods"],
         "delay_margin_s": doc["delay_margin_s"],
+        "delay_margins": doc.get("delay_margins"),
         "cells_table": [
             {
+                "staleness": c.get("staleness"),
                 "loss": c["loss"],
                 "delay_s": c["delay_s"],
                 "converged": f"{c['converged']}/{c['runs']}",
@@ -139,10 +148,11 @@ def main() -> None:
         },
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "sweep_bench.json"
+    path = args.out / f"{args.name}.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(
-        f"4x4 sweep: {wall:.1f} s wall ({len(run_walls)} runs, {args.jobs} at once, "
+        f"{len(policies)}x4x4 sweep: {wall:.1f} s wall ({len(run_walls)} runs, "
+        f"{args.jobs} at once, "
         f"mean {result['run_wall_s']['mean']} s per run, {cpu:.0f} CPU-s in all; "
         f"target {TARGET_S:.0f} s: "
         f"{'OK' if result['within_target'] else 'MISSED'}); load {load_start[0]:.1f} -> "

@@ -48,10 +48,11 @@ from rallypoint.sweep.grid import (
     parse_delay,
     parse_delays,
     parse_losses,
+    parse_policies,
 )
 from rallypoint.sweep.loop import run_sweep
 from rallypoint.sweep.margin import FixedMargin, Margin
-from rallypoint.sweep.outputs import HEATMAP_FILES, write_heatmaps
+from rallypoint.sweep.outputs import HEATMAP_FILES, heatmap_files, write_heatmaps
 from rallypoint.sweep.results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
 from rallypoint.sweep.run import UpRunner
 
@@ -125,6 +126,9 @@ def test_format_delay_round_trips() -> None:
         ["--seeds", "0"],
         ["--jobs", "-1"],
         ["--clock", "sometimes"],
+        ["--staleness", "hold,bogus"],
+        ["--staleness", "hold,hold"],
+        ["--staleness", ""],
     ],
 )
 def test_bad_flags_one_line_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
@@ -595,6 +599,185 @@ def test_write_heatmaps_valid_pngs_with_partial_grid(tmp_path: Path) -> None:
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
         assert float(np.ptp(img[..., :3])) > 0.5  # not a blank image
     assert not list(tmp_path.glob("*.tmp.png"))
+
+
+# ---------------------------------------------------------------- the policy axis
+
+POLICIES3 = ["hold", "predict", "aligned"]
+MARGINS3: dict[str, int | None] = {"hold": 41, "predict": 36, "aligned": 26}
+
+
+def test_parse_policies() -> None:
+    assert parse_policies("hold,predict,aligned") == POLICIES3
+    assert parse_policies(" aligned , hold") == ["aligned", "hold"]  # the order given
+    for bad in ["", "hold,", "hold,hold", "HOLD", "latest"]:
+        with pytest.raises(ValueError):
+            parse_policies(bad)
+
+
+def test_policy_axis_multiplies_the_grid() -> None:
+    specs = expand_grid([0.0, 0.3], [0.0, 0.05], [0, 1], POLICIES3)
+    assert len(specs) == 3 * 2 * 2 * 2
+    assert [s.index for s in specs] == list(range(24))
+    assert {(s.policy, s.loss, s.delay_s, s.seed) for s in specs} == {
+        (p, x, d, k) for p in POLICIES3 for x in [0.0, 0.3] for d in [0.0, 0.05] for k in [0, 1]
+    }
+    assert len({s.tag for s in specs}) == 24
+    assert all(s.tag.startswith(f"{s.policy}_loss") for s in specs)
+    # Policy outermost: each policy's runs are one block, its cells in the usual order.
+    assert [s.policy for s in specs] == [p for p in POLICIES3 for _ in range(8)]
+    assert len({s.cell for s in specs}) == 12
+    for s in specs:
+        assert POLICIES3[s.policy_index] == s.policy
+    # Without the axis nothing changes: no policy, the old tags.
+    plain = expand_grid([0.0], [0.05], [3])
+    assert plain[0].policy is None and plain[0].tag == "loss0_delay50ms_seed3"
+    m = meta([0.0, 0.3], [0.0, 0.05], 2)
+    assert m.policy_axis == ["hold"] and m.run_count() == 8
+    m.policies = POLICIES3
+    assert m.policy_axis == POLICIES3 and m.run_count() == 24 == len(m.specs())
+
+
+def policy_outcome(spec: RunSpec) -> RunOutcome:
+    """Like ``ok_outcome``, but each policy stops elsewhere: aligned exactly, predict worst."""
+    s = fake_summary(spec)
+    s["stop_error"] = {"hold": 1e-2, "predict": 2e-2, "aligned": 1e-9}[spec.policy or "hold"]
+    return RunOutcome(0 if s["converged"] else 1, s, Path("/nowhere") / spec.tag, wall_s=1.0)
+
+
+@dataclass
+class ArgvRunner(FakeRunner):
+    """A fake runner that also builds each run's real `up` command line."""
+
+    argv: dict[int, list[str]] = field(default_factory=dict)
+
+    def start(self, spec: RunSpec) -> FakeHandle:
+        up = UpRunner(str(LEADERLESS), Path("/nowhere"))
+        self.argv[spec.index] = up.command(spec, Path("/nowhere") / spec.tag)
+        return super().start(spec)
+
+
+def test_fake_sweep_over_policies(tmp_path: Path) -> None:
+    m = meta([0.0, 0.5], [0.0, 0.05], seeds=2, jobs=3)
+    m.policies = POLICIES3
+    runner = ArgvRunner(policy_outcome)
+    margin = FixedMargin(Margin(41, T_S, by_policy=MARGINS3))
+    res = run_sweep(m, runner, tmp_path, margin_source=margin, poll_s=0)
+    assert res.complete and len(runner.started) == 24
+    for spec in runner.started:  # every run's argv carries its own policy, once
+        argv = runner.argv[spec.index]
+        assert argv.count("--staleness") == 1
+        assert argv[argv.index("--staleness") + 1] == spec.policy
+
+    rows = read_csv(tmp_path / "sweep.csv")
+    assert tuple(rows[0]) == CSV_COLUMNS and CSV_COLUMNS[0] == "staleness"
+    assert [r["staleness"] for r in rows] == [p for p in POLICIES3 for _ in range(8)]
+    assert {r["staleness"]: float(r["stop_error"]) for r in rows} == {
+        "hold": 1e-2,
+        "predict": 2e-2,
+        "aligned": 1e-9,
+    }
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["policies"] == POLICIES3 and doc["staleness"] == "hold"
+    assert doc["runs_expected"] == doc["runs_finished"] == 24
+    assert doc["delay_margin_periods"] == 41  # hold-last, as design names it
+    assert doc["delay_margins"] == MARGINS3
+    assert doc["delay_margins_s"]["aligned"] == pytest.approx(0.26)
+    assert [c["staleness"] for c in doc["cells"]] == [p for p in POLICIES3 for _ in range(4)]
+    for c in doc["cells"]:
+        assert c["runs"] == 2
+        want = {"hold": 1e-2, "predict": 2e-2, "aligned": 1e-9}[c["staleness"]]
+        assert c["stop_error_abs_mean"] == pytest.approx(want)
+    assert [(c.staleness, c.loss, c.delay_s) for c in res.cells] == [
+        (p, x, d) for p in POLICIES3 for x in [0.0, 0.5] for d in [0.0, 0.05]
+    ]
+
+
+def test_sweep_without_the_axis_passes_no_policy(tmp_path: Path) -> None:
+    m = meta([0.0], [0.05], seeds=1)
+    m.staleness = "predict"  # the scenario's own policy, recorded but not passed
+    runner = ArgvRunner(ok_outcome)
+    run_sweep(m, runner, tmp_path, margin_source=MARGIN, poll_s=0)
+    assert "--staleness" not in runner.argv[0]
+    assert read_csv(tmp_path / "sweep.csv")[0]["staleness"] == "predict"
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["policies"] is None and doc["cells"][0]["staleness"] == "predict"
+
+
+def test_margin_for_policy() -> None:
+    m = Margin(41, T_S, by_policy=MARGINS3)
+    assert m.for_policy("aligned").periods == 26
+    assert m.for_policy("aligned").seconds == pytest.approx(0.26)
+    assert m.for_policy("hold").periods == 41
+    old = Margin(41, T_S)  # a design without delay_margins: only hold is known
+    assert old.for_policy("hold").periods == 41
+    assert old.for_policy("aligned").periods is None
+    assert "aligned" in str(old.for_policy("aligned").error)
+
+
+def test_per_policy_heatmaps_draw_each_policys_margin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rallypoint.report import heatmaps
+
+    drawn: list[tuple[float | None, Any]] = []
+    real = heatmaps.plot_heatmap
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        fig = real(*args, **kw)
+        drawn.append((kw.get("margin_s"), fig))
+        return fig
+
+    monkeypatch.setattr(heatmaps, "plot_heatmap", spy)
+    delays = [0.0, 0.2, 0.5]  # every policy's margin (260, 360, 410 ms) inside the grid
+    m = meta([0.0, 0.3], delays, 1)
+    m.policies = POLICIES3
+    recs = [record_from_outcome(s, policy_outcome(s)) for s in m.specs()]
+    cells = aggregate(recs, m.losses, m.delays_s, POLICIES3)
+    paths = write_heatmaps(tmp_path, m, cells, Margin(41, T_S, by_policy=MARGINS3))
+    assert [p.name for p in paths] == [n for p in POLICIES3 for n in heatmap_files(p)]
+    assert heatmap_files("aligned") == (
+        "heatmap_converged_aligned.png",
+        "heatmap_settling_aligned.png",
+        "heatmap_stop_error_aligned.png",
+    )
+    for p in paths:
+        assert p.read_bytes()[:8] == PNG_SIGNATURE
+    assert not any((tmp_path / n).exists() for n in HEATMAP_FILES)  # no unnamed set
+    assert len(drawn) == 9
+    for k, policy in enumerate(POLICIES3):
+        periods = MARGINS3[policy]
+        assert periods is not None
+        want = periods * T_S
+        for margin_s, fig in drawn[3 * k : 3 * k + 3]:
+            assert margin_s == pytest.approx(want)
+            (line,) = margin_lines(fig)
+            row = float(np.interp(want, delays, range(len(delays))))
+            assert np.asarray(line.get_ydata(), dtype=float).tolist() == pytest.approx([row, row])
+            assert f"({policy})" in str(line.get_label())
+            assert f"{periods} periods" in str(line.get_label())
+
+
+def test_heatmaps_without_the_axis_keep_their_names_and_use_the_scenarios_margin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rallypoint.report import heatmaps
+
+    seen: list[float | None] = []
+    real = heatmaps.plot_heatmap
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        seen.append(kw.get("margin_s"))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(heatmaps, "plot_heatmap", spy)
+    m = meta([0.0], [0.0, 0.5], 1)
+    m.staleness = "aligned"
+    recs = [record_from_outcome(s, ok_outcome(s), default_policy="aligned") for s in m.specs()]
+    cells = aggregate(recs, m.losses, m.delays_s, m.policy_axis)
+    paths = write_heatmaps(tmp_path, m, cells, Margin(41, T_S, by_policy=MARGINS3))
+    assert [p.name for p in paths] == list(HEATMAP_FILES)
+    assert seen == pytest.approx([0.26] * 3)
 
 
 # ---------------------------------------------------------------- real fleets (slow)

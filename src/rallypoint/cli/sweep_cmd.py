@@ -4,6 +4,8 @@ Every (loss, delay, seed) is a real fleet: ``rallypoint up`` in a subprocess wit
 ``--fleet`` name and its own runs folder under ``OUT/runs/``; up to ``--jobs`` at once. Writes
 ``OUT/sweep.csv`` (one row per run), ``OUT/sweep.json`` (the same plus per-cell aggregates
 over seeds and the predicted delay margin of ``rallypoint design``) and three heatmaps.
+``--staleness hold,predict,aligned`` makes the policy an axis too (every run gets
+``--staleness P``): three heatmaps per policy, each with that policy's own margin.
 Exit 0 when the grid completed (whether or not every cell converged), 1 on Ctrl-C (the
 finished runs are kept), 2 for bad input.
 """
@@ -24,12 +26,14 @@ from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
 from rallypoint.cli.up_cmd import up_supports
+from rallypoint.scenario.load import load_scenario
 from rallypoint.sweep.grid import (
     SweepMeta,
     format_delay,
     parse_delay,
     parse_delays,
     parse_losses,
+    parse_policies,
 )
 from rallypoint.sweep.loop import SweepResult, run_sweep
 from rallypoint.sweep.margin import DesignProbe
@@ -101,6 +105,12 @@ def add_parser(sub: Any) -> None:
         default=0.0,
         help="delay jitter for every run (default 0)",
     )
+    p.add_argument(
+        "--staleness",
+        type=_arg_type(parse_policies, "staleness list"),
+        help="comma list of staleness policies to sweep, e.g. hold,predict,aligned "
+        "(default: the scenario's policy, not swept)",
+    )
     p.add_argument("--seeds", type=_positive_int, default=1, help="seeds per cell (default 1)")
     p.add_argument("--seed", type=_int, help="first seed (default: the scenario's seed)")
     p.add_argument(
@@ -142,9 +152,10 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _table(result: SweepResult) -> str:
+def _table(result: SweepResult, swept: bool) -> str:
+    head = f"{'policy':>8} " if swept else ""
     lines = [
-        f"{'loss':>6} {'delay':>8} {'conv':>6} {'settling s':>10} {'spread':>9} "
+        f"{head}{'loss':>6} {'delay':>8} {'conv':>6} {'settling s':>10} {'spread':>9} "
         f"{'|stop err|':>10} {'meas. loss':>10} {'meas. delay':>11}"
     ]
 
@@ -155,7 +166,8 @@ def _table(result: SweepResult) -> str:
         if not c.runs:
             continue
         lines.append(
-            f"{c.loss:>6g} {format_delay(c.delay_s):>8} {f'{c.converged}/{c.runs}':>6} "
+            (f"{c.staleness:>8} " if swept else "")
+            + f"{c.loss:>6g} {format_delay(c.delay_s):>8} {f'{c.converged}/{c.runs}':>6} "
             f"{f(c.settling_time_mean, '.2f'):>10} {f(c.final_spread_mean, '.2e'):>9} "
             f"{f(c.stop_error_abs_mean, '.2e'):>10} {f(c.measured_loss_mean, '.4f'):>10} "
             f"{f(c.mean_delay_s_mean, '.4f'):>11}"
@@ -168,6 +180,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"timing.duration": args.duration, "timing.clock": args.clock}
     res = load_resolved(args.config, overrides)  # bad scenario: one line, exit 2 (main)
     scn = res.scenario
+    for policy in args.staleness or []:
+        # A policy the scenario rejects (aligned with a leader) fails here, not in every run.
+        load_scenario(args.config, {"network.staleness": policy})
     first_seed = args.seed if args.seed is not None else int(scn.seed)
     out: Path = args.out or Path("sweeps") / (
         f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:4]}"
@@ -183,6 +198,8 @@ def run(args: argparse.Namespace) -> int:
         jitter_s=args.jitter,
         jobs=args.jobs,
         sample_period=float(scn.timing.sample_period),
+        staleness=str(scn.network.staleness),
+        policies=list(args.staleness) if args.staleness else None,
     )
     env = {k: v for k, v in CHILD_ENV.items() if k not in os.environ}
     runner = UpRunner(
@@ -195,9 +212,10 @@ def run(args: argparse.Namespace) -> int:
         timeout_s=args.run_timeout,
         env=env,
     )
-    n_runs = len(meta.losses) * len(meta.delays_s) * len(meta.seeds)
+    n_runs = meta.run_count()
+    axis = f"{len(meta.policies)} staleness × " if meta.policies else ""
     print(
-        f"rallypoint sweep: {scn.name}, {len(meta.losses)} loss × {len(meta.delays_s)} delay "
+        f"rallypoint sweep: {scn.name}, {axis}{len(meta.losses)} loss × {len(meta.delays_s)} delay "
         f"× {len(meta.seeds)} seed{'s' if len(meta.seeds) != 1 else ''} = {n_runs} runs, "
         f"{args.clock}, {args.jobs} at once, into {out}",
         file=sys.stderr,
@@ -215,15 +233,16 @@ def run(args: argparse.Namespace) -> int:
     if result.abort_error is not None:
         print(f"rallypoint sweep: error: {result.abort_error}", file=sys.stderr)
         return 2
-    print(_table(result))
-    margin = result.margin
-    if margin is not None and margin.seconds is not None:
-        print(
-            f"predicted delay margin (hold-last): {margin.periods} periods = "
-            f"{format_delay(margin.seconds)}"
-        )
-    elif margin is not None and margin.error:
-        print(f"predicted delay margin: unknown ({margin.error})")
+    print(_table(result, meta.policies is not None))
+    for policy in meta.policy_axis:
+        own = result.margin.for_policy(policy) if result.margin is not None else None
+        if own is not None and own.seconds is not None:
+            print(
+                f"predicted delay margin ({policy}): {own.periods} periods = "
+                f"{format_delay(own.seconds)}"
+            )
+        elif own is not None and own.error:
+            print(f"predicted delay margin ({policy}): unknown ({own.error})")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, " + ", ".join(p.name for p in pngs))
     if result.interrupted:
         print(

@@ -138,9 +138,11 @@ def _cell_texts(ax: Axes, spec: HeatmapSpec, cmap: Colormap, norm: Normalize) ->
             )
 
 
-def margin_text(margin_s: float, margin_periods: int | None) -> str:
-    """``predicted delay margin 410 ms (41 periods)``."""
-    text = f"predicted delay margin {delay_label(margin_s)}"
+def margin_text(margin_s: float, margin_periods: int | None, policy: str | None = None) -> str:
+    """``predicted delay margin 410 ms (41 periods)``; with ``policy``, ``predicted delay
+    margin (aligned) 260 ms (26 periods)``: a policy sweep has one margin per policy."""
+    named = f" ({policy})" if policy else ""
+    text = f"predicted delay margin{named} {delay_label(margin_s)}"
     if margin_periods is not None:
         text += f" ({margin_periods} period{'' if margin_periods == 1 else 's'})"
     return text
@@ -152,10 +154,11 @@ def _draw_margin(
     n_loss: int,
     margin_s: float,
     margin_periods: int | None,
+    policy: str | None = None,
 ) -> None:
     """The margin as a labelled line inside the swept range, else an off-grid arrow."""
     y, side = margin_position(delays_s, margin_s)
-    label = margin_text(margin_s, margin_periods)
+    label = margin_text(margin_s, margin_periods, policy)
     if side == 0:
         line = ax.axhline(
             y,
@@ -232,11 +235,12 @@ def plot_heatmap(
     margin_s: float | None,
     margin_periods: int | None = None,
     subtitle: str = "",
+    margin_policy: str | None = None,
 ) -> Figure:
     """The heatmap as a Figure (with an Agg canvas attached, ready for ``savefig``).
 
     ``spec.values[delay_index, loss_index]``; ``margin_s`` (None: not known) is drawn as
-    the module docstring says.
+    the module docstring says, and named as ``margin_policy``'s margin if that is given.
     """
     n_loss, n_delay = len(losses), len(delays_s)
     if spec.values.shape != (n_delay, n_loss):
@@ -265,7 +269,7 @@ def plot_heatmap(
     ax.set_xticks(range(n_loss), [f"{p * 100:g}" for p in losses])
     ax.set_yticks(range(n_delay), [f"{d * 1e3:g}" for d in delays_s])
     if margin_s is not None:
-        _draw_margin(ax, delays_s, n_loss, margin_s, margin_periods)
+        _draw_margin(ax, delays_s, n_loss, margin_s, margin_periods, margin_policy)
     ax.set_xlim(-0.5, n_loss - 0.5)
     ax.set_ylim(-0.5, n_delay - 0.5)
     ax.set_xlabel("message loss probability, every link [%]")

@@ -1,9 +1,12 @@
 """The grid of `rallypoint sweep`: its axes, its runs, and the description of the whole.
 
-A *cell* is one (loss, delay) point of the grid; a *run* is one cell at one seed, i.e. one
-real fleet started as ``rallypoint up`` in a subprocess with its own ``--fleet`` name and its
-own runs folder. This module parses the loss and delay lists of the command line, expands
-the grid into :class:`RunSpec` runs, and holds :class:`SweepMeta`, what the sweep was.
+A *cell* is one (policy, loss, delay) point of the grid; a *run* is one cell at one seed,
+i.e. one real fleet started as ``rallypoint up`` in a subprocess with its own ``--fleet`` name
+and its own runs folder. The staleness policy is an axis only when ``--staleness`` is given;
+without it every run keeps the scenario's own policy (``RunSpec.policy`` None) and the
+sweep is the loss × delay grid it always was. This module parses the axes of the command
+line, expands the grid into :class:`RunSpec` runs, and holds :class:`SweepMeta`, what the
+sweep was.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from rallypoint.model.delayed import POLICIES
 from rallypoint.scenario.durations import parse_duration
 
 __all__ = [
@@ -21,6 +25,7 @@ __all__ = [
     "parse_delay",
     "parse_delays",
     "parse_losses",
+    "parse_policies",
 ]
 
 # ---------------------------------------------------------------- parsing the axes
@@ -67,6 +72,17 @@ def parse_delays(text: str) -> list[float]:
     return _sorted_unique(out, "delay", text)
 
 
+def parse_policies(text: str) -> list[str]:
+    """``"hold,aligned"`` as staleness policies, in the order given; ``ValueError`` if not."""
+    out = _items(text, f"staleness policies ({', '.join(POLICIES)})")
+    for item in out:
+        if item not in POLICIES:
+            raise ValueError(f"expected a staleness policy ({', '.join(POLICIES)}), got {item!r}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"staleness list {text!r} has a repeated value")
+    return out
+
+
 def format_delay(seconds: float) -> str:
     """A delay for a command line or a label: ``"0"``, ``"20ms"``, ``"1.5s"``."""
     if seconds == 0:
@@ -81,7 +97,11 @@ def format_delay(seconds: float) -> str:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run: a grid cell at one seed. ``cell`` indexes (loss, delay) in the grid."""
+    """One run: a grid cell at one seed. The indexes place it on the grid's axes.
+
+    ``policy`` is the ``--staleness`` the run gets, None when the policy is not swept (the
+    run keeps the scenario's).
+    """
 
     index: int
     loss: float
@@ -89,22 +109,36 @@ class RunSpec:
     seed: int
     loss_index: int
     delay_index: int
+    policy: str | None = None
+    policy_index: int = 0
+
+    @property
+    def cell(self) -> tuple[int, int, int]:
+        """(policy, loss, delay) indexes: the cell this run belongs to."""
+        return (self.policy_index, self.loss_index, self.delay_index)
 
     @property
     def tag(self) -> str:
         """A file-name-safe name, unique within the sweep."""
-        return f"loss{self.loss:g}_delay{format_delay(self.delay_s)}_seed{self.seed}"
+        tag = f"loss{self.loss:g}_delay{format_delay(self.delay_s)}_seed{self.seed}"
+        return tag if self.policy is None else f"{self.policy}_{tag}"
 
 
 def expand_grid(
-    losses: Sequence[float], delays_s: Sequence[float], seeds: Sequence[int]
+    losses: Sequence[float],
+    delays_s: Sequence[float],
+    seeds: Sequence[int],
+    policies: Sequence[str] | None = None,
 ) -> list[RunSpec]:
-    """Every (loss, delay, seed), cell by cell (loss outer, delay inner), seeds innermost."""
+    """Every (policy, loss, delay, seed), cell by cell (policy outer, then loss, then delay),
+    seeds innermost. ``policies`` None: the policy is not an axis."""
+    axis: Sequence[str | None] = [None] if policies is None else policies
     specs: list[RunSpec] = []
-    for li, loss in enumerate(losses):
-        for di, delay in enumerate(delays_s):
-            for seed in seeds:
-                specs.append(RunSpec(len(specs), loss, delay, seed, li, di))
+    for pi, policy in enumerate(axis):
+        for li, loss in enumerate(losses):
+            for di, delay in enumerate(delays_s):
+                for seed in seeds:
+                    specs.append(RunSpec(len(specs), loss, delay, seed, li, di, policy, pi))
     return specs
 
 
@@ -113,7 +147,11 @@ def expand_grid(
 
 @dataclass
 class SweepMeta:
-    """What the sweep was: written at the top of sweep.json."""
+    """What the sweep was: written at the top of sweep.json.
+
+    ``staleness`` is the scenario's own policy; ``policies`` the swept ones (None: not
+    swept, every run keeps ``staleness``).
+    """
 
     scenario: str
     config: str
@@ -125,3 +163,18 @@ class SweepMeta:
     jitter_s: float
     jobs: int
     sample_period: float | None = None
+    staleness: str = "hold"
+    policies: list[str] | None = None
+
+    @property
+    def policy_axis(self) -> list[str]:
+        """The policies the runs use: the swept ones, else just the scenario's."""
+        return list(self.policies) if self.policies is not None else [self.staleness]
+
+    def run_count(self) -> int:
+        """How many runs the grid has."""
+        return len(self.policy_axis) * len(self.losses) * len(self.delays_s) * len(self.seeds)
+
+    def specs(self) -> list[RunSpec]:
+        """The grid's runs (:func:`expand_grid`)."""
+        return expand_grid(self.losses, self.delays_s, self.seeds, self.policies)

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-from rallypoint.sweep.grid import RunSpec, SweepMeta, expand_grid, format_delay
+from rallypoint.sweep.grid import RunSpec, SweepMeta, format_delay
 from rallypoint.sweep.margin import Margin, MarginSource
-from rallypoint.sweep.outputs import write_outputs
+from rallypoint.sweep.outputs import grid_order, write_outputs
 from rallypoint.sweep.progress import Progress
 from rallypoint.sweep.results import CellStats, RunRecord, aggregate, record_from_outcome
 from rallypoint.sweep.run import RunHandle, Runner
@@ -76,9 +76,9 @@ def run_sweep(
     input (exit 2) stops the sweep the same way with ``abort_error`` set.
     """
     t0 = time.monotonic()
-    specs = expand_grid(meta.losses, meta.delays_s, meta.seeds)
+    specs = meta.specs()
     per_cell = len(meta.seeds)
-    cell_left = {(s.loss_index, s.delay_index): per_cell for s in specs}
+    cell_left = {s.cell: per_cell for s in specs}
     pending = list(reversed(specs))
     running: dict[int, tuple[RunSpec, RunHandle]] = {}
     records: list[RunRecord] = []
@@ -116,17 +116,18 @@ def run_sweep(
                 del running[idx]
                 finished = True
                 if out.exit_code == 2 and out.summary is None:
+                    policy = f" staleness={spec.policy}" if spec.policy is not None else ""
                     abort = (
-                        f"rallypoint up rejected the run loss={spec.loss:g} delay="
+                        f"rallypoint up rejected the run{policy} loss={spec.loss:g} delay="
                         f"{format_delay(spec.delay_s)} seed={spec.seed}: "
                         f"{out.error or 'exit 2'}"
                     )
                     raise SweepAbortError(abort)
                 if out.interrupted:
                     raise KeyboardInterrupt
-                rec = record_from_outcome(spec, out, out_dir)
+                rec = record_from_outcome(spec, out, out_dir, default_policy=meta.staleness)
                 records.append(rec)
-                cell_left[(spec.loss_index, spec.delay_index)] -= 1
+                cell_left[spec.cell] -= 1
                 if on_record is not None:
                     on_record(rec)
             if margin is None:
@@ -148,8 +149,10 @@ def run_sweep(
                 # A run that had already finished on its own before the stop is kept.
                 out = handle.poll()
                 if out is not None and not out.interrupted and out.exit_code != 2:
-                    records.append(record_from_outcome(spec, out, out_dir))
-                    cell_left[(spec.loss_index, spec.delay_index)] -= 1
+                    records.append(
+                        record_from_outcome(spec, out, out_dir, default_policy=meta.staleness)
+                    )
+                    cell_left[spec.cell] -= 1
             running.clear()
             if margin is None:
                 margin = margin_source.poll()
@@ -161,12 +164,9 @@ def run_sweep(
         bar.close()
     complete = not interrupted and abort is None
     flush(complete=complete)
-    cells = aggregate(records, meta.losses, meta.delays_s)
+    cells = aggregate(records, meta.losses, meta.delays_s, meta.policy_axis)
     return SweepResult(
-        records=sorted(
-            records,
-            key=lambda r: (meta.losses.index(r.loss), meta.delays_s.index(r.delay_s), r.seed),
-        ),
+        records=sorted(records, key=lambda r: grid_order(meta, r)),
         cells=cells,
         margin=margin,
         complete=complete,

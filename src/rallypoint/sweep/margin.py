@@ -1,8 +1,10 @@
 """The predicted delay margin a sweep draws on its heatmaps, and where it comes from.
 
-:class:`Margin` is the hold-last delay margin of ``rallypoint design``; a
-:class:`MarginSource` yields it, either :class:`DesignProbe` (``rallypoint design --json``
-in a subprocess, running alongside the grid) or :class:`FixedMargin` (known up front).
+:class:`Margin` is the delay margin of ``rallypoint design``: hold-last, and every staleness
+policy's (``delay_margins``), since a sweep over the policy draws each policy's own margin on
+its heatmaps (:meth:`Margin.for_policy`); a :class:`MarginSource` yields it, either
+:class:`DesignProbe` (``rallypoint design --json`` in a subprocess, running alongside the
+grid) or :class:`FixedMargin` (known up front).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -23,11 +25,21 @@ __all__ = ["DesignProbe", "FixedMargin", "Margin", "MarginSource"]
 
 @dataclass(frozen=True)
 class Margin:
-    """The predicted delay margin (hold-last) of ``rallypoint design``."""
+    """The predicted delay margin of ``rallypoint design``: ``periods`` hold-last,
+    ``by_policy`` per staleness policy (None where design did not compute one)."""
 
     periods: int | None
     sample_period: float | None
     error: str | None = None
+    by_policy: dict[str, int | None] = field(default_factory=dict)
+
+    def for_policy(self, policy: str) -> Margin:
+        """The margin of ``policy`` alone (``periods`` is that policy's)."""
+        if policy in self.by_policy:
+            return Margin(self.by_policy[policy], self.sample_period, self.error)
+        if policy == "hold":
+            return Margin(self.periods, self.sample_period, self.error)
+        return Margin(None, self.sample_period, self.error or f"design gave no {policy} margin")
 
     @property
     def seconds(self) -> float | None:
@@ -35,6 +47,10 @@ class Margin:
         if self.periods is None or self.sample_period is None:
             return None
         return self.periods * self.sample_period
+
+
+def _periods(x: object) -> int | None:
+    return x if isinstance(x, int) and not isinstance(x, bool) else None
 
 
 class MarginSource(Protocol):
@@ -91,10 +107,14 @@ class DesignProbe:
         except (OSError, ValueError) as exc:
             self._result = Margin(None, None, error=f"unreadable design JSON: {exc}")
             return self._result
-        periods = doc.get("delay_margin_periods")
+        margins = doc.get("delay_margins")
+        by_policy = (
+            {str(k): _periods(v) for k, v in margins.items()} if isinstance(margins, dict) else {}
+        )
         self._result = Margin(
-            periods=periods if isinstance(periods, int) and not isinstance(periods, bool) else None,
+            periods=_periods(doc.get("delay_margin_periods")),
             sample_period=finite_or_none(doc.get("sample_period")),
+            by_policy=by_policy,
         )
         return self._result
 

@@ -21,7 +21,7 @@ from rallypoint.sweep.grid import SweepMeta
 from rallypoint.sweep.margin import Margin
 from rallypoint.sweep.results import CSV_COLUMNS, CellStats, RunRecord, aggregate
 
-__all__ = ["HEATMAP_FILES", "write_heatmaps", "write_outputs"]
+__all__ = ["HEATMAP_FILES", "grid_order", "heatmap_files", "write_heatmaps", "write_outputs"]
 
 
 # ---------------------------------------------------------------- sweep.csv and sweep.json
@@ -45,6 +45,13 @@ def _csv_cell(x: Any) -> str:
     return str(x)
 
 
+def grid_order(meta: SweepMeta, rec: RunRecord) -> tuple[int, int, int, int]:
+    """Where a run sits in the grid: policy, loss, delay, seed."""
+    axis = meta.policy_axis
+    pi = axis.index(rec.staleness) if rec.staleness in axis else len(axis)
+    return (pi, meta.losses.index(rec.loss), meta.delays_s.index(rec.delay_s), rec.seed)
+
+
 def write_outputs(
     out_dir: Path,
     meta: SweepMeta,
@@ -57,11 +64,8 @@ def write_outputs(
     error: str | None = None,
 ) -> list[CellStats]:
     """(Re)write sweep.csv (one row per finished run, grid order) and sweep.json."""
-    ordered = sorted(
-        records,
-        key=lambda r: (meta.losses.index(r.loss), meta.delays_s.index(r.delay_s), r.seed),
-    )
-    cells = aggregate(ordered, meta.losses, meta.delays_s)
+    ordered = sorted(records, key=lambda r: grid_order(meta, r))
+    cells = aggregate(ordered, meta.losses, meta.delays_s, meta.policy_axis)
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / "sweep.csv.tmp"
     tmp.write_text(_csv_text(ordered))
@@ -71,10 +75,17 @@ def write_outputs(
         "delay_margin_periods": margin.periods if margin else None,
         "delay_margin_s": margin.seconds if margin else None,
         "delay_margin_error": margin.error if margin else None,
+        # Each swept policy's own margin (the scenario's policy when none is swept).
+        "delay_margins": {p: margin.for_policy(p).periods for p in meta.policy_axis}
+        if margin
+        else None,
+        "delay_margins_s": {p: margin.for_policy(p).seconds for p in meta.policy_axis}
+        if margin
+        else None,
         "complete": complete,
         "interrupted": interrupted,
         "error": error,
-        "runs_expected": len(meta.losses) * len(meta.delays_s) * len(meta.seeds),
+        "runs_expected": meta.run_count(),
         "runs_finished": len(ordered),
         "wall_time_s": round(wall_time_s, 3),
         "runs": [asdict(r) for r in ordered],
@@ -89,12 +100,41 @@ def write_outputs(
 HEATMAP_FILES = ("heatmap_converged.png", "heatmap_settling.png", "heatmap_stop_error.png")
 
 
+def heatmap_files(policy: str | None = None) -> tuple[str, ...]:
+    """The three heatmaps' file names: :data:`HEATMAP_FILES`, or with ``_<policy>`` added."""
+    if policy is None:
+        return HEATMAP_FILES
+    return tuple(name.replace(".png", f"_{policy}.png") for name in HEATMAP_FILES)
+
+
 def write_heatmaps(
     out_dir: Path, meta: SweepMeta, cells: Sequence[CellStats], margin: Margin | None
 ) -> list[Path]:
     """heatmap_converged.png (fraction converged), heatmap_settling.png (mean settling time
     of the converged runs), heatmap_stop_error.png (mean |stop-point error|), each with the
-    predicted delay margin drawn across."""
+    predicted delay margin drawn across.
+
+    With the policy swept, one such set per policy (``heatmap_converged_aligned.png``, ...),
+    each from that policy's cells with that policy's own margin; without, the scenario's
+    policy and margin under the plain names.
+    """
+    paths: list[Path] = []
+    for policy in meta.policy_axis:
+        names = heatmap_files(policy if meta.policies is not None else None)
+        mine = [c for c in cells if c.staleness == policy]
+        own = margin.for_policy(policy) if margin is not None else None
+        paths += _policy_heatmaps(out_dir, meta, mine, own, policy, names)
+    return paths
+
+
+def _policy_heatmaps(
+    out_dir: Path,
+    meta: SweepMeta,
+    cells: Sequence[CellStats],
+    margin: Margin | None,
+    policy: str,
+    names: Sequence[str],
+) -> list[Path]:
     import numpy as np
 
     from rallypoint.report.heatmaps import HeatmapSpec, plot_heatmap, save_figure
@@ -130,7 +170,7 @@ def write_heatmaps(
 
     seeds = len(meta.seeds)
     subtitle = (
-        f"{meta.scenario}, {meta.clock}, "
+        f"{meta.scenario}, staleness {policy}, {meta.clock}, "
         f"{'default duration' if meta.duration is None else f'{meta.duration:g} s'}, "
         f"{seeds} seed{'s' if seeds != 1 else ''} per cell"
     )
@@ -162,7 +202,7 @@ def write_heatmaps(
         ),
     ]
     paths = []
-    for name, spec in zip(HEATMAP_FILES, specs, strict=True):
+    for name, spec in zip(names, specs, strict=True):
         fig = plot_heatmap(
             spec,
             meta.losses,
@@ -170,6 +210,7 @@ def write_heatmaps(
             margin_s=margin.seconds if margin else None,
             margin_periods=margin.periods if margin else None,
             subtitle=subtitle,
+            margin_policy=policy,
         )
         paths.append(save_figure(fig, out_dir / name))
     return paths

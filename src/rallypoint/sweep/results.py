@@ -2,7 +2,7 @@
 
 :class:`RunOutcome` is what a runner reports for a finished run; :class:`RunRecord` is its
 row of ``sweep.csv`` (:func:`record_from_outcome`); :class:`CellStats` are the per-cell
-aggregates over seeds (:func:`aggregate`).
+aggregates over seeds (:func:`aggregate`), one per (policy, loss, delay).
 """
 
 from __future__ import annotations
@@ -42,8 +42,12 @@ class RunOutcome:
 
 @dataclass
 class RunRecord:
-    """One row of sweep.csv: a finished run, the numbers the sweep reports about it."""
+    """One row of sweep.csv: a finished run, the numbers the sweep reports about it.
 
+    ``staleness`` is the policy the run used: the swept one, else the scenario's.
+    """
+
+    staleness: str
     loss: float
     delay_s: float
     seed: int
@@ -77,8 +81,13 @@ def _int(x: Any) -> int | None:
     return int(x) if isinstance(x, int) and not isinstance(x, bool) else None
 
 
-def record_from_outcome(spec: RunSpec, out: RunOutcome, root: Path | None = None) -> RunRecord:
-    """The row for a finished run; ``run_dir`` relative to ``root`` when it is inside it."""
+def record_from_outcome(
+    spec: RunSpec, out: RunOutcome, root: Path | None = None, *, default_policy: str = "hold"
+) -> RunRecord:
+    """The row for a finished run; ``run_dir`` relative to ``root`` when it is inside it.
+
+    ``default_policy`` (the scenario's) is recorded for a run whose policy is not swept.
+    """
     s = out.summary or {}
     net = s.get("network")
     totals: dict[str, Any] = {}
@@ -95,6 +104,7 @@ def record_from_outcome(spec: RunSpec, out: RunOutcome, root: Path | None = None
         except ValueError:
             run_dir = str(out.run_dir)
     return RunRecord(
+        staleness=spec.policy if spec.policy is not None else default_policy,
         loss=spec.loss,
         delay_s=spec.delay_s,
         seed=spec.seed,
@@ -122,6 +132,7 @@ def record_from_outcome(spec: RunSpec, out: RunOutcome, root: Path | None = None
 class CellStats:
     """One grid cell over its seeds (only runs that finished count)."""
 
+    staleness: str
     loss: float
     delay_s: float
     runs: int
@@ -150,40 +161,48 @@ def _max(xs: Iterable[float | None]) -> float | None:
 
 
 def aggregate(
-    records: Iterable[RunRecord], losses: Sequence[float], delays_s: Sequence[float]
+    records: Iterable[RunRecord],
+    losses: Sequence[float],
+    delays_s: Sequence[float],
+    policies: Sequence[str] | None = None,
 ) -> list[CellStats]:
-    """Per-cell statistics, every cell of the grid (loss outer, delay inner), even empty ones.
+    """Per-cell statistics, every cell of the grid (policy outer, then loss, then delay),
+    even empty ones. ``policies`` None: those the records name, in order of appearance
+    (``hold`` if there are none).
 
     Settling time is averaged over the converged runs only (a run that never settles has
     none); the other means are over every run of the cell that produced a summary.
     """
-    by_cell: dict[tuple[float, float], list[RunRecord]] = {}
+    records = list(records)
+    by_cell: dict[tuple[str, float, float], list[RunRecord]] = {}
     for rec in records:
-        by_cell.setdefault((rec.loss, rec.delay_s), []).append(rec)
+        by_cell.setdefault((rec.staleness, rec.loss, rec.delay_s), []).append(rec)
+    if policies is None:
+        policies = list(dict.fromkeys(r.staleness for r in records)) or ["hold"]
     out: list[CellStats] = []
-    for loss in losses:
-        for delay in delays_s:
-            recs = sorted(by_cell.get((loss, delay), []), key=lambda r: r.seed)
-            ok = [r for r in recs if r.status != "failed"]
-            conv = [r for r in recs if r.converged]
-            stop = [abs(r.stop_error) if r.stop_error is not None else None for r in ok]
-            out.append(
-                CellStats(
-                    loss=loss,
-                    delay_s=delay,
-                    runs=len(recs),
-                    converged=len(conv),
-                    failed=len(recs) - len(ok),
-                    converged_fraction=len(conv) / len(recs) if recs else None,
-                    settling_time_mean=_mean(r.settling_time for r in conv),
-                    settling_time_max=_max(r.settling_time for r in conv),
-                    final_spread_mean=_mean(r.final_spread for r in ok),
-                    final_spread_max=_max(r.final_spread for r in ok),
-                    stop_error_abs_mean=_mean(stop),
-                    stop_error_abs_max=_max(stop),
-                    measured_loss_mean=_mean(r.measured_loss for r in ok),
-                    mean_delay_s_mean=_mean(r.mean_delay_s for r in ok),
-                    seeds=[r.seed for r in recs],
-                )
+    for policy, loss, delay in ((p, x, d) for p in policies for x in losses for d in delays_s):
+        recs = sorted(by_cell.get((policy, loss, delay), []), key=lambda r: r.seed)
+        ok = [r for r in recs if r.status != "failed"]
+        conv = [r for r in recs if r.converged]
+        stop = [abs(r.stop_error) if r.stop_error is not None else None for r in ok]
+        out.append(
+            CellStats(
+                staleness=policy,
+                loss=loss,
+                delay_s=delay,
+                runs=len(recs),
+                converged=len(conv),
+                failed=len(recs) - len(ok),
+                converged_fraction=len(conv) / len(recs) if recs else None,
+                settling_time_mean=_mean(r.settling_time for r in conv),
+                settling_time_max=_max(r.settling_time for r in conv),
+                final_spread_mean=_mean(r.final_spread for r in ok),
+                final_spread_max=_max(r.final_spread for r in ok),
+                stop_error_abs_mean=_mean(stop),
+                stop_error_abs_max=_max(stop),
+                measured_loss_mean=_mean(r.measured_loss for r in ok),
+                mean_delay_s_mean=_mean(r.mean_delay_s for r in ok),
+                seeds=[r.seed for r in recs],
             )
+        )
     return out

@@ -105,8 +105,9 @@ class _UpHandle:
 
 class UpRunner:
     """Each run is ``rallypoint up CONFIG --clock C --loss P --delay D --jitter J --seed S
-    --runs ROOT/<tag> --fleet <unique> --quiet [--no-dashboard] [--duration T]`` in a
-    subprocess, its stdout and stderr in ``ROOT/<tag>/up.log``.
+    --runs ROOT/<tag> --fleet <unique> --quiet [--no-dashboard] [--duration T]
+    [--staleness P]`` in a subprocess, its stdout and stderr in ``ROOT/<tag>/up.log``
+    (``--staleness`` only when the policy is swept: otherwise the scenario's stands).
 
     ``env`` is added to the children's environment.
     """
@@ -166,6 +167,8 @@ class UpRunner:
             cmd.append("--no-dashboard")
         if self.duration is not None:
             cmd += ["--duration", f"{self.duration:.12g}"]
+        if spec.policy is not None:
+            cmd += ["--staleness", spec.policy]
         return cmd + list(self.extra_args)
 
     def start(self, spec: RunSpec) -> RunHandle:
