@@ -170,13 +170,13 @@ def _policy_heatmaps(
 
     seeds = len(meta.seeds)
     subtitle = (
-        f"{meta.scenario}, staleness {policy}, {meta.clock}, "
+        f"{meta.scenario}, {meta.clock}, "
         f"{'default duration' if meta.duration is None else f'{meta.duration:g} s'}, "
         f"{seeds} seed{'s' if seeds != 1 else ''} per cell"
     )
     specs = [
         HeatmapSpec(
-            "fraction of runs that converged",
+            f"{policy}: fraction of runs that converged",
             "converged fraction",
             values(lambda c: c.converged_fraction),
             conv_text,
@@ -185,14 +185,14 @@ def _policy_heatmaps(
             cmap="RdYlGn",
         ),
         HeatmapSpec(
-            "settling time (mean over converged runs)",
+            f"{policy}: settling time (mean over converged runs)",
             "settling time [s]",
             values(lambda c: c.settling_time_mean),
             settle_text,
             cmap="viridis_r",
         ),
         HeatmapSpec(
-            "stop-point error |reached − predicted| (mean)",
+            f"{policy}: stop-point error |reached − predicted| (mean)",
             "|stop error|",
             values(lambda c: c.stop_error_abs_mean),
             stop_text,
