@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -98,6 +99,7 @@ def main() -> None:
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="rallypoint-stop-bench-") as tmp:
         running: dict[int, tuple[str, str, subprocess.Popen[bytes], float, Path]] = {}
+        stopped: set[int] = set()  # runs past --timeout, sent SIGINT
         while todo or running:
             while todo and len(running) < args.jobs:
                 policy, delay = todo.pop(0)
@@ -112,7 +114,16 @@ def main() -> None:
                 )
                 running[proc.pid] = (policy, delay, proc, time.perf_counter(), runs)
             # wait4 gives each run's own CPU time (the run and every process it reaped).
-            pid, status, ru = os.wait4(-1, 0)
+            pid, status, ru = os.wait4(-1, os.WNOHANG)
+            if pid == 0:
+                for rpid, (_, _, _, t_start, _) in running.items():
+                    if time.perf_counter() - t_start > args.timeout and rpid not in stopped:
+                        # os.kill, not Popen.send_signal: that polls, and could reap the
+                        # child before wait4 reads its CPU time. `up` stops its own fleet.
+                        os.kill(rpid, signal.SIGINT)
+                        stopped.add(rpid)
+                time.sleep(0.5)
+                continue
             if pid not in running:
                 continue
             policy, delay, proc, t0, runs = running.pop(pid)
@@ -124,6 +135,7 @@ def main() -> None:
                 "policy": policy,
                 "delay": delay,
                 "exit_code": proc.returncode,
+                "timed_out": pid in stopped,
                 "wall_s": round(wall, 1),
                 "cpu_s": round(ru.ru_utime + ru.ru_stime, 1),
                 "reached": s.get("reached_agreement"),
