@@ -183,3 +183,22 @@ def test_a_loss_while_the_launcher_keeps_time_is_the_processs_fault() -> None:
         time.sleep(0.1)
     sup.on_lost(f"{PREFIX}/alive/vehicle/2")
     assert not sup.failure_is_host and "host" not in sup.timeline()[0]["what"]
+
+
+def test_in_lockstep_a_starved_process_is_waited_for_not_failed() -> None:
+    out = io.StringIO()
+    sup = Supervisor(SupervisionSpec(), out=out, sim_time=lambda: 9.6, lockstep=True)
+    p = _proc(80)
+    sup.add("vehicle-40", p)
+    sup.epoch_mono = time.monotonic()
+    sup.on_lost(f"{PREFIX}/alive/vehicle/40")
+    time.sleep(HUNG_GRACE_S + 0.05)
+    sup.poll()
+    sup.poll()
+    (event,) = sup.timeline()
+    assert event["action"] == "wait (lockstep: no deadline to miss)" and sup.failure is None
+    cast(FakeProc, p).code = -9  # but if it does die, that still fails the run
+    sup.on_alive(f"{PREFIX}/alive/vehicle/40")
+    sup.on_lost(f"{PREFIX}/alive/vehicle/40")
+    sup.poll()
+    assert sup.failure == "vehicle-40 killed by SIGKILL (detected by liveliness)"

@@ -148,6 +148,7 @@ class Launcher:
             lease_s=self.scn.zenoh.lease
             if self.scn.timing.clock == "realtime"
             else max(self.scn.zenoh.lease, LOCKSTEP_LEASE_S),
+            lockstep=self.scn.timing.clock == "lockstep",
             # a scripted hang lasts ``for`` simulated seconds: in realtime, wall = sim / scale
             hang_scale=1.0 / self.scn.timing.time_scale
             if self.scn.timing.clock == "realtime"

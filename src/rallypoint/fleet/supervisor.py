@@ -95,6 +95,7 @@ class Supervisor:
         faults: Sequence[ProcessFault] = (),
         hang_scale: float = 1.0,
         lease_s: float = 1.0,
+        lockstep: bool = False,
     ) -> None:
         self.policy = policy
         self.out = out
@@ -110,6 +111,10 @@ class Supervisor:
         self.closing = False  # the run is over: exits are expected now
         #: the Zenoh lease: a launcher that did not run for that long cannot judge liveliness
         self.lease_s = lease_s
+        #: lockstep has no deadline to miss: a process that stopped answering but still runs
+        #: (starved by a loaded host) is waited for; the fleet's no-progress watchdog, or its
+        #: exit, decides
+        self.lockstep = lockstep
         self._last_tick: float | None = None
         self._starved_at: float | None = None
         self.worst_gap_s = 0.0
@@ -192,7 +197,10 @@ class Supervisor:
                         continue  # a clean exit before the run: reported as not ready
                     self._failed(member, describe_exit(code), by)
                 elif member.lost_at is not None and now - member.lost_at >= HUNG_GRACE_S:
-                    self._failed(member, "hung (liveliness lost, still running)", "liveliness")
+                    if self.lockstep:
+                        self._starved(member)
+                    else:
+                        self._failed(member, "hung (liveliness lost, still running)", "liveliness")
             if member.restart_due is not None and now >= member.restart_due:
                 member.restart_due = None
                 due.append(member)
@@ -213,6 +221,24 @@ class Supervisor:
         return self._starved_at is not None and time.monotonic() - self._starved_at < (
             self.lease_s + 1.0
         )
+
+    def _starved(self, member: Member) -> None:
+        """Lockstep: its token went but it runs — starved, most likely. Say so once, wait."""
+        if member.lost_reported:
+            return
+        member.lost_reported = True
+        event = FaultEvent(
+            process=member.name,
+            what="liveliness lost, still running (starved?)",
+            detected_by="liveliness",
+            detected_at_s=self._since_start(),
+            sim_time_s=self.sim_time(),
+            action="wait (lockstep: no deadline to miss)",
+            detected_monotonic=time.monotonic(),
+        )
+        member.events.append(event)
+        self.events.append(event)
+        self.say(f"{member.name} {event.what} at {self._when()}: {event.action}")
 
     def _failed(self, member: Member, what: str, by: str) -> None:
         if member.lost_reported:
