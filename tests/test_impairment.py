@@ -11,7 +11,7 @@ import statistics
 
 import pytest
 
-from rallypoint.runtime.impairment import LinkImpairment, LinkParams, link_seed, periods
+from rallypoint.runtime.impairment import FaultInjector, LinkParams, link_seed, periods
 
 N = 20_000
 
@@ -22,7 +22,7 @@ def _within(measured: float, p: float, n: int) -> bool:
 
 @pytest.mark.parametrize("loss", [0.0, 0.1, 0.3, 0.5])
 def test_bernoulli_loss_rate(loss: float) -> None:
-    imp = LinkImpairment(LinkParams(loss=loss), seed=1, reorder_extra=0.01)
+    imp = FaultInjector(LinkParams(loss=loss), seed=1, reorder_extra=0.01)
     kept = sum(bool(imp.decide(k * 0.01)) for k in range(N))
     c = imp.counters.as_dict()
     assert c["sent"] == N and c["dropped"] == N - kept
@@ -33,7 +33,7 @@ def test_bernoulli_loss_rate(loss: float) -> None:
 
 @pytest.mark.parametrize(("loss", "burst"), [(0.2, 4.0), (0.3, 8.0)])
 def test_gilbert_elliott_mean_loss_and_burst_length(loss: float, burst: float) -> None:
-    imp = LinkImpairment(LinkParams(loss=loss, burst_length=burst), seed=2, reorder_extra=0.01)
+    imp = FaultInjector(LinkParams(loss=loss, burst_length=burst), seed=2, reorder_extra=0.01)
     for k in range(100_000):
         imp.decide(k * 0.01)
     c = imp.counters.as_dict()
@@ -45,7 +45,7 @@ def test_gilbert_elliott_mean_loss_and_burst_length(loss: float, burst: float) -
 @pytest.mark.parametrize("dist", ["uniform", "normal", "exponential"])
 def test_delay_and_jitter(dist: str) -> None:
     prm = LinkParams(delay=0.03, jitter=0.01, jitter_distribution=dist)
-    imp = LinkImpairment(prm, seed=3, reorder_extra=0.01)
+    imp = FaultInjector(prm, seed=3, reorder_extra=0.01)
     delays = [imp.decide(k * 0.01)[0] for k in range(N)]
     assert min(delays) >= 0.0
     mean = {"uniform": 0.03, "normal": 0.03, "exponential": 0.04}[dist]
@@ -56,7 +56,7 @@ def test_delay_and_jitter(dist: str) -> None:
 
 def test_duplication_reordering_and_outage() -> None:
     prm = LinkParams(duplicate=0.1, reorder=0.2, outages=((1.0, 3.0),))
-    imp = LinkImpairment(prm, seed=4, reorder_extra=0.01)
+    imp = FaultInjector(prm, seed=4, reorder_extra=0.01)
     out = [imp.decide(k * 0.01) for k in range(1000)]  # t = 0 .. 9.99 s
     assert all(out[k] == [] for k in range(100, 300))  # down from 1 s to 3 s
     c = imp.counters
@@ -68,7 +68,7 @@ def test_duplication_reordering_and_outage() -> None:
 
 def test_seeds_make_patterns_reproducible_and_distinct() -> None:
     def pattern(seed: int) -> list[bool]:
-        imp = LinkImpairment(LinkParams(loss=0.3), seed=seed, reorder_extra=0.01)
+        imp = FaultInjector(LinkParams(loss=0.3), seed=seed, reorder_extra=0.01)
         return [bool(imp.decide(k * 0.01)) for k in range(500)]
 
     s1, s2 = link_seed(7, "estimate", 1, 2), link_seed(7, "estimate", 2, 1)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import random
 
-from rallypoint.runtime.impairment import LinkImpairment, LinkParams
+from rallypoint.runtime.impairment import FaultInjector, LinkParams
 from rallypoint.runtime.lockstep_link import LockstepLink
 
 TS = 0.01
@@ -40,7 +40,7 @@ def test_faults_depend_on_the_seed_not_on_the_arrival_order() -> None:
     prm = LinkParams(loss=0.3, delay=0.02, jitter=0.015, duplicate=0.1)
 
     def run(order: list[int]) -> list[tuple[int, int, str]]:
-        link: LockstepLink[str] = LockstepLink(TS, LinkImpairment(prm, 7, TS))
+        link: LockstepLink[str] = LockstepLink(TS, FaultInjector(prm, 7, TS))
         for k in order:
             link.arrive(k, f"v{k}", 0)
         return _drain(link, 300)

@@ -48,7 +48,7 @@ def test_history_covers_the_configured_delay_and_jitter() -> None:
     assert history_size(NetworkSpec(), ts) == 1 + MARGIN_PERIODS
     assert history_size(NetworkSpec(delay=0.05, jitter=0.02), ts) == 7 + 1 + MARGIN_PERIODS
     # A per-link override longer than the default counts; normal jitter is unbounded: 4σ.
-    link = LinkImpairment(1, 2, delay=0.1, jitter=0.01, jitter_distribution="normal")
+    link = LinkImpairment(src=1, dst=2, delay=0.1, jitter=0.01, jitter_distribution="normal")
     assert history_size(NetworkSpec(links=(link,)), ts) == 14 + 1 + MARGIN_PERIODS
     assert history_size(NetworkSpec(delay=1e3), ts) == MAX_HISTORY
 
@@ -79,7 +79,7 @@ def test_lag_is_the_network_wide_worst_delay() -> None:
     jittery = NetworkSpec(delay=0.05, jitter=0.02, staleness="aligned")
     assert aligned_fields(jittery, ts, "lockstep")["aligned_lag"] == 7
     # One slow link sets the lag of every vehicle (both ends of an edge must agree).
-    slow = LinkImpairment(4, 5, delay=0.12)
+    slow = LinkImpairment(src=4, dst=5, delay=0.12)
     spec = NetworkSpec(delay=0.05, links=(slow,), staleness="aligned")
     assert aligned_fields(spec, ts, "lockstep")["aligned_lag"] == 12
     assert aligned_fields(NetworkSpec(delay=0.05), ts, "lockstep") == {

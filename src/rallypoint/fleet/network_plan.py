@@ -14,17 +14,7 @@ if TYPE_CHECKING:
 
 
 def _params(scn: Scenario, src: int, dst: int, outages: list[tuple[float, float]]) -> LinkParams:
-    imp = scn.network.impairment(src, dst)
-    return LinkParams(
-        loss=imp.loss,
-        burst_length=imp.burst_length,
-        delay=imp.delay,
-        jitter=imp.jitter,
-        jitter_distribution=imp.jitter_distribution,
-        duplicate=imp.duplicate,
-        reorder=imp.reorder,
-        outages=tuple(outages),
-    )
+    return LinkParams(**scn.network.impairment(src, dst).faults(), outages=tuple(outages))
 
 
 def _outages(scn: Scenario, src: int, dst: int) -> list[tuple[float, float]]:

@@ -17,33 +17,27 @@ from typing import Any
 
 import numpy as np
 
+from rallypoint.model.link_faults import FAULT_FIELDS, LinkFaults
+
 #: Stream ids for seeding: the same link carries independent faults per stream.
 STREAMS = {"estimate": 1, "sensor": 2, "control": 3}
 
 
 @dataclass(frozen=True)
-class LinkParams:
-    """Fault parameters of one directed link (times in simulated seconds)."""
+class LinkParams(LinkFaults):
+    """What one receiver injects on one input link: the link's :class:`LinkFaults` plus its
+    scripted outages ``[start, end)`` (simulated seconds)."""
 
-    loss: float = 0.0
-    burst_length: float = 1.0
-    delay: float = 0.0
-    jitter: float = 0.0
-    jitter_distribution: str = "uniform"
-    duplicate: float = 0.0
-    reorder: float = 0.0
     outages: tuple[tuple[float, float], ...] = ()
 
     @property
     def active(self) -> bool:
         """Whether this link is impaired at all."""
-        return bool(
-            self.loss or self.delay or self.jitter or self.duplicate or self.reorder or self.outages
-        )
+        return self.faulty or bool(self.outages)
 
 
 @dataclass
-class LinkCounters:
+class FaultCounters:
     """What the impairment did to one link."""
 
     sent: int = 0
@@ -82,7 +76,7 @@ def link_seed(run_seed: int, stream: str, src: int, dst: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint64)[0])
 
 
-class LinkImpairment:
+class FaultInjector:
     """The fault process of one directed link.
 
     ``decide(t)`` is called once per message in arrival order (stamp order on a reliable
@@ -94,7 +88,7 @@ class LinkImpairment:
         self.params = params
         self.rng = random.Random(seed)
         self.reorder_extra = reorder_extra
-        self.counters = LinkCounters()
+        self.counters = FaultCounters()
         self._bad = False
         p, burst = params.loss, max(1.0, params.burst_length)
         # Gilbert–Elliott with a lossless good state and an all-loss bad state:
@@ -165,13 +159,11 @@ def periods(delay_s: float, sample_period: float) -> int:
 
 def params_from_dict(d: dict[str, Any]) -> LinkParams:
     """A LinkParams from its JSON form (briefs)."""
+    default = LinkFaults()
+    faults = {
+        name: type(getattr(default, name))(d.get(name, getattr(default, name)))
+        for name in FAULT_FIELDS
+    }
     return LinkParams(
-        loss=float(d.get("loss", 0.0)),
-        burst_length=float(d.get("burst_length", 1.0)),
-        delay=float(d.get("delay", 0.0)),
-        jitter=float(d.get("jitter", 0.0)),
-        jitter_distribution=str(d.get("jitter_distribution", "uniform")),
-        duplicate=float(d.get("duplicate", 0.0)),
-        reorder=float(d.get("reorder", 0.0)),
-        outages=tuple((float(a), float(b)) for a, b in d.get("outages", ())),
+        **faults, outages=tuple((float(a), float(b)) for a, b in d.get("outages", ()))
     )

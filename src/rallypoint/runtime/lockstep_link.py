@@ -8,7 +8,7 @@ were interleaved, duplicated or reordered on the way. Two things make that so:
   link has been decided; a stamp k+1 that overtakes stamp k does not make step k ready (with
   "newest stamp ≥ k" it did, and step k ran on a hold-last value: found by the in-memory
   bus's reordering test).
-- **Faults drawn in stamp order.** The link's :class:`LinkImpairment` draws loss, delay and
+- **Faults drawn in stamp order.** The link's :class:`FaultInjector` draws loss, delay and
   duplicates from its seeded stream once per stamp, in stamp order, so the faults are a
   function of the seed alone. A delay becomes whole periods (:func:`periods`): the copy of
   stamp s delayed by d is available from step s + ⌈d / T_s⌉.
@@ -26,7 +26,7 @@ import itertools
 from collections.abc import Iterator
 from typing import Generic, TypeVar
 
-from rallypoint.runtime.impairment import LinkImpairment, periods
+from rallypoint.runtime.impairment import FaultInjector, periods
 
 __all__ = ["LockstepLink"]
 
@@ -39,7 +39,7 @@ T = TypeVar("T")
 class LockstepLink(Generic[T]):
     """Lockstep delivery of one link's stamps 0, 1, 2, … (not thread-safe: lock it)."""
 
-    def __init__(self, sample_period: float, impairment: LinkImpairment | None = None) -> None:
+    def __init__(self, sample_period: float, impairment: FaultInjector | None = None) -> None:
         self.sample_period = sample_period
         self.impairment = impairment
         #: lowest stamp not yet admitted: every stamp below it has been decided

@@ -26,7 +26,7 @@ from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
 from rallypoint.runtime.clock import LoopStats, RealtimeClock, finite_or_zero, process_usage
 from rallypoint.runtime.fault_script import FaultScript
-from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
+from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
@@ -83,11 +83,11 @@ class PhysicsNode:
         self._vehicle_ids = list(range(1, self.n + 1))
         self.script = FaultScript(spec.run.faults, "physics")
         # Receiver-side impairment of the control links (network.impair_control).
-        self.imp: dict[int, LinkImpairment] = {}
+        self.imp: dict[int, FaultInjector] = {}
         for name, prm in spec.impair.items():
             i = int(name.partition(":")[2])
             seed = link_seed(spec.run.seed, "control", i, 0)
-            self.imp[i] = LinkImpairment(params_from_dict(prm), seed, spec.run.sample_period)
+            self.imp[i] = FaultInjector(params_from_dict(prm), seed, spec.run.sample_period)
         # Lockstep inputs (every control link, and the leader's reference), in stamp order.
         sources = [*self._vehicle_ids, *([LEADER] if self.run.has_leader else [])]
         ts = spec.run.sample_period

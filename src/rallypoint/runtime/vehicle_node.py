@@ -37,7 +37,7 @@ from rallypoint.runtime.clock import (
     sorted_tail,
 )
 from rallypoint.runtime.fault_script import FaultScript
-from rallypoint.runtime.impairment import LinkImpairment, link_seed, params_from_dict
+from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
@@ -103,12 +103,12 @@ class VehicleNode:
         self.lockstep = spec.run.clock == "lockstep"
         self.script = FaultScript(spec.run.faults, f"vehicle-{spec.id}")
         # Receiver-side impairment per input link, each with its own seeded stream.
-        self.imp: dict[int, LinkImpairment] = {}
+        self.imp: dict[int, FaultInjector] = {}
         for name, prm in spec.impair.items():
             kind, _, peer = name.partition(":")
             src = SENSOR if kind == "sensor" else int(peer)
             seed = link_seed(spec.run.seed, kind, 0 if src == SENSOR else src, spec.id)
-            self.imp[src] = LinkImpairment(params_from_dict(prm), seed, reorder_extra=ts)
+            self.imp[src] = FaultInjector(params_from_dict(prm), seed, reorder_extra=ts)
         # Lockstep: every input goes through a link that admits stamps in order and applies
         # its faults per stamp, so the run is the same whatever order the transport kept.
         self.links: dict[int, LockstepLink[float | EstimateMsg]] = (
@@ -185,7 +185,7 @@ class VehicleNode:
             self._arm(nk)
 
     def _impaired(
-        self, imp: LinkImpairment, source: int, k: int, value: float | EstimateMsg, now: int
+        self, imp: FaultInjector, source: int, k: int, value: float | EstimateMsg, now: int
     ) -> None:
         """Realtime, lock held: apply the link's faults, delays by timers (lockstep has its
         :class:`LockstepLink` per input)."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from rallypoint.model.disturbance import DisturbanceShape
+from rallypoint.model.link_faults import LinkFaults
 
 Vector = tuple[float, ...]
 Matrix = tuple[tuple[float, ...], ...]
@@ -152,19 +153,13 @@ class CriteriaSpec:
     settle_window: float = 1.0
 
 
-@dataclass(frozen=True)
-class LinkImpairment:
-    """Impairment of one directed link ``src -> dst`` (applied at the receiver ``dst``)."""
+@dataclass(frozen=True, kw_only=True)
+class LinkImpairment(LinkFaults):
+    """The faults (:class:`LinkFaults`) of one directed link ``src -> dst``, applied at the
+    receiver ``dst``."""
 
     src: int
     dst: int
-    loss: float = 0.0
-    burst_length: float = 1.0
-    delay: float = 0.0
-    jitter: float = 0.0
-    jitter_distribution: str = "uniform"
-    duplicate: float = 0.0
-    reorder: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -178,19 +173,13 @@ class Outage:
 
 
 @dataclass(frozen=True)
-class NetworkSpec:
-    """Default impairment for every directed link, per-link overrides and outages.
+class NetworkSpec(LinkFaults):
+    """The default faults (:class:`LinkFaults`) of every directed link, per-link overrides,
+    outages, and what a vehicle does with a stale estimate.
 
     ``links`` holds fully resolved overrides (defaults filled in); use :meth:`impairment`.
     """
 
-    loss: float = 0.0
-    burst_length: float = 1.0
-    delay: float = 0.0
-    jitter: float = 0.0
-    jitter_distribution: str = "uniform"
-    duplicate: float = 0.0
-    reorder: float = 0.0
     staleness: str = "hold"
     impair_sensor: bool = False
     impair_control: bool = False
@@ -202,17 +191,7 @@ class NetworkSpec:
         for link in self.links:
             if (link.src, link.dst) == (src, dst):
                 return link
-        return LinkImpairment(
-            src,
-            dst,
-            self.loss,
-            self.burst_length,
-            self.delay,
-            self.jitter,
-            self.jitter_distribution,
-            self.duplicate,
-            self.reorder,
-        )
+        return LinkImpairment(src=src, dst=dst, **self.faults())
 
 
 @dataclass(frozen=True)

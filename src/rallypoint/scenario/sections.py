@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from rallypoint.model.link_faults import FAULT_FIELDS
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.schema import (
     CANCELLATIONS,
@@ -51,7 +52,7 @@ from rallypoint.scenario.validate import (
 )
 
 FloatArray = NDArray[np.float64]
-_IMPAIR = ("loss", "burst_length", "delay", "jitter", "jitter_distribution", "duplicate", "reorder")
+_IMPAIR = FAULT_FIELDS
 _LEADER_KEY_PROFILE = {
     "x0": "constant",
     "low": "square",
@@ -319,8 +320,8 @@ def parse_timing(top: Table) -> TimingSpec:
 
 def _impairment(t: Table, base: LinkImpairment, src: int, dst: int) -> LinkImpairment:
     return LinkImpairment(
-        src,
-        dst,
+        src=src,
+        dst=dst,
         loss=t.number("loss", base.loss, ge=0, lt=1),
         burst_length=t.number("burst_length", base.burst_length, ge=1),
         delay=to_duration(t.raw("delay", base.delay), t.source, t.key("delay")),
@@ -338,7 +339,7 @@ def parse_network(top: Table, graph: GraphSpec, controller: str = "leaderless") 
     t = top.sub(
         "network", (*_IMPAIR, "staleness", "impair_sensor", "impair_control", "link", "outage")
     )
-    base = _impairment(t, LinkImpairment(0, 0), 0, 0)
+    base = _impairment(t, LinkImpairment(src=0, dst=0), 0, 0)
     edge_set = {(i, j) for i, j, _ in graph.edges}
     links: list[LinkImpairment] = []
     for idx, item in enumerate(
@@ -402,13 +403,7 @@ def parse_network(top: Table, graph: GraphSpec, controller: str = "leaderless") 
             '"aligned"',
         )
     spec = NetworkSpec(
-        loss=base.loss,
-        burst_length=base.burst_length,
-        delay=base.delay,
-        jitter=base.jitter,
-        jitter_distribution=base.jitter_distribution,
-        duplicate=base.duplicate,
-        reorder=base.reorder,
+        **base.faults(),
         staleness=staleness,
         impair_sensor=t.boolean("impair_sensor", False),
         impair_control=t.boolean("impair_control", False),
