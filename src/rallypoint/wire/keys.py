@@ -208,7 +208,6 @@ class Keys:
         return f"{self.prefix}/vehicle/*/health"
 
     @property
-    @property
     def alive_all(self) -> str:
         """Every liveliness token of the fleet."""
         return f"{self.prefix}/alive/**"
