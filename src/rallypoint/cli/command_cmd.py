@@ -9,7 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rallypoint.runtime.session import ZenohNode, ZenohSettings
+from rallypoint.runtime.session import SessionError, ZenohNode, ZenohSettings
+from rallypoint.runtime.tls import CredentialError, explain_failure
+from rallypoint.runtime.tls_args import add_credential_arguments, hand_credentials
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import CommandMsg
@@ -28,18 +30,21 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--connect", action="append", default=[], help="Zenoh endpoint of the fleet")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where to look for run.json")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the leader")
+    add_credential_arguments(p, "operator")
     p.set_defaults(run=run)
 
 
-def _endpoints(fleet: str, runs: Path) -> list[str]:
+def _endpoints(fleet: str, runs: Path) -> tuple[list[str], Path | None]:
+    """The run's endpoints, and its operator bundle if it is a secure run."""
     for info in sorted(runs.glob("*/run.json"), key=lambda p: p.stat().st_mtime, reverse=True):
         try:
             data = json.loads(info.read_text())
         except (OSError, ValueError):
             continue
         if data.get("fleet") == fleet:
-            return [str(e) for e in data.get("connect", [])]
-    return []
+            bundle = info.parent / str(data["operator"]) if data.get("operator") else None
+            return [str(e) for e in data.get("connect", [])], bundle
+    return [], None
 
 
 async def _send(keys: Keys, settings: ZenohSettings, x0: float, timeout: float) -> bool:
@@ -60,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"rallypoint command: error: --fleet: {exc}", file=sys.stderr)
         return 2
-    connect = args.connect or _endpoints(args.fleet, args.runs)
+    found, bundle = _endpoints(args.fleet, args.runs)
+    connect = args.connect or found
+    if bundle is not None and not (args.bundle or args.cert or args.credentials):
+        args.bundle = str(bundle)
     if not connect:
         print(
             f"rallypoint command: error: --connect: no endpoint given and no run of fleet "
@@ -68,8 +76,23 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    settings = ZenohSettings(mode="peer", connect=tuple(connect), listen=("tcp/127.0.0.1:0",))
-    if not asyncio.run(_send(keys, settings, args.rally_point, args.timeout)):
+    try:
+        creds = hand_credentials(args, "operator", connect)
+    except CredentialError as exc:
+        print(f"rallypoint command: error: {exc}", file=sys.stderr)
+        return 2
+    if creds is None:
+        settings = ZenohSettings(mode="peer", connect=tuple(connect), listen=("tcp/127.0.0.1:0",))
+    else:  # a client of the fleet's router, or an error: never a session with zero peers
+        extra = creds.client_extra(args.timeout)
+        settings = ZenohSettings(mode="client", connect=tuple(connect), extra=extra)
+    try:
+        sent = asyncio.run(_send(keys, settings, args.rally_point, args.timeout))
+    except SessionError:
+        code, why = explain_failure(connect, creds)
+        print(f"rallypoint command: error: cannot join the fleet: {why}", file=sys.stderr)
+        return code
+    if not sent:
         print(f"rallypoint command: fleet {args.fleet!r} has no leader alive", file=sys.stderr)
         return 1
     print(f"rally point of fleet {args.fleet} set to {args.rally_point:g}")

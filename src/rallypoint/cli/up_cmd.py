@@ -16,6 +16,7 @@ from rallypoint.cli.common import (
     positive_float,
 )
 from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
+from rallypoint.runtime.tls import CredentialError
 from rallypoint.wire.keys import ROLES
 
 
@@ -68,6 +69,23 @@ def add_parser(sub: Any) -> None:
         default="auto",
         help="Zenoh links: mesh (peer to peer, gossip), router (the launcher routes, "
         "processes are clients), auto (mesh up to 12 vehicles)",
+    )
+    sec = p.add_mutually_exclusive_group()
+    sec.add_argument(
+        "--secure",
+        dest="security",
+        action="store_const",
+        const="mtls",
+        help="mTLS: a CA for the run, a certificate per process, the launcher as the only "
+        "(TLS) router with an ACL from the graph (default whenever an endpoint leaves "
+        "loopback; docs/runtime.md, Security)",
+    )
+    sec.add_argument(
+        "--insecure",
+        dest="security",
+        action="store_const",
+        const="none",
+        help="no authentication, even on a non-loopback endpoint (anyone who reaches it joins)",
     )
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -142,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         rerun_url=url,
         web_port=args.web_port,
         grpc_port=args.grpc_port,
+        security=args.security,
     )
     launcher = Launcher(res, opts)
     print(
@@ -149,7 +168,13 @@ def run(args: argparse.Namespace) -> int:
         f"{res.scenario.timing.clock}",
         file=sys.stderr,
     )
-    result = asyncio.run(_launch(launcher))
+    try:
+        result = asyncio.run(_launch(launcher))
+    except CredentialError as exc:
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 2
+    if result.summary.get("security") == "none" and args.security == "none":
+        print("rallypoint up: warning: --insecure: the fleet was open to anyone", file=sys.stderr)
     from rallypoint.report.fleet_table import render_fleet_summary
 
     if args.json:

@@ -132,12 +132,17 @@ def access_control(plan: AccessPlan) -> dict[str, Any]:
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
+    prefix = Keys(plan.fleet).prefix
     for name, g in plan.grants().items():
         ids: list[str] = []
         for suffix, messages, flow, keys in (
             ("publish", _PUBLISH, "ingress", g.publish),
             ("subscribe", _SUBSCRIBE, "ingress", g.hear),
             ("receive", _PUBLISH, "egress", g.hear),
+            # A declared publisher sends only once it has heard that a subscriber exists,
+            # and a rule matches a declaration only if it includes it: the physics'
+            # vehicle/*/control and the dashboard's <prefix>/** need the whole prefix.
+            ("matching", _SUBSCRIBE, "egress", [f"{prefix}/**"] if g.publish else []),
             ("token", _TOKEN, "ingress", g.tokens),
             ("watch", _WATCH, "ingress", g.watch),
             ("see-tokens", _TOKEN, "egress", g.watch),

@@ -22,15 +22,18 @@ import numpy as np
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
+from rallypoint.fleet.secure_launch import SecureFleet, check_topology, choose_mode, secure_fleet
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import outcome_fields, write_json
-from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
+from rallypoint.runtime.briefs import DashboardBrief, RunInfo
+from rallypoint.runtime.briefs import write_brief as _write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
+from rallypoint.runtime.tls import EXIT_CONFIG, CredentialError, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import decode, encode
@@ -80,6 +83,8 @@ class LaunchOptions:
     rerun_url: str | None = None
     web_port: int | None = None
     grpc_port: int | None = None
+    #: "mtls" | "none" | "auto" (docs/runtime.md, "Security"); None: the scenario's
+    security: str | None = None
 
 
 @dataclass
@@ -120,6 +125,8 @@ class Launcher:
         self.names: dict[int, str] = {}
         self.run_phase_s: float | None = None
         self._last_progress = 0.0
+        self.secure: SecureFleet | None = None  # set by _zenoh() in mtls
+        self.config_error = False  # a child refused its credentials: exit 2
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
         # it is up (the fleet cannot know it is coming, so it does not wait for it).
@@ -142,9 +149,16 @@ class Launcher:
         mode = "peer" if mode == "router" else mode
         connect = env_connect() or tuple(z.connect)
         listen = tuple(self.opts.listen) or tuple(z.listen)
+        security = choose_mode(self.opts.security or self.scn.security.mode, (*listen, *connect))
+        user_listen = bool(listen)
         if not listen and not connect:
             listen = (loopback_endpoint(free_tcp_port()),)
         topology = self.opts.topology
+        if security == "mtls":
+            check_topology(topology)
+            if connect:
+                raise CredentialError("mtls: the launcher must be the router (no zenoh.connect)")
+            topology = "router"
         if topology == "auto":
             topology = "mesh" if self.res.topology.n <= MESH_MAX else "router"
         own_mode = mode
@@ -175,6 +189,10 @@ class Launcher:
             "config_file": z.config_file or None,
         }
         self.seeds = seeds
+        if security == "mtls":
+            self.secure = secure_fleet(self.res, self.fleet, listen, user_listen)
+            self.seeds = self.secure.connect
+            return self.secure.router_settings(mine), self.secure.child_zenoh(child)
         return mine, child
 
     def _prepare(self, child_zenoh: dict[str, Any]) -> dict[str, Path]:
@@ -193,6 +211,7 @@ class Launcher:
         )
         self.run_info = run
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_brief = self.secure.write_brief if self.secure else _write_brief
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
         # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
         report = design_report(self.res, with_delay_margin=False)
@@ -308,7 +327,10 @@ class Launcher:
             failed = [(p, c) for p, c in codes if c not in (None, 0)]
             if failed:
                 for p, c in failed:
-                    self.died.append(f"{self.names[p.pid]} (pid {p.pid}) exited with code {c}")
+                    name = self.names[p.pid]
+                    why = last_error_line(self.run_dir / "logs" / f"{name}.log")
+                    self.died.append(f"{name} (pid {p.pid}) exited with code {c}{why}")
+                    self.config_error |= c == EXIT_CONFIG
                 self.done.set()
                 return
             # the dashboard runs until it is stopped: the fleet is done when the rest is
@@ -321,11 +343,24 @@ class Launcher:
 
     async def run(self) -> LaunchResult:
         """The whole run; never raises for a fleet failure (that is in the summary)."""
+        try:
+            return await self._run()
+        finally:
+            if self.secure is not None:
+                self.secure.scrub()  # no private key outlives the run on disk
+
+    async def _run(self) -> LaunchResult:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
+        security = self.secure.run_json() if self.secure else {"security": "none"}
         (self.run_dir / "run.json").write_text(
-            json.dumps({"fleet": self.fleet, "connect": self.seeds})
+            json.dumps({"fleet": self.fleet, "connect": self.seeds, **security})
         )
+        if self.secure is not None:
+            hand = [n for n in briefs if n.split("-")[0] not in self.opts.spawn]
+            if "dashboard" not in briefs and "dashboard" not in self.opts.spawn:
+                hand.append("dashboard")
+            self.secure.write_for_hand(self.run_dir, hand)
         reference = simulate_sampled(
             self.res.law,
             self.res.topology,
@@ -395,6 +430,7 @@ class Launcher:
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")
         code = 0 if summary["converged"] and not self.died and not summary["interrupted"] else 1
+        code = EXIT_CONFIG if self.config_error else code
         return LaunchResult(self.run_dir, summary, code)
 
     def _summary(
@@ -438,6 +474,8 @@ class Launcher:
             "wall_time_s": wall,
             "run_phase_s": self.run_phase_s,
             "zenoh_topology": self.topology_used,
+            "security": "mtls" if self.secure else "none",
+            "cause": self.died[0] if self.died else None,
             "sim_speed": (
                 self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None
             ),

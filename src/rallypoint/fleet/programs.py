@@ -29,7 +29,14 @@ from rallypoint.runtime.briefs import (
     read_brief,
 )
 from rallypoint.runtime.participant import ERROR_PREFIX
-from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
+from rallypoint.runtime.session import (
+    SessionError,
+    env_connect,
+    env_mode,
+    use_fleet_zenoh_runtime,
+)
+from rallypoint.runtime.tls import CredentialError, credentials_in, explain_failure
+from rallypoint.runtime.tls_args import add_credential_arguments, hand_credentials
 from rallypoint.wire.keys import ROLES
 
 
@@ -52,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
         choices=["peer", "client"],
         help="Zenoh mode (default: RALLYPOINT_MODE or the scenario's zenoh.mode)",
     )
+    add_credential_arguments(p, role)
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
     p.add_argument("--duration", type=float, help="override timing.duration [s]")
     p.add_argument("--dashboard", action="store_true", help="wait for the dashboard to be up")
@@ -103,6 +111,15 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
     listen = list(args.listen) or list(zen.listen)
     if not listen and mode == "peer":
         listen = ["tcp/127.0.0.1:0"]  # reachable for gossip, never on every interface
+    identity = role if role != "vehicle" else f"vehicle-{args.id}"
+    try:
+        creds = hand_credentials(args, identity, connect)
+    except CredentialError as exc:
+        raise BriefError(str(exc)) from None
+    extra: dict[str, object] = {}
+    if creds is not None:  # a secure fleet: a client of its router, or nothing at all
+        mode, listen = "client", []
+        extra = creds.client_extra(res.scenario.security.connect_timeout)
     run = RunInfo(
         seed=res.scenario.seed,
         fleet=args.fleet,
@@ -119,6 +136,7 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
             "gossip": zen.gossip,
             "lease_s": zen.lease,
             "config_file": zen.config_file or None,
+            "extra": extra,
         },
         has_leader=res.profile is not None,
         dashboard=bool(args.dashboard),
@@ -207,7 +225,14 @@ def run_role(role: str, args: argparse.Namespace) -> int:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
     use_fleet_zenoh_runtime()
-    return asyncio.run(_supervise(brief))
+    try:
+        return asyncio.run(_supervise(brief))
+    except SessionError:
+        # Never run with zero peers: one line naming the endpoint and why, then exit.
+        settings = brief.run.zenoh_settings()
+        code, why = explain_failure(settings.connect, credentials_in(settings.extra))
+        print(f"rallypoint {role}: error: cannot join the fleet: {why}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

@@ -30,7 +30,9 @@ __all__ = [
     "EXIT_RUNTIME",
     "CredentialError",
     "Credentials",
+    "credentials_in",
     "explain_failure",
+    "last_error_line",
     "read_bundle",
     "read_credentials",
     "require_tls",
@@ -202,3 +204,31 @@ def explain_failure(
         f"router at {endpoint} refused our certificate (not issued by this fleet's CA, "
         "expired, or not for this run)"
     )
+
+
+def credentials_in(extra: Mapping[str, Any]) -> Credentials | None:
+    """The client credentials a Zenoh ``extra`` mapping carries, or None (for diagnosis)."""
+    try:
+        parts = [
+            base64.b64decode(str(extra[_TLS + k])).decode()
+            for k in (
+                "root_ca_certificate_base64",
+                "connect_certificate_base64",
+                "connect_private_key_base64",
+            )
+        ]
+    except (KeyError, ValueError):
+        return None
+    return Credentials(*parts)
+
+
+def last_error_line(log: Path) -> str:
+    """``": <line>"`` for a process log's last ``error:`` line, else ``""`` (for summaries)."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    for line in reversed(lines[-50:]):
+        if ": error: " in line:
+            return ": " + line.strip()[:300]
+    return ""

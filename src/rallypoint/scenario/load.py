@@ -27,6 +27,7 @@ from rallypoint.scenario.sections import (
     parse_leader,
     parse_network,
     parse_rerun,
+    parse_security,
     parse_timing,
     parse_vehicle,
     parse_zenoh,
@@ -49,6 +50,7 @@ _TOP = (
     "network",
     "zenoh",
     "rerun",
+    "security",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -147,6 +149,7 @@ def _build(
     network = parse_network(top, graph)
     zenoh = parse_zenoh(top, base_dir)
     rerun = parse_rerun(top)
+    security = parse_security(top)
     top.done()
     return Scenario(
         source=source,
@@ -166,6 +169,7 @@ def _build(
         zenoh=zenoh,
         rerun=rerun,
         leader=leader,
+        security=security,
     )
 
 
@@ -224,6 +228,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         network=network,
         zenoh=asdict(s.zenoh),
         rerun=asdict(s.rerun),
+        security=asdict(s.security),
     )
     result: dict[str, Any] = _lists(out)
     return result

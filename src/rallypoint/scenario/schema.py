@@ -27,6 +27,7 @@ JITTER_DISTRIBUTIONS = ("uniform", "normal", "exponential")
 STALENESS = ("hold", "predict")
 ZENOH_MODES = ("peer", "client", "router")
 RERUN_SINKS = ("save", "spawn", "serve", "connect", "none")
+SECURITY_MODES = ("auto", "none", "mtls")
 
 
 def disturbance_matrices(shape: str, omega: float | None) -> tuple[Matrix, Vector]:
@@ -243,6 +244,20 @@ class RerunSpec:
 
 
 @dataclass(frozen=True)
+class SecuritySpec:
+    """``[security]``: who may join the fleet's Zenoh network (docs/runtime.md, "Security").
+
+    ``mode = "mtls"``: a CA per run, a certificate per process, one TLS router with an
+    access-control list cut from the graph; ``"none"``: open (loopback only, unless forced);
+    ``"auto"``: mtls as soon as any endpoint is not on loopback. ``connect_timeout``: how
+    long a secure process tries to reach the router before it exits with the reason.
+    """
+
+    mode: str = "auto"
+    connect_timeout: float = 10.0
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A fully resolved scenario; ``n`` is the vehicle count, ``source`` the file read."""
 
@@ -263,3 +278,4 @@ class Scenario:
     zenoh: ZenohSpec
     rerun: RerunSpec
     leader: LeaderSpec | None = None
+    security: SecuritySpec = SecuritySpec()

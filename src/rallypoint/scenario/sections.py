@@ -21,6 +21,7 @@ from rallypoint.scenario.schema import (
     JITTER_DISTRIBUTIONS,
     LEADER_PROFILES,
     RERUN_SINKS,
+    SECURITY_MODES,
     STALENESS,
     ZENOH_MODES,
     CriteriaSpec,
@@ -34,6 +35,7 @@ from rallypoint.scenario.schema import (
     NetworkSpec,
     Outage,
     RerunSpec,
+    SecuritySpec,
     TimingSpec,
     VehicleSpec,
     ZenohSpec,
@@ -476,6 +478,17 @@ def parse_rerun(top: Table) -> RerunSpec:
         url=url,
         web_port=t.integer("web_port", 9090, ge=1, le=65535),
         grpc_port=t.integer("grpc_port", 9876, ge=1, le=65535),
+    )
+    t.done()
+    return spec
+
+
+def parse_security(top: Table) -> SecuritySpec:
+    """``[security]``: ``mode`` (auto | none | mtls) and the clients' ``connect_timeout``."""
+    t = top.sub("security", ("mode", "connect_timeout"))
+    spec = SecuritySpec(
+        mode=t.choice("mode", SECURITY_MODES, "auto"),
+        connect_timeout=t.number("connect_timeout", 10.0, gt=0),
     )
     t.done()
     return spec
