@@ -7,10 +7,14 @@ security) arriving, so a test fails if the observer could not have seen anything
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -19,7 +23,7 @@ from rallypoint.fleet.acl import AccessPlan, access_control
 from rallypoint.fleet.security import FleetCA
 from rallypoint.runtime.ports import free_tcp_port
 from rallypoint.runtime.session import SessionError, ZenohSettings, open_session
-from rallypoint.runtime.tls import EXIT_CONFIG, Credentials, explain_failure
+from rallypoint.runtime.tls import EXIT_CONFIG, Credentials, explain_failure, write_private
 
 pytestmark = pytest.mark.slow
 TIMEOUT = 1.5
@@ -227,3 +231,49 @@ def test_without_security_the_same_forgery_arrives() -> None:
     time.sleep(0.4)
     _close(v2, obs, r)
     assert heard.items == [b"forged"]
+
+
+def _command(*args: str) -> subprocess.CompletedProcess[str]:
+    argv = [sys.executable, "-m", "rallypoint.cli.main", "command", "--timeout", "3", *args]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=60)
+
+
+def test_rallypoint_command_with_the_operator_bundle(router: Router, tmp_path: Path) -> None:
+    from rallypoint.wire.codec import decode
+    from rallypoint.wire.messages import CommandMsg
+
+    fleet = router.prefix.split("/")[1]
+    leader = router.client("leader")
+    token = leader.liveliness().declare_token(f"{router.prefix}/alive/leader/0")
+    heard = Heard(leader, f"{router.prefix}/leader/command")
+    run = tmp_path / "runs" / "r1"
+    run.mkdir(parents=True)
+    op = router.ca.credentials("operator").bundle(fleet=fleet)
+    write_private(run / "operator.json", op)
+    (run / "run.json").write_text(
+        json.dumps({"fleet": fleet, "connect": [router.endpoint], "operator": "operator.json"})
+    )
+    try:
+        ok = _command("--fleet", fleet, "--rally-point", "7", "--runs", str(tmp_path / "runs"))
+        assert ok.returncode == 0, ok.stderr
+        # A vehicle's certificate may not command the leader: it sees the leader's token (every
+        # process watches alive/**), its put is dropped at the router, silently.
+        thief = tmp_path / "v2.json"
+        write_private(thief, router.ca.credentials("vehicle-2").bundle())
+        _command(
+            "--fleet",
+            fleet,
+            "--rally-point",
+            "9",
+            "--connect",
+            router.endpoint,
+            "--bundle",
+            str(thief),
+        )
+        none = _command("--fleet", fleet, "--rally-point", "9", "--connect", router.endpoint)
+        assert none.returncode == 2 and "needs --cert/--key/--ca" in none.stderr
+        time.sleep(0.3)
+    finally:
+        del token
+        _close(leader)
+    assert [decode(p, CommandMsg).x0 for p in heard.items] == [7.0]
