@@ -7,8 +7,9 @@ COPY src ./src
 COPY agents ./agents
 COPY configs ./configs
 RUN pip install --no-cache-dir -e .
-# Processes find the router through the environment (see compose.yaml).
+# Processes find the router through the environment (see compose.yaml); the fleet is
+# secure (mtls): certificates arrive as secrets under /run/secrets, never in the image.
 ENV RALLYPOINT_MODE=client \
-    RALLYPOINT_CONNECT=tcp/router:7447
+    RALLYPOINT_CONNECT=tls/router:7447
 ENTRYPOINT ["rallypoint"]
 CMD ["--help"]

@@ -11,6 +11,7 @@ and the control experiment shows the same forged stop does stop an open (``none`
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from rallypoint.fleet.procs import stop_all
 from rallypoint.fleet.security import FleetCA
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.ports import free_tcp_port
@@ -286,3 +288,93 @@ def test_up_refuses_an_open_endpoint_unless_insecure(tmp_path: Path) -> None:
         [*argv, "--secure", "--topology", "mesh"], capture_output=True, text=True, timeout=60
     )
     assert p.returncode == 2 and "--topology mesh" in p.stderr
+
+
+def test_compose_wiring_secure_router_elsewhere_equals_reference(tmp_path: Path) -> None:
+    # docker/compose.yaml without Docker: `rallypoint certs`, a router with the ACL, and the
+    # launcher, physics and vehicles each started by hand with only its own certificate.
+    port = free_tcp_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    fleet = f"compose{time.time_ns() % 10**8}"
+    scenario = config("paper-leaderless")
+    secrets = tmp_path / "secrets"
+    made = subprocess.run(
+        [*CLI, "certs", scenario, "--fleet", fleet, "--out", str(secrets)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert made.returncode == 0, made.stderr
+
+    def creds(name: str) -> list[str]:
+        return [
+            "--cert",
+            str(secrets / f"{name}.crt"),
+            "--key",
+            str(secrets / f"{name}.key"),
+            "--ca",
+            str(secrets / "ca.crt"),
+        ]
+
+    env = {**os.environ, "RALLYPOINT_CONNECT": endpoint, "RALLYPOINT_MODE": "client"}
+    common = ["--config", scenario, "--fleet", fleet, "--clock", "lockstep", "--duration", "3"]
+    log = (tmp_path / "procs.log").open("w")
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(argv: list[str]) -> subprocess.Popen[bytes]:
+        p = subprocess.Popen(argv, env=env, stdout=log, stderr=log, cwd=tmp_path)
+        procs.append(p)
+        return p
+
+    try:
+        start(
+            [
+                *CLI,
+                "router",
+                "--listen",
+                endpoint,
+                "--config",
+                scenario,
+                "--fleet",
+                fleet,
+                *creds("router"),
+            ]
+        )
+        time.sleep(1.0)
+        launcher = start(
+            [
+                *CLI,
+                "up",
+                scenario,
+                "--spawn",
+                "none",
+                "--fleet",
+                fleet,
+                "--secure",
+                "--clock",
+                "lockstep",
+                "--duration",
+                "3",
+                "--runs",
+                str(tmp_path / "runs"),
+                "--quiet",
+                *creds("launcher"),
+            ]
+        )
+        hand = [start([*CLI, "physics", *common, *creds("physics")])]
+        hand += [
+            start([*CLI, "vehicle", *common, "--id", str(i), *creds(f"vehicle-{i}")])
+            for i in range(1, 6)
+        ]
+        launcher_code = launcher.wait(timeout=180)
+        codes = [p.wait(timeout=60) for p in hand]
+    finally:
+        stop_all(procs, grace_s=3.0)
+        log.close()
+    text = (tmp_path / "procs.log").read_text()
+    assert codes == [0] * 6, text[-3000:]
+    run_dir = next((tmp_path / "runs").iterdir())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert launcher_code == 1 and summary["died"] == [] and summary["security"] == "mtls"
+    with np.load(run_dir / "truth.npz") as truth:
+        np.testing.assert_allclose(truth["x"], _reference(scenario, 3.0), rtol=0, atol=1e-9)

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 from rallypoint import __version__
 from rallypoint.cli import (
+    certs_cmd,
     command_cmd,
     design_cmd,
     process_cmd,
@@ -22,7 +23,16 @@ from rallypoint.cli import (
 )
 from rallypoint.scenario.errors import ConfigError
 
-COMMANDS = (design_cmd, simulate_cmd, up_cmd, sweep_cmd, command_cmd, router_cmd, process_cmd)
+COMMANDS = (
+    design_cmd,
+    simulate_cmd,
+    up_cmd,
+    sweep_cmd,
+    command_cmd,
+    router_cmd,
+    certs_cmd,
+    process_cmd,
+)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -14,6 +14,8 @@ import sys
 from typing import Any
 
 from rallypoint.runtime.session import SessionError, ZenohNode, ZenohSettings
+from rallypoint.runtime.tls import CredentialError, require_tls
+from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
 
 
 def add_parser(sub: Any) -> None:
@@ -30,6 +32,9 @@ def add_parser(sub: Any) -> None:
         help="endpoint to listen on (repeatable), default tcp/0.0.0.0:7447",
     )
     p.add_argument("--connect", action="append", default=[], help="other routers to join")
+    add_credential_arguments(p, "router")
+    p.add_argument("--config", help="mtls: the scenario whose graph the ACL is cut from")
+    p.add_argument("--fleet", help="mtls: the fleet name (the ACL's key prefix)")
     p.set_defaults(run=run)
 
 
@@ -44,17 +49,38 @@ async def _serve(settings: ZenohSettings) -> None:
     print("rallypoint router: stopped", flush=True)
 
 
+def _secure_extra(args: argparse.Namespace, listen: tuple[str, ...]) -> dict[str, Any]:
+    """mtls: TLS only, client certificates required, the ACL from the scenario's graph."""
+    creds = given_credentials(args, "router")
+    if creds is None:
+        if any(e.startswith("tls/") for e in listen):
+            raise CredentialError("--listen tls/...: needs --cert/--key/--ca (rallypoint certs)")
+        return {}
+    require_tls(listen, "--listen")
+    if not args.config or not args.fleet:
+        raise CredentialError("mtls: --config SCENARIO and --fleet NAME give the router its ACL")
+    from rallypoint.cli.common import load_resolved
+    from rallypoint.fleet.acl import access_control
+    from rallypoint.fleet.secure_launch import access_plan
+
+    plan = access_plan(load_resolved(args.config, {}), args.fleet, launcher_is_router=False)
+    return creds.router_extra(access_control(plan))
+
+
 def run(args: argparse.Namespace) -> int:
     """Serve until stopped; exit 2 if the endpoint cannot be bound."""
+    listen = tuple(args.listen or ["tcp/0.0.0.0:7447"])
     try:
+        extra = _secure_extra(args, listen)
         settings = ZenohSettings(
             mode="router",
-            listen=tuple(args.listen or ["tcp/0.0.0.0:7447"]),
+            listen=listen,
             connect=tuple(args.connect),
             multicast_scouting=False,
+            extra=extra,
         )
         asyncio.run(_serve(settings))
-    except SessionError as exc:
+    except (SessionError, CredentialError) as exc:
         print(f"rallypoint router: error: {exc}", file=sys.stderr)
         return 2
     return 0

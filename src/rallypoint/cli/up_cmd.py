@@ -17,6 +17,7 @@ from rallypoint.cli.common import (
 )
 from rallypoint.fleet.launcher import Launcher, LaunchOptions, LaunchResult
 from rallypoint.runtime.tls import CredentialError
+from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
 from rallypoint.wire.keys import ROLES
 
 
@@ -87,6 +88,7 @@ def add_parser(sub: Any) -> None:
         const="none",
         help="no authentication, even on a non-loopback endpoint (anyone who reaches it joins)",
     )
+    add_credential_arguments(p, "launcher")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
@@ -162,6 +164,11 @@ def run(args: argparse.Namespace) -> int:
         grpc_port=args.grpc_port,
         security=args.security,
     )
+    try:
+        opts.credentials = given_credentials(args, "launcher")
+    except CredentialError as exc:
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 2
     launcher = Launcher(res, opts)
     print(
         f"rallypoint up: run {launcher.run_id}, fleet {launcher.fleet}, N = {res.topology.n}, "

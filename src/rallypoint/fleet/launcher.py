@@ -22,7 +22,13 @@ import numpy as np
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.procs import ChildProcesses
-from rallypoint.fleet.secure_launch import SecureFleet, check_topology, choose_mode, secure_fleet
+from rallypoint.fleet.secure_launch import (
+    SecureFleet,
+    check_topology,
+    choose_mode,
+    external_router,
+    secure_fleet,
+)
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
@@ -33,7 +39,7 @@ from rallypoint.runtime.briefs import DashboardBrief, RunInfo
 from rallypoint.runtime.briefs import write_brief as _write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
-from rallypoint.runtime.tls import EXIT_CONFIG, CredentialError, last_error_line
+from rallypoint.runtime.tls import EXIT_CONFIG, Credentials, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import decode, encode
@@ -85,6 +91,8 @@ class LaunchOptions:
     grpc_port: int | None = None
     #: "mtls" | "none" | "auto" (docs/runtime.md, "Security"); None: the scenario's
     security: str | None = None
+    #: the launcher's own certificate, for mtls through a router elsewhere
+    credentials: Credentials | None = None
 
 
 @dataclass
@@ -127,6 +135,7 @@ class Launcher:
         self._last_progress = 0.0
         self.secure: SecureFleet | None = None  # set by _zenoh() in mtls
         self.config_error = False  # a child refused its credentials: exit 2
+        self.security = "none"
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
         # it is up (the fleet cannot know it is coming, so it does not wait for it).
@@ -154,10 +163,9 @@ class Launcher:
         if not listen and not connect:
             listen = (loopback_endpoint(free_tcp_port()),)
         topology = self.opts.topology
+        self.security = security
         if security == "mtls":
             check_topology(topology)
-            if connect:
-                raise CredentialError("mtls: the launcher must be the router (no zenoh.connect)")
             topology = "router"
         if topology == "auto":
             topology = "mesh" if self.res.topology.n <= MESH_MAX else "router"
@@ -189,6 +197,10 @@ class Launcher:
             "config_file": z.config_file or None,
         }
         self.seeds = seeds
+        if security == "mtls" and connect:
+            timeout = self.scn.security.connect_timeout
+            o = self.opts
+            return external_router(mine, connect, o.credentials, o.spawn, timeout), child
         if security == "mtls":
             self.secure = secure_fleet(self.res, self.fleet, listen, user_listen)
             self.seeds = self.secure.connect
@@ -352,7 +364,7 @@ class Launcher:
     async def _run(self) -> LaunchResult:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
-        security = self.secure.run_json() if self.secure else {"security": "none"}
+        security = self.secure.run_json() if self.secure else {"security": self.security}
         (self.run_dir / "run.json").write_text(
             json.dumps({"fleet": self.fleet, "connect": self.seeds, **security})
         )
@@ -474,7 +486,7 @@ class Launcher:
             "wall_time_s": wall,
             "run_phase_s": self.run_phase_s,
             "zenoh_topology": self.topology_used,
-            "security": "mtls" if self.secure else "none",
+            "security": self.security,
             "cause": self.died[0] if self.died else None,
             "sim_speed": (
                 self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None

@@ -91,6 +91,7 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
     # Imported here: a process started from a brief file needs no scenario code (and the
     # scenario package pulls in scipy, ~10 MB of resident memory per vehicle).
     from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
+    from rallypoint.fleet.secure_launch import choose_mode
     from rallypoint.scenario.errors import ConfigError
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
@@ -116,6 +117,11 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
         creds = hand_credentials(args, identity, connect)
     except CredentialError as exc:
         raise BriefError(str(exc)) from None
+    if creds is None and choose_mode(res.scenario.security.mode, [*connect, *listen]) == "mtls":
+        raise BriefError(
+            f"--connect {' '.join(connect)}: this fleet is reachable from the network; "
+            "give --cert/--key/--ca (or --credentials DIR), or set [security] mode = 'none'"
+        )
     extra: dict[str, object] = {}
     if creds is not None:  # a secure fleet: a client of its router, or nothing at all
         mode, listen = "client", []

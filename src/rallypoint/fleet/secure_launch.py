@@ -38,13 +38,15 @@ from rallypoint.runtime.briefs import (
     write_brief,
 )
 from rallypoint.runtime.session import ZenohSettings
-from rallypoint.runtime.tls import CredentialError, require_tls, write_private
+from rallypoint.runtime.tls import CredentialError, Credentials, require_tls, write_private
 from rallypoint.scenario.resolve import Resolved
 
 __all__ = [
     "SecureFleet",
+    "access_plan",
     "check_topology",
     "choose_mode",
+    "external_router",
     "identity_of",
     "is_loopback",
     "secure_fleet",
@@ -186,28 +188,62 @@ class SecureFleet:
                 )
 
 
+def access_plan(res: Resolved, fleet: str, *, launcher_is_router: bool = True) -> AccessPlan:
+    """The facts of a resolved scenario the router's ACL is cut from."""
+    from rallypoint.model.design import Controller
+
+    topo = res.topology
+    follows = res.design.controller is Controller.LEADER_FOLLOWER and res.design.uses_absolute
+    return AccessPlan(
+        fleet=fleet,
+        neighbours={i + 1: [j + 1 for j in sorted(topo.neighbours(i))] for i in range(topo.n)},
+        hears_leader=frozenset(i + 1 for i in range(topo.n) if follows and topo.b[i] > 0),
+        leader=res.profile is not None,
+        lockstep=res.scenario.timing.clock == "lockstep",
+        launcher_is_router=launcher_is_router,
+    )
+
+
 def secure_fleet(
     res: Resolved, fleet: str, listen: Sequence[str], user_listen: bool
 ) -> SecureFleet:
     """The :class:`SecureFleet` of a resolved scenario (``listen``: the launcher's endpoints;
     the default loopback one becomes TLS, one the user gave must already be ``tls/``)."""
-    from rallypoint.model.design import Controller
-
-    topo = res.topology
-    leader = res.profile is not None
-    follows = res.design.controller is Controller.LEADER_FOLLOWER and res.design.uses_absolute
-    plan = AccessPlan(
-        fleet=fleet,
-        neighbours={i + 1: [j + 1 for j in sorted(topo.neighbours(i))] for i in range(topo.n)},
-        hears_leader=frozenset(i + 1 for i in range(topo.n) if follows and topo.b[i] > 0),
-        leader=leader,
-        lockstep=res.scenario.timing.clock == "lockstep",
-    )
     if not user_listen:
         listen = [e.replace("tcp/", "tls/", 1) for e in listen]
     return SecureFleet(
-        plan, listen, n=topo.n, connect_timeout_s=res.scenario.security.connect_timeout
+        access_plan(res, fleet),
+        listen,
+        n=res.topology.n,
+        connect_timeout_s=res.scenario.security.connect_timeout,
     )
+
+
+def external_router(
+    mine: ZenohSettings,
+    connect: Sequence[str],
+    creds: Credentials | None,
+    spawn: Iterable[str],
+    timeout_s: float,
+) -> ZenohSettings:
+    """The launcher as one more client of a secure router elsewhere (docker/compose.yaml).
+
+    Its certificate (CN ``launcher``) comes from ``rallypoint certs``, like every other
+    process's; so it spawns nothing: those processes bring their own.
+    """
+    require_tls(connect, "zenoh.connect")
+    if creds is None:
+        raise CredentialError(
+            f"mtls through the router at {connect[0]}: give the launcher's own "
+            "--cert/--key/--ca (from `rallypoint certs`)"
+        )
+    if list(spawn):
+        raise CredentialError(
+            "mtls through an external router: processes bring their own certificates "
+            "from `rallypoint certs`; start them by hand (--spawn none)"
+        )
+    extra = {**mine.extra, **creds.client_extra(timeout_s)}
+    return dataclasses.replace(mine, mode="client", listen=(), extra=extra)
 
 
 def check_topology(topology: str) -> None:

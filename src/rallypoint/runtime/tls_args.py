@@ -21,7 +21,7 @@ from rallypoint.runtime.tls import (
     require_tls,
 )
 
-__all__ = ["add_credential_arguments", "hand_credentials"]
+__all__ = ["add_credential_arguments", "given_credentials", "hand_credentials"]
 
 
 def add_credential_arguments(p: argparse.ArgumentParser, identity: str) -> None:
@@ -38,23 +38,29 @@ def add_credential_arguments(p: argparse.ArgumentParser, identity: str) -> None:
     g.add_argument("--bundle", help="a credentials bundle (JSON, 0600): runs/<id>/operator.json")
 
 
+def given_credentials(args: argparse.Namespace, identity: str) -> Credentials | None:
+    """The credentials the arguments name, read and checked; None when none are given."""
+    given = [f for f in ("cert", "key", "ca") if getattr(args, f, None)]
+    if getattr(args, "bundle", None):
+        return read_bundle(args.bundle)[0]
+    if getattr(args, "credentials", None):
+        d = Path(args.credentials)
+        return read_credentials(d / f"{identity}.crt", d / f"{identity}.key", d / "ca.crt")
+    if not given:
+        return None
+    missing = sorted({"cert", "key", "ca"} - set(given))
+    if missing:
+        shown = ", ".join(f"--{m}" for m in missing)
+        raise CredentialError(f"--cert, --key and --ca go together; missing {shown}")
+    return read_credentials(args.cert, args.key, args.ca)
+
+
 def hand_credentials(
     args: argparse.Namespace, identity: str, connect: Sequence[str]
 ) -> Credentials | None:
-    """The credentials the arguments name (None: none given); CredentialError if unusable."""
-    creds: Credentials | None = None
-    given = [f for f in ("cert", "key", "ca") if getattr(args, f, None)]
-    if getattr(args, "bundle", None):
-        creds = read_bundle(args.bundle)[0]
-    elif getattr(args, "credentials", None):
-        d = Path(args.credentials)
-        creds = read_credentials(d / f"{identity}.crt", d / f"{identity}.key", d / "ca.crt")
-    elif given:
-        missing = sorted({"cert", "key", "ca"} - set(given))
-        if missing:
-            shown = ", ".join(f"--{m}" for m in missing)
-            raise CredentialError(f"--cert, --key and --ca go together; missing {shown}")
-        creds = read_credentials(args.cert, args.key, args.ca)
+    """:func:`given_credentials`, checked against the endpoints: credentials need ``tls/``
+    endpoints, and a ``tls/`` endpoint needs credentials."""
+    creds = given_credentials(args, identity)
     if creds is not None:
         require_tls(connect, "--connect")
     elif any(e.startswith("tls/") for e in connect):
