@@ -159,3 +159,35 @@ def test_explain_failure_when_nothing_listens() -> None:
     code, line = explain_failure([f"tls/127.0.0.1:{port}"], None, timeout_s=1.0)
     assert code == EXIT_RUNTIME and line.startswith(f"no router at tls/127.0.0.1:{port}")
     assert explain_failure([], None)[0] == EXIT_CONFIG
+
+
+def test_the_launcher_reports_a_childs_refused_credentials_as_a_config_error(
+    tmp_path: Path,
+) -> None:
+    import asyncio
+
+    from rallypoint.fleet.launcher import Launcher, LaunchOptions
+    from rallypoint.scenario.load import load_scenario
+    from rallypoint.scenario.resolve import resolve
+    from tests.fleet_run import config
+
+    res = resolve(load_scenario(config("paper-leaderless")))
+    launcher = Launcher(res, LaunchOptions(runs_root=tmp_path, run_id="r"))
+    line = "rallypoint vehicle: error: cannot join the fleet: router at tls/x:1 refused our cert"
+    (tmp_path / "r" / "logs").mkdir(parents=True)
+    (tmp_path / "r" / "logs" / "vehicle-3.log").write_text(f"starting\n{line}\n")
+
+    class Child:
+        pid = 4242
+
+        def poll(self) -> int:
+            return 2
+
+    class Children:
+        def __init__(self) -> None:
+            self.procs = [Child()]
+
+    launcher.names[4242] = "vehicle-3"
+    asyncio.run(launcher._watch_children(Children()))  # type: ignore[arg-type]
+    assert launcher.died == [f"vehicle-3 (pid 4242) exited with code 2: {line}"]
+    assert launcher.config_error is True
