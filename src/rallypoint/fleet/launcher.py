@@ -369,10 +369,7 @@ class Launcher:
             json.dumps({"fleet": self.fleet, "connect": self.seeds, **security})
         )
         if self.secure is not None:
-            hand = [n for n in briefs if n.split("-")[0] not in self.opts.spawn]
-            if "dashboard" not in briefs and "dashboard" not in self.opts.spawn:
-                hand.append("dashboard")
-            self.secure.write_for_hand(self.run_dir, hand)
+            self.secure.write_for_hand(self.run_dir, list(briefs), self.opts.spawn)
         reference = simulate_sampled(
             self.res.law,
             self.res.topology,

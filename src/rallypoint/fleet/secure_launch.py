@@ -146,8 +146,14 @@ class SecureFleet:
             run_dir.chmod(0o700)
             self.run_dir = run_dir
 
-    def write_for_hand(self, run_dir: Path, names: Iterable[str]) -> Path | None:
-        """PEM files for the processes started by hand (and the operator bundle)."""
+    def write_for_hand(
+        self, run_dir: Path, processes: Iterable[str], spawn: Iterable[str]
+    ) -> Path | None:
+        """PEM files for the processes not in ``spawn`` (roles), and the operator bundle."""
+        spawned = set(spawn)
+        names = [n for n in processes if n.split("-")[0] not in spawned]
+        if "dashboard" not in spawned and "dashboard" not in names:
+            names.append("dashboard")  # one may be started by hand even without a brief
         self._own_dir(run_dir)
         write_private(
             run_dir / OPERATOR_BUNDLE,
