@@ -70,10 +70,10 @@ def test_identity_names_and_router_hosts() -> None:
         "vehicle-2",
         "dashboard",
     ]
-    assert router_hosts(["tls/0.0.0.0:7447", "tls/10.1.0.1:7447", "tls/[::1]:1"]) == [
-        "10.1.0.1",
-        "::1",
-    ]
+    assert router_hosts(["tls/10.1.0.1:7447", "tls/[::1]:1"]) == ["10.1.0.1", "::1"]
+    import socket
+
+    assert socket.gethostname() in router_hosts(["tls/0.0.0.0:7447"])
 
 
 def test_acl_grants_follow_the_graph() -> None:

@@ -233,9 +233,12 @@ def run_role(role: str, args: argparse.Namespace) -> int:
     use_fleet_zenoh_runtime()
     try:
         return asyncio.run(_supervise(brief))
-    except SessionError:
+    except SessionError as exc:
         # Never run with zero peers: one line naming the endpoint and why, then exit.
         settings = brief.run.zenoh_settings()
+        if settings.mode != "client":  # e.g. a peer's listen endpoint is taken
+            print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
+            return 1
         code, why = explain_failure(settings.connect, credentials_in(settings.extra))
         print(f"rallypoint {role}: error: cannot join the fleet: {why}", file=sys.stderr)
         return code

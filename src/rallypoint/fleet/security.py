@@ -55,7 +55,7 @@ def _san(hosts: Iterable[str]) -> x509.SubjectAlternativeName:
     names: list[x509.GeneralName] = []
     seen: set[str] = set()
     for host in ("127.0.0.1", "localhost", *hosts):
-        if host in seen or not host:
+        if host in seen or not host or "%" in host:  # a link-local scope is no name
             continue
         seen.add(host)
         try:
@@ -161,13 +161,27 @@ def identity_names(n: int, *, leader: bool, dashboard: bool) -> list[str]:
     return names
 
 
+def _this_host() -> list[str]:
+    import socket
+
+    names = [socket.gethostname(), socket.getfqdn()]
+    try:
+        infos = socket.getaddrinfo(socket.gethostname(), None)
+    except OSError:
+        infos = []
+    return names + sorted({str(info[4][0]) for info in infos})
+
+
 def router_hosts(endpoints: Iterable[str]) -> list[str]:
-    """The hosts a router's certificate must name: those it listens on (not 0.0.0.0)."""
+    """The hosts a router's certificate must name: those it listens on; for a wildcard
+    (0.0.0.0, ::) this host's names and the addresses they resolve to."""
     hosts = []
     for e in endpoints:
         address = e.partition("/")[2].split("#")[0]
         host = address.rpartition(":")[0].strip("[]")
-        if host and host not in ("0.0.0.0", "::"):
+        if host in ("0.0.0.0", "::"):
+            hosts += _this_host()
+        elif host:
             hosts.append(host)
     return hosts
 
