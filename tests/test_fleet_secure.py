@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -228,6 +229,7 @@ def _pem_files(tmp: Path, creds: Credentials, name: str) -> list[str]:
 
 
 def _vehicle(tmp: Path, endpoint: str, *args: str) -> tuple[int, str, float]:
+    """Run a hand-started vehicle; (exit code, stderr, seconds it tried to join)."""
     scenario = scenario_with(tmp, "paper-leaderless", "[security]\nconnect_timeout = 2.0")
     argv = [
         *CLI,
@@ -242,24 +244,26 @@ def _vehicle(tmp: Path, endpoint: str, *args: str) -> tuple[int, str, float]:
         endpoint,
         *args,
     ]
-    t0 = time.monotonic()
     p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
-    return p.returncode, p.stderr.strip(), time.monotonic() - t0
+    # Measured by the process from its attempt to join to the error, not counting the
+    # interpreter's and the scenario's start-up (seconds on a loaded 2-core machine).
+    waited = re.search(r"\(after (\d+\.\d) s\)", p.stderr)
+    return p.returncode, p.stderr.strip(), float(waited.group(1)) if waited else 0.0
 
 
 def test_hand_started_vehicle_fails_closed(tmp_path: Path) -> None:
+    timeout = 2.0
     ca = FleetCA("fc")
     own = _pem_files(tmp_path, ca.credentials("vehicle-1"), "own")
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
-    # Missing certificate: refused before any connection. Its time is the start-up cost
-    # (interpreter, scenario, design), which the timings below are measured beyond.
-    code, err, startup = _vehicle(tmp_path, endpoint)
+    # Missing certificate: refused before any connection.
+    code, err, _ = _vehicle(tmp_path, endpoint)
     assert code == 2 and "needs --cert/--key/--ca" in err and len(err.splitlines()) == 1
-    code, err, t = _vehicle(tmp_path, endpoint, *own)  # the router is down
-    assert code == 1 and t - startup < 2.0 + 1.0, (err, t, startup)
+    code, err, waited = _vehicle(tmp_path, endpoint, *own)  # the router is down
+    assert code == 1 and 0 < waited < timeout + 1.0, err
     assert err.splitlines()[-1] == (
-        f"rallypoint vehicle: error: cannot join the fleet: no router at {endpoint} "
-        "(Connection refused)"
+        f"rallypoint vehicle: error: cannot join the fleet (after {waited:.1f} s): no router at "
+        f"{endpoint} (Connection refused)"
     )
     router_creds = ca.credentials("router")
     r = open_session(
@@ -267,12 +271,12 @@ def test_hand_started_vehicle_fails_closed(tmp_path: Path) -> None:
     )
     try:
         foreign = FleetCA("other").credentials("vehicle-1")
-        code, err, t = _vehicle(tmp_path, endpoint, *_pem_files(tmp_path, foreign, "foreign"))
+        code, err, waited = _vehicle(tmp_path, endpoint, *_pem_files(tmp_path, foreign, "foreign"))
         assert code == 2 and "is not trusted" in err and endpoint in err, err
-        assert len(err.splitlines()) == 1 and t - startup < 2.0 + 1.0, (t, startup)
+        assert len(err.splitlines()) == 1 and 0 < waited < timeout + 1.0
         mixed = Credentials(ca.ca_pem, foreign.cert_pem, foreign.key_pem)
-        code, err, _ = _vehicle(tmp_path, endpoint, *_pem_files(tmp_path, mixed, "mixed"))
-        assert code == 2 and "refused our certificate" in err, err
+        code, err, waited = _vehicle(tmp_path, endpoint, *_pem_files(tmp_path, mixed, "mixed"))
+        assert code == 2 and "refused our certificate" in err and waited < timeout + 1.0, err
     finally:
         r.close()  # type: ignore[no-untyped-call]
 

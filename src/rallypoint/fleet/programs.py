@@ -14,6 +14,7 @@ import argparse
 import asyncio
 import signal
 import sys
+import time
 from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import Any
@@ -231,6 +232,7 @@ def run_role(role: str, args: argparse.Namespace) -> int:
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2
     use_fleet_zenoh_runtime()
+    t0 = time.monotonic()
     try:
         return asyncio.run(_supervise(brief))
     except SessionError as exc:
@@ -240,7 +242,11 @@ def run_role(role: str, args: argparse.Namespace) -> int:
             print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
             return 1
         code, why = explain_failure(settings.connect, credentials_in(settings.extra))
-        print(f"rallypoint {role}: error: cannot join the fleet: {why}", file=sys.stderr)
+        waited = time.monotonic() - t0
+        print(
+            f"rallypoint {role}: error: cannot join the fleet (after {waited:.1f} s): {why}",
+            file=sys.stderr,
+        )
         return code
 
 
