@@ -166,9 +166,13 @@ def test_secure_fleet_over_three_namespaces_equals_reference(tmp_path: Path, hos
                 "--runs",
                 str(runs),
                 "--quiet",
+                # At a load average of ~20 the processes took over 60 s to come up; the
+                # launcher then gave up and removed the credentials before they read them.
+                "--ready-timeout",
+                "240",
             ],
         )
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         creds = None
         while creds is None and time.monotonic() < deadline and launcher.poll() is None:
             found = list(runs.glob("*/credentials/vehicle-5.key"))
