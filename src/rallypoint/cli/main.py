@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from rallypoint import __version__
 from rallypoint.cli import (
+    certs_cmd,
     check_cmd,
     command_cmd,
     design_cmd,
@@ -36,6 +37,7 @@ COMMANDS = (
     logs_cmd,
     command_cmd,
     router_cmd,
+    certs_cmd,
     process_cmd,
 )
 

@@ -19,6 +19,8 @@ from rallypoint.cli.common import (
 from rallypoint.dashboard.linger import default_serve_after, keep_serving, stop_serving
 from rallypoint.fleet.launcher import FleetNameTakenError, Launcher, LaunchOptions, LaunchResult
 from rallypoint.runtime.session import SessionError
+from rallypoint.runtime.tls import CredentialError
+from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
 from rallypoint.wire.keys import ROLES
 
 
@@ -85,6 +87,24 @@ def add_parser(sub: Any) -> None:
         help="what a lost vehicle does to the run (override supervision.vehicle): fail "
         "(default: stop the run, exit 1) or restart (respawn it, realtime only)",
     )
+    sec = p.add_mutually_exclusive_group()
+    sec.add_argument(
+        "--secure",
+        dest="security",
+        action="store_const",
+        const="mtls",
+        help="mTLS: a CA for the run, a certificate per process, the launcher as the only "
+        "(TLS) router with an ACL from the graph (default whenever an endpoint leaves "
+        "loopback; docs/runtime.md, Security)",
+    )
+    sec.add_argument(
+        "--insecure",
+        dest="security",
+        action="store_const",
+        const="none",
+        help="no authentication, even on a non-loopback endpoint (anyone who reaches it joins)",
+    )
+    add_credential_arguments(p, "launcher")
     p.add_argument("--ready-timeout", type=positive_float, default=60.0)
     p.add_argument(
         "--quiet", action="store_true", help="no status lines (started/ready/died) and no progress"
@@ -186,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
         rerun_url=url,
         web_port=args.web_port,
         grpc_port=args.grpc_port,
+        security=args.security,
     )
     if not _writable(args.runs):
         return 2
@@ -193,6 +214,11 @@ def run(args: argparse.Namespace) -> int:
     if serve_after is None:
         serve_after = default_serve_after(sys.stdin.isatty(), sys.stdout.isatty())
     opts.keep_serving = chosen == "serve" and serve_after > 0
+    try:
+        opts.credentials = given_credentials(args, "launcher")
+    except CredentialError as exc:
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 2
     launcher = Launcher(res, opts)
     print(
         f"rallypoint up: run {launcher.run_id}, fleet {launcher.fleet}, N = {res.topology.n}, "
@@ -207,6 +233,11 @@ def run(args: argparse.Namespace) -> int:
     except FleetNameTakenError as exc:
         print(f"rallypoint up: error: {exc}", file=sys.stderr)
         return 2
+    except CredentialError as exc:
+        print(f"rallypoint up: error: {exc}", file=sys.stderr)
+        return 2
+    if result.summary.get("security") == "none" and args.security == "none":
+        print("rallypoint up: warning: --insecure: the fleet was open to anyone", file=sys.stderr)
     try:
         _print_result(result, as_json=args.json)
     except BaseException:

@@ -29,6 +29,13 @@ from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.runs import launcher_fields
+from rallypoint.fleet.secure_launch import (
+    SecureFleet,
+    check_topology,
+    choose_mode,
+    external_router,
+    secure_fleet,
+)
 from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
@@ -37,10 +44,12 @@ from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import delayed_stop_points, design_report, fixed_delay
 from rallypoint.report.summary import outcome_fields, write_json
 from rallypoint.report.verdict import judge
-from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
+from rallypoint.runtime.briefs import DashboardBrief, RunInfo
+from rallypoint.runtime.briefs import write_brief as _write_brief
 from rallypoint.runtime.fault_script import INCARNATION_ENV
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
+from rallypoint.runtime.tls import EXIT_CONFIG, Credentials, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
@@ -98,6 +107,10 @@ class LaunchOptions:
     grpc_port: int | None = None
     #: serve: leave the dashboard serving after the run (``Launcher.serving``; caller stops it)
     keep_serving: bool = False
+    #: "mtls" | "none" | "auto" (docs/runtime.md, "Security"); None: the scenario's
+    security: str | None = None
+    #: the launcher's own certificate, for mtls through a router elsewhere
+    credentials: Credentials | None = None
 
 
 @dataclass
@@ -154,6 +167,9 @@ class Launcher:
             if self.scn.timing.clock == "realtime"
             else 1.0,
         )
+        self.secure: SecureFleet | None = None  # set by _zenoh() in mtls
+        self.config_error = False  # a child refused its credentials: exit 2
+        self.security = "none"
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
         # Spawned here, or not at all: a dashboard started by hand elsewhere joins whenever
         # it is up (the fleet cannot know it is coming, so it does not wait for it).
@@ -179,9 +195,15 @@ class Launcher:
         mode = "peer" if mode == "router" else mode
         connect = env_connect() or tuple(z.connect)
         listen = tuple(self.opts.listen) or tuple(z.listen)
+        security = choose_mode(self.opts.security or self.scn.security.mode, (*listen, *connect))
+        user_listen = bool(listen)
         if not listen and not connect:
             listen = (loopback_endpoint(free_tcp_port()),)
         topology = self.opts.topology
+        self.security = security
+        if security == "mtls":
+            check_topology(topology)
+            topology = "router"
         if topology == "auto":
             topology = "mesh" if self.res.topology.n <= MESH_MAX else "router"
         own_mode = mode
@@ -219,6 +241,14 @@ class Launcher:
             "config_file": z.config_file or None,
         }
         self.seeds = seeds
+        if security == "mtls" and connect:
+            timeout = self.scn.security.connect_timeout
+            o = self.opts
+            return external_router(mine, connect, o.credentials, o.spawn, timeout), child
+        if security == "mtls":
+            self.secure = secure_fleet(self.res, self.fleet, listen, user_listen)
+            self.seeds = self.secure.connect
+            return self.secure.router_settings(mine), self.secure.child_zenoh(child)
         return mine, child
 
     def _prepare(self, child_zenoh: dict[str, Any]) -> dict[str, Path]:
@@ -257,6 +287,7 @@ class Launcher:
         )
         self.done = self.watch.done
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_brief = self.secure.write_brief if self.secure else _write_brief
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
         # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
         report = design_report(self.res, with_delay_margin=False)
@@ -341,7 +372,14 @@ class Launcher:
             for member in sup.poll():
                 respawn(member.name)
             if sup.failure is not None:
-                self.died.append(sup.failure)
+                why = ""
+                for m in sup.members.values():
+                    code = m.proc.poll() if m.proc is not None else None
+                    if code not in (None, 0):
+                        # the child's own one-line reason, e.g. a refused certificate
+                        why = why or last_error_line(self.run_dir / "logs" / f"{m.name}.log")
+                        self.config_error |= code == EXIT_CONFIG
+                self.died.append(sup.failure + why)
                 self.done.set()
                 return
             # the dashboard runs until it is stopped: the fleet is done when the rest is
@@ -354,11 +392,28 @@ class Launcher:
 
     async def run(self) -> LaunchResult:
         """The whole run; never raises for a fleet failure (that is in the summary)."""
+        try:
+            return await self._run()
+        finally:
+            if self.secure is not None:
+                self.secure.scrub()  # no private key outlives the run on disk
+
+    async def _run(self) -> LaunchResult:
         mine, child_zenoh = self._zenoh()
         briefs = self._prepare(child_zenoh)
+        security = self.secure.run_json() if self.secure else {"security": self.security}
         (self.run_dir / "run.json").write_text(
-            json.dumps({"fleet": self.fleet, "connect": self.seeds, **launcher_fields(self.scn)})
+            json.dumps(
+                {
+                    "fleet": self.fleet,
+                    "connect": self.seeds,
+                    **launcher_fields(self.scn),
+                    **security,
+                }
+            )
         )
+        if self.secure is not None:
+            self.secure.write_for_hand(self.run_dir, list(briefs), self.opts.spawn)
         reference = simulate_sampled(
             self.res.law,
             self.res.topology,
@@ -480,6 +535,7 @@ class Launcher:
         summary["verdict"], summary["verdict_reason"] = verdict.status, verdict.reason
         write_json(self.run_dir / "summary.json", summary)
         code = verdict.exit_code
+        code = EXIT_CONFIG if self.config_error else code
         return LaunchResult(self.run_dir, summary, code)
 
     def _summary(
@@ -527,6 +583,8 @@ class Launcher:
             "wall_time_s": wall,
             "run_phase_s": self.run_phase_s,
             "zenoh_topology": self.topology_used,
+            "security": self.security,
+            "cause": self.died[0] if self.died else None,
             "sim_speed": (
                 self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None
             ),

@@ -19,6 +19,7 @@ import asyncio
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,14 @@ from rallypoint.runtime.briefs import (
     read_brief,
 )
 from rallypoint.runtime.participant import exit_code_for
-from rallypoint.runtime.session import env_connect, env_mode, use_fleet_zenoh_runtime
+from rallypoint.runtime.session import (
+    SessionError,
+    env_connect,
+    env_mode,
+    use_fleet_zenoh_runtime,
+)
+from rallypoint.runtime.tls import CredentialError, credentials_in, explain_failure
+from rallypoint.runtime.tls_args import add_credential_arguments, hand_credentials
 from rallypoint.wire.keys import ROLES
 
 #: set by the launcher in its children's environment: the pid they must not outlive
@@ -61,6 +69,7 @@ def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
         choices=["peer", "client"],
         help="Zenoh mode (default: RALLYPOINT_MODE or the scenario's zenoh.mode)",
     )
+    add_credential_arguments(p, role)
     p.add_argument("--clock", choices=["realtime", "lockstep"], help="override timing.clock")
     p.add_argument("--duration", type=float, help="override timing.duration [s]")
     p.add_argument("--dashboard", action="store_true", help="wait for the dashboard to be up")
@@ -92,6 +101,7 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
     # Imported here: a process started from a brief file needs no scenario code (and the
     # scenario package pulls in scipy, ~10 MB of resident memory per vehicle).
     from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief
+    from rallypoint.fleet.secure_launch import choose_mode
     from rallypoint.scenario.errors import ConfigError
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
@@ -112,6 +122,20 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
     listen = list(args.listen) or list(zen.listen)
     if not listen and mode == "peer":
         listen = ["tcp/127.0.0.1:0"]  # reachable for gossip, never on every interface
+    identity = role if role != "vehicle" else f"vehicle-{args.id}"
+    try:
+        creds = hand_credentials(args, identity, connect)
+    except CredentialError as exc:
+        raise BriefError(str(exc)) from None
+    if creds is None and choose_mode(res.scenario.security.mode, [*connect, *listen]) == "mtls":
+        raise BriefError(
+            f"--connect {' '.join(connect)}: this fleet is reachable from the network; "
+            "give --cert/--key/--ca (or --credentials DIR), or set [security] mode = 'none'"
+        )
+    extra: dict[str, object] = {}
+    if creds is not None:  # a secure fleet: a client of its router, or nothing at all
+        mode, listen = "client", []
+        extra = creds.client_extra(res.scenario.security.connect_timeout)
     run = RunInfo(
         seed=res.scenario.seed,
         fleet=args.fleet,
@@ -128,6 +152,7 @@ def brief_from_args(role: str, args: argparse.Namespace) -> Brief:
             "gossip": zen.gossip,
             "lease_s": zen.lease,
             "config_file": zen.config_file or None,
+            "extra": extra,
         },
         has_leader=res.profile is not None,
         dashboard=bool(args.dashboard),
@@ -216,7 +241,22 @@ def run_role(role: str, args: argparse.Namespace) -> int:
         print(f"rallypoint {role}: error: the launcher is gone; not starting", file=sys.stderr)
         return 1
     use_fleet_zenoh_runtime()
-    return asyncio.run(_supervise(brief))
+    t0 = time.monotonic()
+    try:
+        return asyncio.run(_supervise(brief))
+    except SessionError as exc:
+        # Never run with zero peers: one line naming the endpoint and why, then exit.
+        settings = brief.run.zenoh_settings()
+        if settings.mode != "client":  # e.g. a peer's listen endpoint is taken
+            print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
+            return 1
+        code, why = explain_failure(settings.connect, credentials_in(settings.extra))
+        waited = time.monotonic() - t0
+        print(
+            f"rallypoint {role}: error: cannot join the fleet (after {waited:.1f} s): {why}",
+            file=sys.stderr,
+        )
+        return code
 
 
 def _die_with_launcher() -> bool:

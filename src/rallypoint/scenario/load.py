@@ -28,6 +28,7 @@ from rallypoint.scenario.sections import (
     parse_leader,
     parse_network,
     parse_rerun,
+    parse_security,
     parse_timing,
     parse_vehicle,
     parse_zenoh,
@@ -53,6 +54,7 @@ _TOP = (
     "rerun",
     "supervision",
     "faults",
+    "security",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -159,6 +161,7 @@ def _build(
         duration=timing.duration,
         clock=timing.clock,
     )
+    security = parse_security(top)
     top.done()
     return Scenario(
         source=source,
@@ -180,6 +183,7 @@ def _build(
         leader=leader,
         supervision=supervision,
         faults=faults,
+        security=security,
     )
 
 
@@ -239,6 +243,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         zenoh=asdict(s.zenoh),
         rerun=asdict(s.rerun),
         supervision=asdict(s.supervision),
+        security=asdict(s.security),
     )
     if s.faults:
         out["faults"] = [
