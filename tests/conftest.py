@@ -88,6 +88,9 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     ),
     "test_supervision.py": ALL,
     "test_fleet_aligned.py": ALL,
+    "test_fleet_secure.py": ALL,
+    "test_fleet_netns.py": ALL,
+    "test_security_zenoh.py": ALL,
     "test_runtime_session.py": frozenset(
         {"test_sigkilled_child_token_vanishes", "test_hung_child_token_vanishes_after_its_lease"}
     ),

@@ -176,8 +176,10 @@ def test_impostors_on_a_running_secure_fleet_get_nothing(tmp_path: Path) -> None
     _no_private_keys_left(run_dir)
 
 
-def test_without_security_a_forged_stop_ends_the_fleet(tmp_path: Path) -> None:
-    # The control experiment: the same attack on an open fleet does take effect.
+def test_without_security_a_forged_command_moves_the_fleet(tmp_path: Path) -> None:
+    # The control experiment: on an open fleet anyone may command the rally point (the
+    # operator's job), and that forgery takes effect; a forged stop does not (only the
+    # launcher, holding the run's token, may stop a run: runtime/trust.py).
     proc, runs = start_up(
         tmp_path,
         "paper-leader-follower",
@@ -198,6 +200,7 @@ def test_without_security_a_forged_stop_ends_the_fleet(tmp_path: Path) -> None:
         while progress.k < 200 and time.monotonic() < deadline:
             time.sleep(0.05)
         for _ in range(3):
+            impostor.put(keys.command, encode(CommandMsg(x0=12.5)))
             impostor.put(keys.stop, encode(StopMsg("forged")))
             time.sleep(0.2)
         impostor.close()  # type: ignore[no-untyped-call]
@@ -208,7 +211,8 @@ def test_without_security_a_forged_stop_ends_the_fleet(tmp_path: Path) -> None:
             proc.wait()
     s = json.loads((run_dir / "summary.json").read_text())
     assert progress.count > 0
-    assert s["steps_seen"] < s["steps_expected"] + 1  # stopped early by the forgery
+    assert s["predicted_agreement"] == 12.5  # the forged rally point was obeyed
+    assert s["steps_seen"] == s["steps_expected"] + 1  # the forged stop was not
 
 
 # --- fail closed --------------------------------------------------------------------------

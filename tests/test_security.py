@@ -188,6 +188,7 @@ def test_the_launcher_reports_a_childs_refused_credentials_as_a_config_error(
             self.procs = [Child()]
 
     launcher.names[4242] = "vehicle-3"
-    asyncio.run(launcher._watch_children(Children()))  # type: ignore[arg-type]
-    assert launcher.died == [f"vehicle-3 (pid 4242) exited with code 2: {line}"]
+    launcher.supervisor.add("vehicle-3", Child())  # type: ignore[arg-type]
+    asyncio.run(launcher._supervise(Children(), lambda _name: None))  # type: ignore[arg-type]
+    assert launcher.died == [f"vehicle-3 exited with code 2 (detected by exit code): {line}"]
     assert launcher.config_error is True

@@ -202,3 +202,18 @@ def test_in_lockstep_a_starved_process_is_waited_for_not_failed() -> None:
     sup.on_lost(f"{PREFIX}/alive/vehicle/40")
     sup.poll()
     assert sup.failure == "vehicle-40 killed by SIGKILL (detected by liveliness)"
+
+
+def test_children_that_lost_the_launcher_make_it_the_hosts_fault_and_are_not_respawned() -> None:
+    from rallypoint.runtime.participant import EXIT_LAUNCHER_LOST
+
+    sup, _ = _sup("restart")
+    p = _proc(90)
+    sup.add("vehicle-5", p)
+    sup.epoch_mono = time.monotonic()
+    cast(FakeProc, p).code = EXIT_LAUNCHER_LOST
+    assert sup.poll() == [] and sup.poll() == []  # no respawn is ever due
+    (event,) = sup.timeline()
+    assert event["what"].startswith("lost the launcher") and "host overloaded" in event["what"]
+    assert event["action"].startswith("stop the run (host overloaded")
+    assert sup.failure_is_host

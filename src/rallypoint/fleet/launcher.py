@@ -513,6 +513,7 @@ class Launcher:
                     children,
                     CLEAN_EXIT_S if started and not self.died else 0.0,
                     lambda: put_stop.put(encode(StopMsg("run over", self.run_info.run_token))),
+                    sup.hand_started_alive,
                 )
                 if (
                     self.opts.keep_serving
@@ -604,16 +605,22 @@ class Launcher:
         return body
 
 
-async def _exited(children: ChildProcesses, timeout_s: float, nudge: Callable[[], None]) -> None:
-    """Wait up to ``timeout_s`` for every child to exit on its own; ``nudge()`` (the stop)
-    first and then every 0.5 s, for a child that missed it."""
+async def _exited(
+    children: ChildProcesses,
+    timeout_s: float,
+    nudge: Callable[[], None],
+    by_hand: Callable[[], list[str]] = list,
+) -> None:
+    """Wait up to ``timeout_s`` for every child — and every process started by hand, by its
+    token — to leave on its own; ``nudge()`` (the stop) first and then every 0.5 s, for one
+    that missed it. (A lockstep process lingers until it hears the stop.)"""
     deadline = time.monotonic() + timeout_s
     last = 0.0
     while True:
         if time.monotonic() - last >= 0.5:
             nudge()
             last = time.monotonic()
-        if not children.running() or time.monotonic() >= deadline:
+        if not (children.running() or by_hand()) or time.monotonic() >= deadline:
             return
         await asyncio.sleep(0.05)
 

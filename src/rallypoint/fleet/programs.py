@@ -6,8 +6,8 @@ started either from the brief the launcher wrote (``--brief``) or by hand from t
 (``--config``, ``--fleet``, ``--id``, endpoints) — e.g. on another host.
 SIGINT/SIGTERM, a StopMsg or the launcher's disappearance end it gracefully: the task is
 cancelled, so every Zenoh session is closed on the way out. Exit codes: 0 the run's work
-is done or the launcher said stop; 1 the launcher was lost, or a handler raised; 2 bad
-input; 130 a signal. A process the launcher spawned also dies with it: the kernel sends it
+is done or the launcher said stop; 1 a handler raised; 2 bad input; 75 the launcher was
+lost; 130 a signal. A process the launcher spawned also dies with it: the kernel sends it
 SIGTERM when its parent goes (``PR_SET_PDEATHSIG``), even during start-up, before Zenoh
 could tell it.
 """

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from rallypoint.runtime.participant import EXIT_LAUNCHER_LOST
 from rallypoint.scenario.schema import ProcessFault, SupervisionSpec
 
 __all__ = ["FaultEvent", "Member", "Supervisor", "describe_exit"]
@@ -172,12 +173,18 @@ class Supervisor:
     def on_lost(self, key: str) -> None:
         name = self.name_of(key)
         member = self.members.get(name or "")
-        if member is None or self.closing or member.down:
+        if member is None:
             return
-        member.alive = False
+        member.alive = False  # kept true to the tokens even once the run is over
+        if self.closing or member.down:
+            return
         member.lost_at = time.monotonic()
         if member.proc is None:  # started by hand: liveliness is all we will ever know
             self._failed(member, "liveliness lost", "liveliness")
+
+    def hand_started_alive(self) -> list[str]:
+        """Processes started by hand whose token is still there (the end of a run waits)."""
+        return [m.name for m in self.members.values() if m.proc is None and m.alive]
 
     # --- the poll ------------------------------------------------------------------------
 
@@ -195,6 +202,11 @@ class Supervisor:
                     by = "liveliness" if member.lost_at is not None else "exit code"
                     if code == 0 and self.epoch_mono is None:
                         continue  # a clean exit before the run: reported as not ready
+                    if code == EXIT_LAUNCHER_LOST:
+                        # It lost *us*: our links timed out both ways, so the host starved
+                        # one side past the lease. Not this process's failure.
+                        self._failed(member, "lost the launcher (links timed out)", "exit code")
+                        continue
                     self._failed(member, describe_exit(code), by)
                 elif member.lost_at is not None and now - member.lost_at >= HUNG_GRACE_S:
                     if self.lockstep:
@@ -243,12 +255,15 @@ class Supervisor:
     def _failed(self, member: Member, what: str, by: str) -> None:
         if member.lost_reported:
             return
-        host = (
+        lost_us = what.startswith("lost the launcher")
+        host = lost_us or (
             by == "liveliness"
             and what.startswith(("hung", "liveliness"))
             and (self._host_starved())
         )
-        if host:
+        if lost_us:
+            what += f" — the launcher's worst stall {self.worst_gap_s:.1f} s: host overloaded"
+        elif host:
             what += f" — the launcher itself stalled {self.worst_gap_s:.1f} s: host overloaded"
         member.lost_reported = True
         member.down = True
@@ -276,6 +291,8 @@ class Supervisor:
     def _decide(self, member: Member) -> str:
         if member.role == "dashboard":
             return "continue"
+        if member.proc is not None and member.proc.poll() == EXIT_LAUNCHER_LOST:
+            return "stop the run (host overloaded: a respawn would lose us again)"
         scripted = self._take(member.name, "restart")
         if scripted is not None:
             return f"restart in {self.policy.backoff * 2**member.restarts:g} s (scripted)"

@@ -37,19 +37,25 @@ from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
 
 #: the reason a process stops when one of its handlers raised (exit code 1)
 ERROR_PREFIX = "error: "
-#: the reason a process stops when the launcher's liveliness token went (exit code 1)
+#: the reason a process stops when the launcher's liveliness token went (exit code 75)
 LAUNCHER_LOST = "launcher lost"
+#: the exit code of a process that lost its launcher: not a failure of its own (EX_TEMPFAIL)
+EXIT_LAUNCHER_LOST = 75
 
 
 def exit_code_for(reason: str | None) -> int:
     """A stopped process's exit code from why it stopped.
 
-    0 the launcher said stop; 1 a handler raised, or the launcher was lost (nobody runs
-    the run); 130 a signal (``SIGINT``, ``SIGTERM``) or no reason at all.
+    0 the launcher said stop; 1 a handler raised; 75 the launcher was lost (its token
+    went: it died, or its links timed out while a loaded host starved it or us — not a
+    failure of this process, and the launcher's supervisor reads it so); 130 a signal
+    (``SIGINT``, ``SIGTERM``) or no reason at all.
     """
     if reason is None:
         return 130
-    if reason.startswith(ERROR_PREFIX) or reason == LAUNCHER_LOST:
+    if reason == LAUNCHER_LOST:
+        return EXIT_LAUNCHER_LOST
+    if reason.startswith(ERROR_PREFIX):
         return 1
     return 130 if reason.startswith("SIG") else 0
 
