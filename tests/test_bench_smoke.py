@@ -80,3 +80,32 @@ def test_floor_bench_quick_counts_every_step(tmp_path: Path) -> None:
     assert ring["counted"] == 10 * 100
     assert 0 <= ring["misses"] <= ring["counted"]
     assert ring["cpu_router_pct"] is not None and ring["cpu_router_pct"] > 0
+
+
+@pytest.mark.slow
+def test_supervision_bench_quick_measures_a_detection(tmp_path: Path) -> None:
+    out = tmp_path / "supervision.json"
+    subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "bench" / "supervision_bench.py"),
+            "--quick",
+            "--out",
+            str(out),
+        ],
+        check=True,
+        cwd=REPO,
+        timeout=300,
+    )
+    doc = json.loads(out.read_text())
+    assert doc["quick"] is True
+    det = doc["detection"]["paper-leaderless"]
+    assert det["n"] == 1 and det["latency_s"]["n"] == 1
+    (run,) = det["runs"]
+    # the launcher's detection comes after the kill (the bench's clock read just before
+    # os.kill; the one just after can trail a detection of a few ms on a starved host)
+    assert run["detection_latency_from_before_kill_s"] > 0
+    assert math.isfinite(run["detection_latency_s"]) and run["detection_latency_s"] < 30
+    assert run["exit_code"] == 1 and run["died"][0].startswith("vehicle-3 ")
+    assert run["none_left_after_2s"] is True
+    assert len(doc["load_start"]) == 3 and len(run["load_after"]) == 3

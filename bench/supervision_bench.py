@@ -1,0 +1,760 @@
+"""Supervision benchmarks (issue 11, "what it must show"), with real `rallypoint up` processes:
+
+    PYTHONPATH=src .venv/bin/python bench/supervision_bench.py [--quick] [--runs N] [--out PATH]
+        [--sections detect,restart,hang,physics,lockstep] [--merge A.json B.json ...]
+
+1. detection latency of a SIGKILLed vehicle (vehicle 3, ~10 simulated s in), realtime
+   paper-leaderless and ring-10, ``fail`` policy: ``faults[0].detected_monotonic`` minus the
+   bench's ``time.monotonic()`` just after ``os.kill``; exit code, ``died``, and whether every
+   pid in the summary is gone within 2 s of ``up`` exiting;
+2. restart: the same kill with ``--supervise restart``: kill → ``rejoined_at_s``, and whether the
+   fleet converged by the end (``converged``, ``verdict``, ``verdict_reason``);
+3. SIGSTOP of a vehicle for 3 s (realtime, default 1 s lease): SIGSTOP → detection;
+4. SIGKILL of the physics: kill → ``up``'s exit;
+5. lockstep never stalls: paper-leaderless lockstep, 5 s, under a 2-process CPU hog, each run
+   with ``RALLYPOINT_TEST_DROP_PUTS=0.01`` and one vehicle SIGSTOPped for 3 s ~1 s after the
+   start; stalls, truth rows against ``simulate_sampled``, missing rows, wall time, re-sends.
+
+Realtime sections use ``--time-scale`` (recorded per section) so that "10 simulated s in" is a
+few wall seconds. Every pid is signalled by number, never by name. The bench measures and
+reports; it never fails on a slow host (a run that did not go as expected is recorded, with
+its reason, in ``ok``/``problems``). Wall-clock numbers depend on the host: every run records
+``os.getloadavg()`` before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import re
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "rallypoint.cli.main"]
+PAPER = str(REPO / "configs" / "paper-leaderless.toml")
+RING = str(REPO / "configs" / "ring-20.toml")
+
+#: (label, config, extra up arguments) of the two realtime fleets
+FLEETS: dict[str, tuple[str, list[str]]] = {
+    "paper-leaderless": (PAPER, []),
+    "ring-10": (RING, ["--vehicles", "10"]),
+}
+
+
+def load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def pid_alive(pid: int) -> bool:
+    """True if pid is a live (non-zombie) process."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def left_after(pids: list[int], timeout: float) -> list[int]:
+    """Wait up to ``timeout`` for every pid to be gone; the ones still alive."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = [p for p in pids if pid_alive(p)]
+        if not alive:
+            return []
+        time.sleep(0.02)
+    return [p for p in pids if pid_alive(p)]
+
+
+class Up:
+    """One background ``up``; stopped by pid and reaped by :meth:`close`."""
+
+    def __init__(self, tmp: Path, scenario: str, args: list[str], env: dict[str, str]) -> None:
+        tmp.mkdir(parents=True, exist_ok=True)
+        self.runs = tmp / "runs"
+        self.err_path = tmp / "up.stderr"
+        self._err = self.err_path.open("w")
+        self._out = (tmp / "up.stdout").open("w")
+        cmd = [*CLI, "up", scenario, "--runs", str(self.runs), *args]
+        self.cmd = cmd
+        self.proc = subprocess.Popen(cmd, stdout=self._out, stderr=self._err, cwd=tmp, env=env)
+        self.exited_mono: float | None = None
+
+    def text(self) -> str:
+        return self.err_path.read_text()
+
+    def wait_line(self, pattern: str, timeout: float) -> bool:
+        rx = re.compile(pattern, re.M)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if rx.search(self.text()):
+                return True
+            if self.proc.poll() is not None:
+                return bool(rx.search(self.text()))
+            time.sleep(0.01)
+        return False
+
+    def pid(self, name: str) -> int | None:
+        pids = re.findall(rf"started {name} \(pid (\d+)\)", self.text())
+        return int(pids[-1]) if pids else None
+
+    def wait_exit(self, timeout: float) -> int | None:
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+        self.exited_mono = time.monotonic()
+        return code
+
+    def summary(self) -> tuple[Path | None, dict[str, Any] | None]:
+        dirs = [d for d in self.runs.iterdir() if d.is_dir()] if self.runs.exists() else []
+        if len(dirs) != 1 or not (dirs[0] / "summary.json").exists():
+            return None, None
+        return dirs[0], json.loads((dirs[0] / "summary.json").read_text())
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._err.close()
+        self._out.close()
+
+
+def child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    src = str(REPO / "src")
+    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.update(extra or {})
+    return env
+
+
+def stats(xs: list[float]) -> dict[str, Any]:
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return {"n": 0}
+    return {
+        "n": len(xs),
+        "p50": statistics.median(xs),
+        "min": min(xs),
+        "max": max(xs),
+        "mean": statistics.fmean(xs),
+    }
+
+
+def fault0(s: dict[str, Any] | None) -> dict[str, Any] | None:
+    if not s or not s.get("faults"):
+        return None
+    return s["faults"][0]
+
+
+def base_record(up: Up, code: int | None, s: dict[str, Any] | None, l0: list[float]) -> dict:
+    rec: dict[str, Any] = {
+        "cmd": " ".join(up.cmd[2:]),
+        "exit_code": code,
+        "timed_out": code is None,
+        "load_before": l0,
+        "load_after": load(),
+    }
+    if s is not None:
+        rec.update(
+            died=s.get("died"),
+            verdict=s.get("verdict"),
+            verdict_reason=s.get("verdict_reason"),
+            converged=s.get("converged"),
+            failure_is_host=s.get("failure_is_host"),
+            launcher_worst_stall_s=s.get("launcher_worst_stall_s"),
+            deadline_miss_rate=s.get("deadline_miss_rate"),
+            steps_seen=s.get("steps_seen"),
+            steps_expected=s.get("steps_expected"),
+            exit_codes=s.get("exit_codes"),
+            faults=s.get("faults"),
+        )
+    else:
+        rec["problem"] = "no summary.json"
+    return rec
+
+
+def gone_check(up: Up, s: dict[str, Any] | None, rec: dict[str, Any]) -> None:
+    """Every pid in the summary gone within 2 s of up's exit (measured from the exit)."""
+    if s is None or up.exited_mono is None:
+        rec["left_after_2s"] = None
+        return
+    pids = [int(p) for p in (s.get("pids") or {}).values()]
+    remaining = 2.0 - (time.monotonic() - up.exited_mono)
+    rec["left_after_2s"] = left_after(pids, max(remaining, 0.0))
+    rec["none_left_after_2s"] = rec["left_after_2s"] == []
+
+
+def sleep_until(t: float) -> None:
+    while (d := t - time.monotonic()) > 0:
+        time.sleep(min(d, 0.01))
+
+
+# --- 1 and 2: SIGKILL vehicle 3 -----------------------------------------------------------
+
+
+def kill_vehicle(
+    tmp: Path, fleet: str, policy: str, duration: float, time_scale: float, kill_sim_s: float
+) -> dict[str, Any]:
+    scenario, extra = FLEETS[fleet]
+    args = [*extra, "--no-dashboard", "--duration", str(duration)]
+    args += ["--time-scale", str(time_scale), "--supervise", policy]
+    l0 = load()
+    up = Up(tmp, scenario, args, child_env())
+    rec: dict[str, Any] = {"fleet": fleet, "policy": policy}
+    try:
+        if not up.wait_line(r"processes ready after .*: start$", 120):
+            rec["problem"] = "never started"
+            code = up.wait_exit(30)
+            _, s = up.summary()
+            rec.update(base_record(up, code, s, l0))
+            return rec
+        t_start_seen = time.monotonic()
+        sleep_until(t_start_seen + kill_sim_s / time_scale)
+        victim = up.pid("vehicle-3")
+        assert victim is not None
+        t_before = time.monotonic()
+        os.kill(victim, signal.SIGKILL)
+        t_kill = time.monotonic()
+        timeout = duration / time_scale + 90
+        if policy == "restart":
+            up.wait_line(r"vehicle-3 rejoined at", 60)
+            rec["new_pid_differs"] = up.pid("vehicle-3") != victim
+        code = up.wait_exit(timeout)
+        _, s = up.summary()
+        rec.update(base_record(up, code, s, l0))
+        gone_check(up, s, rec)
+        ev = fault0(s)
+        rec["kill_call_s"] = t_kill - t_before
+        if ev is not None:
+            rec["detected_by"] = ev["detected_by"]
+            rec["what"] = ev["what"]
+            rec["action"] = ev["action"]
+            rec["sim_time_s"] = ev.get("sim_time_s")
+            rec["detection_latency_s"] = ev["detected_monotonic"] - t_kill
+            rec["detection_latency_from_before_kill_s"] = ev["detected_monotonic"] - t_before
+            epoch = ev["detected_monotonic"] - ev["detected_at_s"]
+            rec["kill_at_s"] = t_kill - epoch
+            rec["detected_at_s"] = ev["detected_at_s"]
+            rec["rejoined_at_s"] = ev.get("rejoined_at_s")
+            if ev.get("rejoined_at_s") is not None:
+                rec["kill_to_rejoin_s"] = ev["rejoined_at_s"] - rec["kill_at_s"]
+                rec["detect_to_rejoin_s"] = ev["rejoined_at_s"] - ev["detected_at_s"]
+        problems = []
+        if s is None:
+            problems.append("no summary")
+        elif policy == "fail":
+            if code != 1:
+                problems.append(f"exit code {code}, expected 1")
+            if not any(str(d).startswith("vehicle-3 ") for d in s.get("died") or []):
+                problems.append(f"died does not name vehicle-3: {s.get('died')}")
+            if rec.get("none_left_after_2s") is not True:
+                problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
+        else:
+            if ev is None or ev.get("rejoined_at_s") is None:
+                problems.append("vehicle-3 did not rejoin")
+            if not s.get("converged"):
+                problems.append(f"not converged: {s.get('verdict')}: {s.get('verdict_reason')}")
+            if rec.get("none_left_after_2s") is not True:
+                problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
+        rec["problems"] = problems
+        rec["ok"] = not problems
+        return rec
+    finally:
+        up.close()
+
+
+# --- 3: SIGSTOP a vehicle for 3 s ---------------------------------------------------------
+
+
+def stop_vehicle(tmp: Path, time_scale: float, stop_sim_s: float) -> dict[str, Any]:
+    args = ["--no-dashboard", "--duration", "60", "--time-scale", str(time_scale)]
+    l0 = load()
+    up = Up(tmp, PAPER, args, child_env())
+    rec: dict[str, Any] = {"fleet": "paper-leaderless"}
+    try:
+        if not up.wait_line(r"processes ready after .*: start$", 120):
+            code = up.wait_exit(30)
+            _, s = up.summary()
+            rec.update(base_record(up, code, s, l0), problems=["never started"], ok=False)
+            return rec
+        sleep_until(time.monotonic() + stop_sim_s / time_scale)
+        victim = up.pid("vehicle-3")
+        assert victim is not None
+        os.kill(victim, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        seen = up.wait_line(r"vehicle-3 hung", 3.0)
+        t_seen = time.monotonic()
+        sleep_until(t_stop + 3.0)
+        with contextlib.suppress(ProcessLookupError):  # the launcher may have killed it
+            os.kill(victim, signal.SIGCONT)
+        t_cont = time.monotonic()
+        code = up.wait_exit(120)
+        _, s = up.summary()
+        rec.update(base_record(up, code, s, l0))
+        gone_check(up, s, rec)
+        ev = fault0(s)
+        rec["line_seen_while_stopped"] = seen
+        rec["stopped_for_s"] = t_cont - t_stop
+        if ev is not None:
+            rec["detected_by"], rec["what"] = ev["detected_by"], ev["what"]
+            rec["stop_to_detection_s"] = ev["detected_monotonic"] - t_stop
+            rec["detected_while_stopped"] = ev["detected_monotonic"] <= t_cont
+            rec["stop_to_line_seen_s"] = t_seen - t_stop if seen else None
+        problems = []
+        if ev is None or not str(ev.get("what", "")).startswith("hung"):
+            problems.append(f"no hang event: {ev}")
+        if code != 1:
+            problems.append(f"exit code {code}, expected 1")
+        if rec.get("none_left_after_2s") is not True:
+            problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
+        rec["problems"], rec["ok"] = problems, not problems
+        return rec
+    finally:
+        up.close()
+
+
+# --- 4: SIGKILL the physics ---------------------------------------------------------------
+
+
+def kill_physics(tmp: Path, time_scale: float, kill_sim_s: float) -> dict[str, Any]:
+    args = ["--no-dashboard", "--duration", "60", "--time-scale", str(time_scale)]
+    l0 = load()
+    up = Up(tmp, PAPER, args, child_env())
+    rec: dict[str, Any] = {"fleet": "paper-leaderless"}
+    try:
+        if not up.wait_line(r"processes ready after .*: start$", 120):
+            code = up.wait_exit(30)
+            _, s = up.summary()
+            rec.update(base_record(up, code, s, l0), problems=["never started"], ok=False)
+            return rec
+        sleep_until(time.monotonic() + kill_sim_s / time_scale)
+        victim = up.pid("physics")
+        assert victim is not None
+        children = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", up.text())]
+        os.kill(victim, signal.SIGKILL)
+        t_kill = time.monotonic()
+        # when the last child was gone (up's own exit comes after its summary and report)
+        left = left_after(children, 120.0)
+        t_children = time.monotonic()
+        code = up.wait_exit(120)
+        rec["kill_to_children_gone_s"] = t_children - t_kill if not left else None
+        rec["kill_to_exit_s"] = (up.exited_mono - t_kill) if up.exited_mono else None
+        _, s = up.summary()
+        rec.update(base_record(up, code, s, l0))
+        gone_check(up, s, rec)
+        ev = fault0(s)
+        if ev is not None:
+            rec["detected_by"], rec["what"] = ev["detected_by"], ev["what"]
+            rec["detection_latency_s"] = ev["detected_monotonic"] - t_kill
+        problems = []
+        if code != 1:
+            problems.append(f"exit code {code}, expected 1")
+        if not s or not any(str(d).startswith("physics ") for d in s.get("died") or []):
+            problems.append(f"died does not name physics: {s and s.get('died')}")
+        if rec.get("none_left_after_2s") is not True:
+            problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
+        rec["problems"], rec["ok"] = problems, not problems
+        return rec
+    finally:
+        up.close()
+
+
+# --- 5: lockstep under a CPU hog, dropped puts and a stopped vehicle ----------------------
+
+
+def lockstep_reference(duration: float) -> Any:
+    sys.path.insert(0, str(REPO / "src"))
+    from rallypoint.model.reference import simulate_sampled
+    from rallypoint.scenario.load import load_scenario
+    from rallypoint.scenario.resolve import resolve
+
+    res = resolve(load_scenario(PAPER, {"timing.duration": duration}))
+    sim = simulate_sampled(
+        res.law, res.topology, res.initial, duration, profile=res.profile, record_every=1
+    )
+    return sim.trajectory
+
+
+def lockstep_run(
+    tmp: Path, duration: float, drop: float, stop_s: float, ref: Any, victim_name: str
+) -> dict[str, Any]:
+    import numpy as np
+
+    args = ["--clock", "lockstep", "--duration", str(duration), "--no-dashboard"]
+    env = child_env({"RALLYPOINT_TEST_DROP_PUTS": str(drop)} if drop > 0 else {})
+    l0 = load()
+    t0 = time.monotonic()
+    up = Up(tmp, PAPER, args, env)
+    rec: dict[str, Any] = {"drop_puts": drop, "victim": victim_name, "stop_s": stop_s}
+    try:
+        started = up.wait_line(r"processes ready after .*: start$", 120)
+        t_start = time.monotonic()
+        if started and stop_s > 0:
+            sleep_until(t_start + 1.0)
+            victim = up.pid(victim_name)
+            assert victim is not None
+            os.kill(victim, signal.SIGSTOP)
+            t_stop = time.monotonic()
+            sleep_until(t_stop + stop_s)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(victim, signal.SIGCONT)
+            rec["stopped_for_s"] = time.monotonic() - t_stop
+        code = up.wait_exit(300)
+        t_end = time.monotonic()
+        run_dir, s = up.summary()
+        rec.update(base_record(up, code, s, l0))
+        gone_check(up, s, rec)
+        rec["wall_s"] = t_end - t0
+        rec["run_wall_s"] = t_end - t_start if started else None
+        problems: list[str] = []
+        if not started:
+            problems.append("never started")
+        if code is None:
+            problems.append("timed out (300 s)")
+        if s is not None:
+            phys = (s.get("processes") or {}).get("physics") or {}
+            rec["physics_resent"] = phys.get("resent")
+            veh = (s.get("processes") or {}).get("vehicles") or {}
+            rec["vehicle_resent"] = {k: v.get("resent") for k, v in veh.items() if "resent" in v}
+            rec["summary_wall_time_s"] = s.get("wall_time_s")
+            if s.get("faults") or s.get("died"):
+                problems.append(f"faults/died: {s.get('died')} {s.get('verdict_reason')}")
+            # 5 s is not enough to settle (the reference is not converged either): the
+            # expected ending is verdict "not converged", exit 1
+            if s.get("verdict") != "not converged" or code != 1:
+                why = f"{s.get('verdict')}: {s.get('verdict_reason')}"
+                problems.append(f"exit {code}, verdict {why}")
+        if run_dir is not None and (run_dir / "truth.npz").exists():
+            with np.load(run_dir / "truth.npz") as z:
+                k, x, v = z["k"], z["x"], z["v"]
+            n_ref = ref.x.shape[0]
+            rec["truth_rows"], rec["reference_rows"] = int(k.shape[0]), int(n_ref)
+            inside = k[(k >= 0) & (k < n_ref)]
+            rec["missing_rows"] = int(n_ref - np.unique(inside).shape[0])
+            rec["missing_steps"] = sorted(set(range(n_ref)) - set(inside.tolist()))[:50]
+            if k.shape[0] and inside.shape[0] == k.shape[0]:
+                dx = float(np.max(np.abs(x - ref.x[k])))
+                dv = float(np.max(np.abs(v - ref.v[k])))
+                rec["max_abs_dx"], rec["max_abs_dv"] = dx, dv
+                if not (dx <= 1e-9 and dv <= 1e-9):
+                    problems.append(f"truth differs from the reference: {dx:.3g}, {dv:.3g}")
+            else:
+                problems.append("truth rows outside the reference's steps")
+        else:
+            problems.append("no truth.npz")
+        rec["problems"] = problems
+        rec["stall"] = bool(problems)
+        return rec
+    finally:
+        up.close()
+
+
+def start_hog(n: int) -> list[subprocess.Popen[bytes]]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def stop_hog(hogs: list[subprocess.Popen[bytes]]) -> None:
+    for h in hogs:
+        if h.poll() is None:
+            os.kill(h.pid, signal.SIGKILL)
+        h.wait()
+
+
+# --- driver -------------------------------------------------------------------------------
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def brief(rec: dict[str, Any], keys: list[str]) -> str:
+    parts = []
+    for k in keys:
+        v = rec.get(k)
+        parts.append(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}")
+    return " ".join(parts) + (f" PROBLEMS {rec['problems']}" if rec.get("problems") else "")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="1 detection run (smoke test)")
+    ap.add_argument("--runs", type=int, default=10, help="runs per detection-latency fleet")
+    ap.add_argument("--restart-runs", type=int, default=3)
+    ap.add_argument("--stop-runs", type=int, default=3)
+    ap.add_argument("--physics-runs", type=int, default=3)
+    ap.add_argument("--lockstep-runs", type=int, default=20)
+    ap.add_argument("--sections", default="detect,restart,hang,physics,lockstep", help="comma list")
+    ap.add_argument("--time-scale", type=float, default=2.0, help="realtime detection runs")
+    ap.add_argument("--hogs", type=int, default=2, help="busy-loop processes in section 5")
+    ap.add_argument("--out", type=Path)
+    ap.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        metavar="JSON",
+        help="no runs: merge the sections of earlier --sections runs into --out",
+    )
+    a = ap.parse_args()
+    if a.merge:
+        return merge(a.merge, a.out or REPO / "bench" / "results" / "supervision_bench.json")
+    sections = set(a.sections.split(","))
+    if a.quick:
+        sections, a.runs = {"detect"}, 1
+    out = a.out or REPO / "bench" / "results" / (
+        "supervision_bench_quick.json" if a.quick else "supervision_bench.json"
+    )
+    doc: dict[str, Any] = {
+        "quick": a.quick,
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": {
+            "nproc": os.cpu_count(),
+            "cpu": _cpu_name(),
+            "python": platform.python_version(),
+        },
+        "load_start": load(),
+        "argv": sys.argv[1:],
+    }
+    t_all = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="sup-bench-") as tmpd:
+        tmp = Path(tmpd)
+        if "detect" in sections:
+            doc["detection"] = {}
+            fleets = ["paper-leaderless"] if a.quick else list(FLEETS)
+            for fleet in fleets:
+                recs = []
+                for i in range(a.runs):
+                    rec = kill_vehicle(
+                        tmp / f"detect-{fleet}-{i}", fleet, "fail", 60.0, a.time_scale, 10.0
+                    )
+                    recs.append(rec)
+                    log(
+                        f"detect {fleet} {i}: "
+                        + brief(
+                            rec,
+                            [
+                                "detection_latency_s",
+                                "detected_by",
+                                "exit_code",
+                                "none_left_after_2s",
+                                "load_after",
+                            ],
+                        )
+                    )
+                doc["detection"][fleet] = {
+                    "time_scale": a.time_scale,
+                    "kill_at_sim_s": 10.0,
+                    "latency_s": stats([r.get("detection_latency_s") for r in recs]),
+                    "latency_from_before_kill_s": stats(
+                        [r.get("detection_latency_from_before_kill_s") for r in recs]
+                    ),
+                    "detected_by": sorted({str(r.get("detected_by")) for r in recs}),
+                    "exit_codes": [r.get("exit_code") for r in recs],
+                    "died_names_vehicle_3": sum(
+                        any(str(d).startswith("vehicle-3 ") for d in r.get("died") or [])
+                        for r in recs
+                    ),
+                    "none_left_after_2s": sum(r.get("none_left_after_2s") is True for r in recs),
+                    "ok": sum(bool(r.get("ok")) for r in recs),
+                    "n": len(recs),
+                    "runs": recs,
+                }
+        if "restart" in sections:
+            doc["restart"] = {}
+            plan = {"paper-leaderless": (45.0, 1.5), "ring-10": (90.0, 3.0)}
+            for fleet, (duration, ts) in plan.items():
+                recs = []
+                for i in range(a.restart_runs):
+                    rec = kill_vehicle(
+                        tmp / f"restart-{fleet}-{i}", fleet, "restart", duration, ts, 10.0
+                    )
+                    recs.append(rec)
+                    log(
+                        f"restart {fleet} {i}: "
+                        + brief(
+                            rec,
+                            [
+                                "kill_to_rejoin_s",
+                                "detect_to_rejoin_s",
+                                "converged",
+                                "verdict",
+                                "exit_code",
+                                "load_after",
+                            ],
+                        )
+                    )
+                doc["restart"][fleet] = {
+                    "duration": duration,
+                    "time_scale": ts,
+                    "kill_at_sim_s": 10.0,
+                    "kill_to_rejoin_s": stats([r.get("kill_to_rejoin_s") for r in recs]),
+                    "detect_to_rejoin_s": stats([r.get("detect_to_rejoin_s") for r in recs]),
+                    "detection_latency_s": stats([r.get("detection_latency_s") for r in recs]),
+                    "converged": sum(bool(r.get("converged")) for r in recs),
+                    "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in recs],
+                    "n": len(recs),
+                    "runs": recs,
+                }
+        if "hang" in sections:
+            recs = []
+            for i in range(a.stop_runs):
+                rec = stop_vehicle(tmp / f"hang-{i}", a.time_scale, 4.0)
+                recs.append(rec)
+                log(
+                    f"hang {i}: "
+                    + brief(
+                        rec,
+                        [
+                            "stop_to_detection_s",
+                            "detected_by",
+                            "detected_while_stopped",
+                            "exit_code",
+                            "load_after",
+                        ],
+                    )
+                )
+            doc["hang"] = {
+                "time_scale": a.time_scale,
+                "lease_s": 1.0,
+                "stop_at_sim_s": 4.0,
+                "stop_to_detection_s": stats([r.get("stop_to_detection_s") for r in recs]),
+                "detected_while_stopped": sum(bool(r.get("detected_while_stopped")) for r in recs),
+                "ok": sum(bool(r.get("ok")) for r in recs),
+                "n": len(recs),
+                "runs": recs,
+            }
+        if "physics" in sections:
+            recs = []
+            for i in range(a.physics_runs):
+                rec = kill_physics(tmp / f"physics-{i}", a.time_scale, 10.0)
+                recs.append(rec)
+                log(
+                    f"physics {i}: "
+                    + brief(
+                        rec,
+                        [
+                            "kill_to_exit_s",
+                            "detection_latency_s",
+                            "detected_by",
+                            "exit_code",
+                            "none_left_after_2s",
+                            "load_after",
+                        ],
+                    )
+                )
+            doc["physics_kill"] = {
+                "time_scale": a.time_scale,
+                "kill_at_sim_s": 10.0,
+                "kill_to_exit_s": stats([r.get("kill_to_exit_s") for r in recs]),
+                "kill_to_children_gone_s": stats([r.get("kill_to_children_gone_s") for r in recs]),
+                "detection_latency_s": stats([r.get("detection_latency_s") for r in recs]),
+                "ok": sum(bool(r.get("ok")) for r in recs),
+                "n": len(recs),
+                "runs": recs,
+            }
+        if "lockstep" in sections:
+            duration = 5.0
+            ref = lockstep_reference(duration)
+            hogs = start_hog(a.hogs)
+            l_hog = load()
+            recs = []
+            try:
+                for i in range(a.lockstep_runs):
+                    victim = f"vehicle-{1 + i % 5}"
+                    rec = lockstep_run(tmp / f"lockstep-{i}", duration, 0.01, 3.0, ref, victim)
+                    recs.append(rec)
+                    log(
+                        f"lockstep {i}: "
+                        + brief(
+                            rec,
+                            [
+                                "stall",
+                                "wall_s",
+                                "missing_rows",
+                                "max_abs_dx",
+                                "physics_resent",
+                                "exit_code",
+                                "load_after",
+                            ],
+                        )
+                    )
+            finally:
+                stop_hog(hogs)
+            doc["lockstep"] = {
+                "duration": duration,
+                "drop_puts": 0.01,
+                "stopped_vehicle_s": 3.0,
+                "hogs": a.hogs,
+                "load_at_hog_start": l_hog,
+                "stalls": sum(bool(r.get("stall")) for r in recs),
+                "missing_rows_total": sum(int(r.get("missing_rows") or 0) for r in recs),
+                "max_abs_dx": max((r.get("max_abs_dx") or 0.0 for r in recs), default=None),
+                "wall_s": stats([r.get("wall_s") for r in recs]),
+                "physics_resent": stats([r.get("physics_resent") for r in recs]),
+                "vehicle_resent_in_summary": any(r.get("vehicle_resent") for r in recs),
+                "n": len(recs),
+                "runs": recs,
+            }
+    doc["load_end"] = load()
+    doc["wall_s"] = time.monotonic() - t_all
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n")
+    log(f"wrote {out} ({doc['wall_s']:.0f} s)")
+    return 0
+
+
+SECTION_KEYS = ("detection", "restart", "hang", "physics_kill", "lockstep")
+
+
+def merge(paths: list[Path], out: Path) -> int:
+    """One document from several ``--sections`` runs (each keeps its own argv, loads, times)."""
+    parts = [json.loads(p.read_text()) for p in paths]
+    doc: dict[str, Any] = {
+        "quick": any(p["quick"] for p in parts),
+        "machine": parts[0]["machine"],
+        "merged_from": [
+            {k: v for k, v in p.items() if k not in SECTION_KEYS} | {"file": str(path.name)}
+            for p, path in zip(parts, paths, strict=True)
+        ],
+    }
+    for p in parts:
+        for k in SECTION_KEYS:
+            if k in p:
+                doc[k] = p[k]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n")
+    log(f"wrote {out}")
+    return 0
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
