@@ -204,6 +204,19 @@ def gone_check(up: Up, s: dict[str, Any] | None, rec: dict[str, Any]) -> None:
     rec["none_left_after_2s"] = rec["left_after_2s"] == []
 
 
+class VictimGoneError(Exception):
+    """The process to signal had already exited (the run ended before the fault)."""
+
+
+def signal_pid(pid: int | None, sig: signal.Signals) -> None:
+    if pid is None:
+        raise VictimGoneError("not started")
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError as exc:
+        raise VictimGoneError(f"pid {pid} gone before {sig.name}") from exc
+
+
 def sleep_until(t: float) -> None:
     while (d := t - time.monotonic()) > 0:
         time.sleep(min(d, 0.01))
@@ -231,9 +244,8 @@ def kill_vehicle(
         t_start_seen = time.monotonic()
         sleep_until(t_start_seen + kill_sim_s / time_scale)
         victim = up.pid("vehicle-3")
-        assert victim is not None
         t_before = time.monotonic()
-        os.kill(victim, signal.SIGKILL)
+        signal_pid(victim, signal.SIGKILL)
         t_kill = time.monotonic()
         timeout = duration / time_scale + 90
         if policy == "restart":
@@ -299,8 +311,7 @@ def stop_vehicle(tmp: Path, time_scale: float, stop_sim_s: float) -> dict[str, A
             return rec
         sleep_until(time.monotonic() + stop_sim_s / time_scale)
         victim = up.pid("vehicle-3")
-        assert victim is not None
-        os.kill(victim, signal.SIGSTOP)
+        signal_pid(victim, signal.SIGSTOP)
         t_stop = time.monotonic()
         seen = up.wait_line(r"vehicle-3 hung", 3.0)
         t_seen = time.monotonic()
@@ -349,9 +360,8 @@ def kill_physics(tmp: Path, time_scale: float, kill_sim_s: float) -> dict[str, A
             return rec
         sleep_until(time.monotonic() + kill_sim_s / time_scale)
         victim = up.pid("physics")
-        assert victim is not None
         children = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", up.text())]
-        os.kill(victim, signal.SIGKILL)
+        signal_pid(victim, signal.SIGKILL)
         t_kill = time.monotonic()
         # when the last child was gone (up's own exit comes after its summary and report)
         left = left_after(children, 120.0)
@@ -412,8 +422,7 @@ def lockstep_run(
         if started and stop_s > 0:
             sleep_until(t_start + 1.0)
             victim = up.pid(victim_name)
-            assert victim is not None
-            os.kill(victim, signal.SIGSTOP)
+            signal_pid(victim, signal.SIGSTOP)
             t_stop = time.monotonic()
             sleep_until(t_stop + stop_s)
             with contextlib.suppress(ProcessLookupError):
@@ -495,6 +504,113 @@ def brief(rec: dict[str, Any], keys: list[str]) -> str:
     return " ".join(parts) + (f" PROBLEMS {rec['problems']}" if rec.get("problems") else "")
 
 
+def loads_of(recs: list[dict[str, Any]]) -> list[float]:
+    """The 1-minute load averages seen before and after each run: [min, max]."""
+    xs = [r[k][0] for r in recs for k in ("load_before", "load_after") if r.get(k)]
+    return [min(xs), max(xs)] if xs else []
+
+
+def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dict[str, Any]:
+    """The sections of the document from the runs so far."""
+    doc: dict[str, Any] = {}
+    for fleet in FLEETS:
+        rs = recs.get(f"detect/{fleet}", [])
+        if rs:
+            doc.setdefault("detection", {})[fleet] = {
+                "time_scale": cfg["time_scale"],
+                "kill_at_sim_s": 10.0,
+                "latency_s": stats([r.get("detection_latency_s") for r in rs]),
+                "latency_from_before_kill_s": stats(
+                    [r.get("detection_latency_from_before_kill_s") for r in rs]
+                ),
+                "detected_by": sorted({str(r.get("detected_by")) for r in rs}),
+                "exit_codes": [r.get("exit_code") for r in rs],
+                "died_names_vehicle_3": sum(
+                    any(str(d).startswith("vehicle-3 ") for d in r.get("died") or []) for r in rs
+                ),
+                "none_left_after_2s": sum(r.get("none_left_after_2s") is True for r in rs),
+                "ok": sum(bool(r.get("ok")) for r in rs),
+                "n": len(rs),
+                "load_1min": loads_of(rs),
+                "runs": rs,
+            }
+    for fleet, (duration, ts) in RESTART_PLAN.items():
+        rs = recs.get(f"restart/{fleet}", [])
+        if rs:
+            doc.setdefault("restart", {})[fleet] = {
+                "duration": duration,
+                "time_scale": ts,
+                "kill_at_sim_s": 10.0,
+                "kill_to_rejoin_s": stats([r.get("kill_to_rejoin_s") for r in rs]),
+                "detect_to_rejoin_s": stats([r.get("detect_to_rejoin_s") for r in rs]),
+                "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
+                "rejoined": sum(r.get("rejoined_at_s") is not None for r in rs),
+                "converged": sum(bool(r.get("converged")) for r in rs),
+                "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in rs],
+                "n": len(rs),
+                "load_1min": loads_of(rs),
+                "runs": rs,
+            }
+    rs = recs.get("hang", [])
+    if rs:
+        doc["hang"] = {
+            "time_scale": cfg["time_scale"],
+            "lease_s": 1.0,
+            "stop_at_sim_s": 4.0,
+            "stop_to_detection_s": stats([r.get("stop_to_detection_s") for r in rs]),
+            "detected_while_stopped": sum(bool(r.get("detected_while_stopped")) for r in rs),
+            "ok": sum(bool(r.get("ok")) for r in rs),
+            "n": len(rs),
+            "load_1min": loads_of(rs),
+            "runs": rs,
+        }
+    rs = recs.get("physics", [])
+    if rs:
+        doc["physics_kill"] = {
+            "time_scale": cfg["time_scale"],
+            "kill_at_sim_s": 10.0,
+            "kill_to_exit_s": stats([r.get("kill_to_exit_s") for r in rs]),
+            "kill_to_children_gone_s": stats([r.get("kill_to_children_gone_s") for r in rs]),
+            "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
+            "ok": sum(bool(r.get("ok")) for r in rs),
+            "n": len(rs),
+            "load_1min": loads_of(rs),
+            "runs": rs,
+        }
+    rs = recs.get("lockstep", [])
+    if rs:
+        doc["lockstep"] = {
+            "duration": 5.0,
+            "drop_puts": 0.01,
+            "stopped_vehicle_s": 3.0,
+            "hogs": cfg["hogs"],
+            "load_at_hog_start": cfg.get("load_at_hog_start"),
+            "stalls": sum(bool(r.get("stall")) for r in rs),
+            "missing_rows_total": sum(int(r.get("missing_rows") or 0) for r in rs),
+            "max_abs_dx": max((r.get("max_abs_dx") or 0.0 for r in rs), default=None),
+            "max_abs_dv": max((r.get("max_abs_dv") or 0.0 for r in rs), default=None),
+            "wall_s": stats([r.get("wall_s") for r in rs]),
+            "run_wall_s": stats([r.get("run_wall_s") for r in rs]),
+            "physics_resent": stats([r.get("physics_resent") for r in rs]),
+            "vehicle_resent_in_summary": any(r.get("vehicle_resent") for r in rs),
+            "n": len(rs),
+            "load_1min": loads_of(rs),
+            "runs": rs,
+        }
+    return doc
+
+
+#: restart runs: (duration, time scale); long enough for the fleet to settle after the kill
+RESTART_PLAN: dict[str, tuple[float, float]] = {
+    "paper-leaderless": (45.0, 1.5),
+    "ring-10": (90.0, 3.0),
+}
+
+
+def _interrupt(_sig: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="1 detection run (smoke test)")
@@ -505,6 +621,12 @@ def main() -> int:
     ap.add_argument("--lockstep-runs", type=int, default=20)
     ap.add_argument("--sections", default="detect,restart,hang,physics,lockstep", help="comma list")
     ap.add_argument("--time-scale", type=float, default=2.0, help="realtime detection runs")
+    ap.add_argument(
+        "--attempts",
+        type=int,
+        default=1,
+        help="detection runs: tries per run while the host overloads the start-up (--quick: 3)",
+    )
     ap.add_argument("--hogs", type=int, default=2, help="busy-loop processes in section 5")
     ap.add_argument("--out", type=Path)
     ap.add_argument(
@@ -519,11 +641,11 @@ def main() -> int:
         return merge(a.merge, a.out or REPO / "bench" / "results" / "supervision_bench.json")
     sections = set(a.sections.split(","))
     if a.quick:
-        sections, a.runs = {"detect"}, 1
+        sections, a.runs, a.attempts = {"detect"}, 1, max(a.attempts, 3)
     out = a.out or REPO / "bench" / "results" / (
         "supervision_bench_quick.json" if a.quick else "supervision_bench.json"
     )
-    doc: dict[str, Any] = {
+    head: dict[str, Any] = {
         "quick": a.quick,
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": {
@@ -534,191 +656,111 @@ def main() -> int:
         "load_start": load(),
         "argv": sys.argv[1:],
     }
+    cfg: dict[str, Any] = {"time_scale": a.time_scale, "hogs": a.hogs}
+    recs: dict[str, list[dict[str, Any]]] = {}
     t_all = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="sup-bench-") as tmpd:
-        tmp = Path(tmpd)
-        if "detect" in sections:
-            doc["detection"] = {}
-            fleets = ["paper-leaderless"] if a.quick else list(FLEETS)
-            for fleet in fleets:
-                recs = []
-                for i in range(a.runs):
-                    rec = kill_vehicle(
-                        tmp / f"detect-{fleet}-{i}", fleet, "fail", 60.0, a.time_scale, 10.0
-                    )
-                    recs.append(rec)
-                    log(
-                        f"detect {fleet} {i}: "
-                        + brief(
-                            rec,
-                            [
-                                "detection_latency_s",
-                                "detected_by",
-                                "exit_code",
-                                "none_left_after_2s",
-                                "load_after",
-                            ],
-                        )
-                    )
-                doc["detection"][fleet] = {
-                    "time_scale": a.time_scale,
-                    "kill_at_sim_s": 10.0,
-                    "latency_s": stats([r.get("detection_latency_s") for r in recs]),
-                    "latency_from_before_kill_s": stats(
-                        [r.get("detection_latency_from_before_kill_s") for r in recs]
-                    ),
-                    "detected_by": sorted({str(r.get("detected_by")) for r in recs}),
-                    "exit_codes": [r.get("exit_code") for r in recs],
-                    "died_names_vehicle_3": sum(
-                        any(str(d).startswith("vehicle-3 ") for d in r.get("died") or [])
-                        for r in recs
-                    ),
-                    "none_left_after_2s": sum(r.get("none_left_after_2s") is True for r in recs),
-                    "ok": sum(bool(r.get("ok")) for r in recs),
-                    "n": len(recs),
-                    "runs": recs,
-                }
-        if "restart" in sections:
-            doc["restart"] = {}
-            plan = {"paper-leaderless": (45.0, 1.5), "ring-10": (90.0, 3.0)}
-            for fleet, (duration, ts) in plan.items():
-                recs = []
-                for i in range(a.restart_runs):
-                    rec = kill_vehicle(
-                        tmp / f"restart-{fleet}-{i}", fleet, "restart", duration, ts, 10.0
-                    )
-                    recs.append(rec)
-                    log(
-                        f"restart {fleet} {i}: "
-                        + brief(
-                            rec,
-                            [
-                                "kill_to_rejoin_s",
-                                "detect_to_rejoin_s",
-                                "converged",
-                                "verdict",
-                                "exit_code",
-                                "load_after",
-                            ],
-                        )
-                    )
-                doc["restart"][fleet] = {
-                    "duration": duration,
-                    "time_scale": ts,
-                    "kill_at_sim_s": 10.0,
-                    "kill_to_rejoin_s": stats([r.get("kill_to_rejoin_s") for r in recs]),
-                    "detect_to_rejoin_s": stats([r.get("detect_to_rejoin_s") for r in recs]),
-                    "detection_latency_s": stats([r.get("detection_latency_s") for r in recs]),
-                    "converged": sum(bool(r.get("converged")) for r in recs),
-                    "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in recs],
-                    "n": len(recs),
-                    "runs": recs,
-                }
-        if "hang" in sections:
-            recs = []
-            for i in range(a.stop_runs):
-                rec = stop_vehicle(tmp / f"hang-{i}", a.time_scale, 4.0)
-                recs.append(rec)
-                log(
-                    f"hang {i}: "
-                    + brief(
-                        rec,
-                        [
-                            "stop_to_detection_s",
-                            "detected_by",
-                            "detected_while_stopped",
-                            "exit_code",
-                            "load_after",
-                        ],
-                    )
-                )
-            doc["hang"] = {
-                "time_scale": a.time_scale,
-                "lease_s": 1.0,
-                "stop_at_sim_s": 4.0,
-                "stop_to_detection_s": stats([r.get("stop_to_detection_s") for r in recs]),
-                "detected_while_stopped": sum(bool(r.get("detected_while_stopped")) for r in recs),
-                "ok": sum(bool(r.get("ok")) for r in recs),
-                "n": len(recs),
-                "runs": recs,
+
+    def save(complete: bool) -> None:
+        doc = head | summarize(recs, cfg)
+        doc |= {"complete": complete, "load_end": load(), "wall_s": time.monotonic() - t_all}
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=1) + "\n")
+
+    def guarded(fn: Any, *args: Any) -> dict[str, Any]:
+        """One run; a run that could not be done as planned is recorded, not fatal."""
+        try:
+            rec: dict[str, Any] = fn(*args)
+            return rec
+        except (VictimGoneError, OSError, AssertionError, ValueError, KeyError) as exc:
+            tmp_run = Path(args[0])
+            text = (tmp_run / "up.stderr").read_text() if (tmp_run / "up.stderr").exists() else ""
+            lines = [ln for ln in text.splitlines() if not ln.startswith("t =")]
+            return {
+                "problems": [f"{type(exc).__name__}: {exc}"],
+                "ok": False,
+                "stall": True,
+                "not_measured": True,
+                "stderr_tail": lines[-4:],
+                "load_after": load(),
             }
-        if "physics" in sections:
-            recs = []
-            for i in range(a.physics_runs):
-                rec = kill_physics(tmp / f"physics-{i}", a.time_scale, 10.0)
-                recs.append(rec)
-                log(
-                    f"physics {i}: "
-                    + brief(
+
+    def add(key: str, rec: dict[str, Any], keys: list[str]) -> None:
+        recs.setdefault(key, []).append(rec)
+        log(f"{key} {len(recs[key]) - 1}: " + brief(rec, [*keys, "exit_code", "load_after"]))
+        save(False)
+
+    # Realtime sections round-robin (every figure early, n grows evenly); lockstep last,
+    # under its own CPU hog. A run written is kept: an interrupted bench (Ctrl-C, SIGTERM)
+    # leaves the runs so far in the JSON with "complete": false.
+    signal.signal(signal.SIGTERM, _interrupt)
+    # started in the background by a shell, SIGINT is ignored, and children inherit that:
+    # up would then ignore the SIGINT that Up.close sends it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    complete = False
+    hogs: list[subprocess.Popen[bytes]] = []
+    try:
+        with tempfile.TemporaryDirectory(prefix="sup-bench-") as tmpd:
+            tmp = Path(tmpd)
+            rounds = max(a.runs, a.restart_runs, a.stop_runs, a.physics_runs)
+            det = ("detection_latency_s", "detected_by", "none_left_after_2s")
+            for i in range(rounds):
+                for fleet in ["paper-leaderless"] if a.quick else list(FLEETS):
+                    if "detect" in sections and i < a.runs:
+                        earlier: list[str] = []
+                        for attempt in range(a.attempts):
+                            run_dir = tmp / f"detect-{fleet}-{i}-{attempt}"
+                            rec = guarded(
+                                kill_vehicle,
+                                *(run_dir, fleet, "fail", 60.0, a.time_scale, 10.0),
+                            )
+                            # a run the host never let start measures nothing: try again
+                            if (
+                                rec.get("detection_latency_s") is not None
+                                or rec.get("verdict") != "host overloaded"
+                            ):
+                                break
+                            earlier.append(str(rec.get("verdict_reason")))
+                        rec["earlier_attempts_host_overloaded"] = earlier
+                        add(f"detect/{fleet}", rec, list(det))
+                for fleet, (duration, ts) in RESTART_PLAN.items():
+                    if "restart" in sections and i < a.restart_runs:
+                        rec = guarded(
+                            kill_vehicle,
+                            *(tmp / f"restart-{fleet}-{i}", fleet, "restart", duration, ts, 10.0),
+                        )
+                        keys = ["kill_to_rejoin_s", "detect_to_rejoin_s", "converged", "verdict"]
+                        add(f"restart/{fleet}", rec, keys)
+                if "hang" in sections and i < a.stop_runs:
+                    rec = guarded(stop_vehicle, tmp / f"hang-{i}", a.time_scale, 4.0)
+                    add(
+                        "hang",
                         rec,
-                        [
-                            "kill_to_exit_s",
-                            "detection_latency_s",
-                            "detected_by",
-                            "exit_code",
-                            "none_left_after_2s",
-                            "load_after",
-                        ],
+                        ["stop_to_detection_s", "detected_by", "detected_while_stopped"],
                     )
-                )
-            doc["physics_kill"] = {
-                "time_scale": a.time_scale,
-                "kill_at_sim_s": 10.0,
-                "kill_to_exit_s": stats([r.get("kill_to_exit_s") for r in recs]),
-                "kill_to_children_gone_s": stats([r.get("kill_to_children_gone_s") for r in recs]),
-                "detection_latency_s": stats([r.get("detection_latency_s") for r in recs]),
-                "ok": sum(bool(r.get("ok")) for r in recs),
-                "n": len(recs),
-                "runs": recs,
-            }
-        if "lockstep" in sections:
-            duration = 5.0
-            ref = lockstep_reference(duration)
-            hogs = start_hog(a.hogs)
-            l_hog = load()
-            recs = []
-            try:
+                if "physics" in sections and i < a.physics_runs:
+                    rec = guarded(kill_physics, tmp / f"physics-{i}", a.time_scale, 10.0)
+                    keys = ["kill_to_exit_s", "kill_to_children_gone_s", "detection_latency_s"]
+                    add("physics", rec, keys)
+            if "lockstep" in sections:
+                duration = 5.0
+                ref = lockstep_reference(duration)
+                hogs = start_hog(a.hogs)
+                cfg["load_at_hog_start"] = load()
                 for i in range(a.lockstep_runs):
                     victim = f"vehicle-{1 + i % 5}"
-                    rec = lockstep_run(tmp / f"lockstep-{i}", duration, 0.01, 3.0, ref, victim)
-                    recs.append(rec)
-                    log(
-                        f"lockstep {i}: "
-                        + brief(
-                            rec,
-                            [
-                                "stall",
-                                "wall_s",
-                                "missing_rows",
-                                "max_abs_dx",
-                                "physics_resent",
-                                "exit_code",
-                                "load_after",
-                            ],
-                        )
+                    rec = guarded(
+                        lockstep_run, tmp / f"lockstep-{i}", duration, 0.01, 3.0, ref, victim
                     )
-            finally:
+                    keys = ["stall", "wall_s", "missing_rows", "max_abs_dx", "physics_resent"]
+                    add("lockstep", rec, keys)
                 stop_hog(hogs)
-            doc["lockstep"] = {
-                "duration": duration,
-                "drop_puts": 0.01,
-                "stopped_vehicle_s": 3.0,
-                "hogs": a.hogs,
-                "load_at_hog_start": l_hog,
-                "stalls": sum(bool(r.get("stall")) for r in recs),
-                "missing_rows_total": sum(int(r.get("missing_rows") or 0) for r in recs),
-                "max_abs_dx": max((r.get("max_abs_dx") or 0.0 for r in recs), default=None),
-                "wall_s": stats([r.get("wall_s") for r in recs]),
-                "physics_resent": stats([r.get("physics_resent") for r in recs]),
-                "vehicle_resent_in_summary": any(r.get("vehicle_resent") for r in recs),
-                "n": len(recs),
-                "runs": recs,
-            }
-    doc["load_end"] = load()
-    doc["wall_s"] = time.monotonic() - t_all
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=1) + "\n")
-    log(f"wrote {out} ({doc['wall_s']:.0f} s)")
+        complete = True
+    except KeyboardInterrupt:
+        log("interrupted: writing the runs so far")
+    finally:
+        stop_hog(hogs)
+        save(complete)
+    log(f"wrote {out} ({time.monotonic() - t_all:.0f} s){'' if complete else ' INCOMPLETE'}")
     return 0
 
 

@@ -102,6 +102,8 @@ def test_supervision_bench_quick_measures_a_detection(tmp_path: Path) -> None:
     det = doc["detection"]["paper-leaderless"]
     assert det["n"] == 1 and det["latency_s"]["n"] == 1
     (run,) = det["runs"]
+    if run.get("verdict") == "host overloaded":  # three tries, none of them started
+        pytest.skip(str(run.get("verdict_reason")))
     # the launcher's detection comes after the kill (the bench's clock read just before
     # os.kill; the one just after can trail a detection of a few ms on a starved host)
     assert run["detection_latency_from_before_kill_s"] > 0
