@@ -51,6 +51,11 @@ FLEETS: dict[str, tuple[str, list[str]]] = {
 }
 
 
+#: how long a run's start-up may take (imports, design, every process ready): on the shared
+#: 2-core host at load 40-130 the start line came 80-160 s after the Popen
+START_TIMEOUT = 300.0
+
+
 def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -235,7 +240,7 @@ def kill_vehicle(
     up = Up(tmp, scenario, args, child_env())
     rec: dict[str, Any] = {"fleet": fleet, "policy": policy}
     try:
-        if not up.wait_line(r"processes ready after .*: start$", 120):
+        if not up.wait_line(r"processes ready after .*: start$", START_TIMEOUT):
             rec["problem"] = "never started"
             code = up.wait_exit(30)
             _, s = up.summary()
@@ -304,7 +309,7 @@ def stop_vehicle(tmp: Path, time_scale: float, stop_sim_s: float) -> dict[str, A
     up = Up(tmp, PAPER, args, child_env())
     rec: dict[str, Any] = {"fleet": "paper-leaderless"}
     try:
-        if not up.wait_line(r"processes ready after .*: start$", 120):
+        if not up.wait_line(r"processes ready after .*: start$", START_TIMEOUT):
             code = up.wait_exit(30)
             _, s = up.summary()
             rec.update(base_record(up, code, s, l0), problems=["never started"], ok=False)
@@ -353,7 +358,7 @@ def kill_physics(tmp: Path, time_scale: float, kill_sim_s: float) -> dict[str, A
     up = Up(tmp, PAPER, args, child_env())
     rec: dict[str, Any] = {"fleet": "paper-leaderless"}
     try:
-        if not up.wait_line(r"processes ready after .*: start$", 120):
+        if not up.wait_line(r"processes ready after .*: start$", START_TIMEOUT):
             code = up.wait_exit(30)
             _, s = up.summary()
             rec.update(base_record(up, code, s, l0), problems=["never started"], ok=False)
@@ -417,7 +422,7 @@ def lockstep_run(
     up = Up(tmp, PAPER, args, env)
     rec: dict[str, Any] = {"drop_puts": drop, "victim": victim_name, "stop_s": stop_s}
     try:
-        started = up.wait_line(r"processes ready after .*: start$", 120)
+        started = up.wait_line(r"processes ready after .*: start$", START_TIMEOUT)
         t_start = time.monotonic()
         if started and stop_s > 0:
             sleep_until(t_start + 1.0)
