@@ -81,6 +81,8 @@ class LiveUp:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self.proc.stdout is not None:  # a pipe left open is a ResourceWarning later on
+            self.proc.stdout.close()
         self._err.close()
 
 

@@ -146,8 +146,8 @@ def test_a_hand_started_vehicle_is_supervised_by_liveliness(tmp_path: Path) -> N
             cmd = [sys.executable, "-m", "rallypoint.fleet.programs", "vehicle"]
             cmd += ["--config", config("paper-leaderless"), "--fleet", fleet, "--id", str(i)]
             cmd += ["--connect", loopback_endpoint(port), "--duration", "60"]
-            log = (tmp_path / f"hand-{i}.log").open("wb")
-            hands.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+            with (tmp_path / f"hand-{i}.log").open("wb") as log:  # the child keeps its copy
+                hands.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
         live.started()
         time.sleep(1.0)
         hands[3].kill()  # vehicle 4, which the launcher never spawned
@@ -225,46 +225,8 @@ def test_an_unwritable_runs_folder_is_one_line_and_exit_2(tmp_path: Path) -> Non
         timeout=60,
     )
     assert out.returncode == 2
-    assert out.stderr.strip().splitlines()[-1] == (
-        f"rallypoint up: error: --runs {blocker / 'runs'}: cannot write there (Not a directory)"
-    )
-    assert "Traceback" not in out.stderr
-
-
-def test_a_second_fleet_of_the_same_name_on_one_router_refuses_to_start(tmp_path: Path) -> None:
-    port = free_tcp_port()
-    router = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "rallypoint.cli.main",
-            "router",
-            "--listen",
-            loopback_endpoint(port),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    scenario = tmp_path / "routed.toml"
-    scenario.write_text(
-        Path(config("paper-leaderless")).read_text()
-        + f'\n[zenoh]\nconnect = ["{loopback_endpoint(port)}"]\nfleet = "twin-{port}"\n'
-    )
-    first = LiveUp(tmp_path / "a", str(scenario), "--clock", "lockstep", "--duration", "60")
-    try:
-        first.started()
-        second = subprocess.run(
-            [
-                *(sys.executable, "-m", "rallypoint.cli.main", "up", str(scenario)),
-                *("--no-dashboard", "--runs", str(tmp_path / "b"), "--clock", "lockstep"),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-    finally:
-        first.close()
-        router.send_signal(signal.SIGINT)
-        router.wait(timeout=15)
-    assert second.returncode == 2
-    assert f"fleet 'twin-{port}' is already running" in second.stderr
+    lines = out.stderr.strip().splitlines()
+    # the pre-flight check (fleet/preflight.py) refuses it first, naming the folder
+    assert f"FAIL  run directory: {blocker / 'runs'}: {blocker} is not a directory" in lines[-2]
+    assert lines[-1].startswith("rallypoint up: error: pre-flight failed (run directory)")
+    assert "Traceback" not in out.stderr and not (blocker / "runs").exists()

@@ -82,7 +82,7 @@ def _endpoints(fleet: str, runs: Path) -> tuple[list[str], Path | None]:
 def _which_fleet(ref: str | None, runs: Path, connect_given: bool) -> str | None:
     """The fleet to command: ``ref`` as a fleet name, else as a run id (prefix); without
     ``ref`` the newest running fleet under ``runs`` (None, said in one line, if none)."""
-    if ref is not None and (connect_given or _endpoints(ref, runs)):
+    if ref is not None and (connect_given or _endpoints(ref, runs)[0]):
         return ref
     try:
         rec = find_run(runs, ref, running=ref is None)

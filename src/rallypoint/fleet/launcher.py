@@ -358,7 +358,9 @@ class Launcher:
         """Two fleets of one name on one network would mix their messages silently (both
         "converged", each reading the other's estimates): the second one refuses to start."""
         key = self.keys.alive("launcher")
-        replies = node.session.liveliness().get(key, timeout=1.0)
+        # Read every reply: a half-read reply channel keeps the query alive and the process
+        # from exiting after the refusal.
+        replies = list(node.session.liveliness().get(key, timeout=1.0))
         if any(reply.ok is not None for reply in replies):
             raise FleetNameTakenError(
                 f"fleet {self.fleet!r} is already running on this Zenoh network (its launcher "
