@@ -262,3 +262,12 @@ def zenoh_session(zenoh_settings: SettingsFactory) -> Iterator[SessionFactory]:
     yield make
     for session in reversed(opened):
         session.close()
+
+
+@pytest.fixture(autouse=True)
+def _close_background_up_pipes() -> Iterator[None]:
+    """Pipes of background `up` runs (tests/fleet_run.start_up) closed after every test."""
+    yield
+    from tests.fleet_run import close_pipes
+
+    close_pipes()
