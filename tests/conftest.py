@@ -81,6 +81,9 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
             "test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice",
             "test_a_scripted_hang_in_lockstep_changes_nothing_but_time",
             "test_a_scripted_restart_in_realtime_rejoins",
+            "test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice",
+            "test_continue_stops_the_run_where_the_n_minus_1_table_says_the_rest_is_split",
+            "test_a_vehicle_killed_in_realtime_under_continue_leaves_a_fleet_that_converges",
         }
     ),
     "test_staleness_aligned.py": frozenset(

@@ -112,3 +112,80 @@ def test_faults_survive_the_run_config_round_trip(tmp_path: Path) -> None:
     s = load_scenario(scn)
     assert scenario_from_dict(scenario_to_dict(s), s.source) == s
     assert s.faults[0].hold == 2.0
+
+
+@pytest.mark.slow
+def test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice(
+    tmp_path: Path,
+) -> None:
+    """Lockstep, ``continue``: vehicle 3 is killed at t = 5 s; the survivors drop it and
+    converge, equal at every step to the reference with that loss, the same twice."""
+    scn = scenario_with(
+        tmp_path,
+        "paper-leaderless",
+        _fault("vehicle-3", "kill", 5.0) + '[supervision]\nvehicle = "continue"\n',
+    )
+    args = ("--clock", "lockstep", "--no-dashboard")
+    a, b = up(tmp_path / "a", scn, *args), up(tmp_path / "b", scn, *args)
+    for key in (*DETERMINISTIC, "lost_vehicles", "reached_agreement"):
+        assert a.summary[key] == b.summary[key], key
+    s = a.summary
+    assert s["lost_vehicles"] == {"3": 501}  # killed at the start of step 500
+    assert s["survivors"] == [1, 2, 4, 5] and s["died"] == []
+    (event,) = s["faults"]
+    assert (event["process"], event["what"]) == ("vehicle-3", "killed by SIGKILL")
+    assert event["action"] == "go on without it (continue)"
+    assert a.code == 0 and s["verdict"] == "converged", s["verdict_reason"]
+    res = resolve(load_scenario(config("paper-leaderless"), {}))
+    ref = simulate_sampled(
+        res.law,
+        res.topology,
+        res.initial,
+        res.scenario.timing.duration,
+        record_every=1,
+        losses={2: 501},
+    )
+    np.testing.assert_allclose(a.truth()["x"], ref.trajectory.x, rtol=0, atol=1e-9)
+    # where the survivors stop: the reference's, and the Lemma-1 prediction from step 501
+    assert s["reached_agreement"] == pytest.approx(s["predicted_agreement"], abs=1e-6)
+    assert s["predicted_agreement_after_loss"] == pytest.approx(s["predicted_agreement"], abs=1e-3)
+    codes = {k: v for k, v in s["exit_codes"].items() if k != "vehicle-3"}
+    assert set(codes.values()) == {0} and s["exit_codes"]["vehicle-3"] == -9
+
+
+@pytest.mark.slow
+def test_continue_stops_the_run_where_the_n_minus_1_table_says_the_rest_is_split(
+    tmp_path: Path,
+) -> None:
+    """paper-leaderless without vehicle 4 leaves vehicle 5 alone: ``continue`` cannot apply."""
+    scn = scenario_with(
+        tmp_path,
+        "paper-leaderless",
+        _fault("vehicle-4", "kill", 1.0) + '[supervision]\nvehicle = "continue"\n',
+    )
+    run = up(tmp_path, scn, "--clock", "lockstep", "--duration", "3", "--no-dashboard")
+    s = run.summary
+    assert run.code == 1 and s["verdict"] == "failed"
+    (event,) = s["faults"]
+    assert event["action"].startswith("stop the run (the fleet cannot go on without it: N−1")
+    assert "cuts off 5" in event["action"]
+    assert s["lost_vehicles"] == {}
+    assert "continue: losing vehicle-4 would still stop the run" in run.stderr
+
+
+@pytest.mark.slow
+def test_a_vehicle_killed_in_realtime_under_continue_leaves_a_fleet_that_converges(
+    tmp_path: Path,
+) -> None:
+    scn = scenario_with(
+        tmp_path,
+        "paper-leaderless",
+        _fault("vehicle-3", "kill", 5.0) + '[supervision]\nvehicle = "continue"\n',
+    )
+    run = up(tmp_path, scn, "--time-scale", "3", "--no-dashboard")
+    s = run.summary
+    assert list(s["lost_vehicles"]) == ["3"] and s["survivors"] == [1, 2, 4, 5]
+    assert s["died"] == [], s["died"]
+    skip_if_host_overloaded(s)
+    assert run.code == 0 and s["verdict"] == "converged", s["verdict_reason"]
+    assert abs(s["reached_agreement"] - s["predicted_agreement_after_loss"]) < 0.5

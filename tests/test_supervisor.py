@@ -217,3 +217,33 @@ def test_children_that_lost_the_launcher_make_it_the_hosts_fault_and_are_not_res
     assert event["what"].startswith("lost the launcher") and "host overloaded" in event["what"]
     assert event["action"].startswith("stop the run (host overloaded")
     assert sup.failure_is_host
+
+
+def test_continue_goes_on_without_a_survivable_vehicle_and_stops_for_the_others() -> None:
+    out = io.StringIO()
+    went: list[str] = []
+    sup = Supervisor(
+        SupervisionSpec(vehicle="continue"),
+        out=out,
+        sim_time=lambda: 4.0,
+        survivable=lambda name: "N−1 verdict disconnects" if name == "vehicle-4" else None,
+        on_continue=lambda m: went.append(m.name),
+    )
+    procs = {i: _proc(20 + i) for i in (3, 4)}
+    for i, p in procs.items():
+        sup.add(f"vehicle-{i}", p)
+    sup.epoch_mono = time.monotonic()
+    cast(FakeProc, procs[3]).code = -9
+    sup.poll()
+    assert went == ["vehicle-3"] and sup.failure is None
+    assert sup.timeline()[0]["action"] == "go on without it (continue)"
+    assert "vehicle-3 killed by SIGKILL at t=4.00 s: go on without it" in out.getvalue()
+    sup.poll()
+    assert went == ["vehicle-3"]  # decided once
+    cast(FakeProc, procs[4]).code = 1
+    sup.poll()
+    assert went == ["vehicle-3"]
+    assert sup.failure == "vehicle-4 exited with code 1 (detected by exit code)"
+    assert sup.timeline()[1]["action"] == (
+        "stop the run (the fleet cannot go on without it: N−1 verdict disconnects)"
+    )

@@ -24,6 +24,8 @@ from rallypoint.wire import (
     KeyKind,
     Keys,
     LinkHealth,
+    LostMsg,
+    MembersMsg,
     Message,
     ReferenceMsg,
     RejectCounter,
@@ -135,6 +137,8 @@ SAMPLES: list[Message] = [
     StartMsg(1_700_000_000_000_000_000, 1.0, 0.1),
     StopMsg("done"),
     DesignMsg({"gains": [1.0, 2.5], "graph": {"edges": [[1, 2]]}, "leader": None}),
+    LostMsg(3, "tok"),
+    MembersMsg((3, 5), (1001, 2400), "tok"),
 ]
 
 
@@ -167,6 +171,8 @@ def test_keys_spell_the_documented_key_space() -> None:
     assert keys.start == f"{p}/run/start"
     assert keys.stop == f"{p}/run/stop"
     assert keys.design == f"{p}/run/design"
+    assert keys.lost == f"{p}/run/lost"
+    assert keys.members == f"{p}/physics/members"
     assert keys.alive("vehicle", 4) == f"{p}/alive/vehicle/4"
     assert keys.alive(Role.PHYSICS) == f"{p}/alive/physics/0"
     assert keys.alive_all == f"{p}/alive/**"
@@ -201,6 +207,8 @@ def test_singleton_keys_parse_back() -> None:
         keys.start: KeyKind.START,
         keys.stop: KeyKind.STOP,
         keys.design: KeyKind.DESIGN,
+        keys.lost: KeyKind.LOST,
+        keys.members: KeyKind.MEMBERS,
     }
     for key, kind in expected.items():
         assert keys.parse(key).kind is kind
@@ -401,6 +409,10 @@ BAD_PAYLOADS: list[tuple[str, bytes, str]] = [
     ("negative period", _tampered(GOOD_HEALTH, period_p99=-0.1), r"period_p99: expected a fin"),
     ("start scale 0", _tampered(SAMPLES[7], time_scale=0.0), r"time_scale: expected a finite fl"),
     ("stop not str", _tampered(StopMsg("x"), reason=b"x"), r"^StopMsg.reason: expected a str"),
+    ("lost id 0", _tampered(SAMPLES[10], vehicle=0), r"^LostMsg.vehicle: expected a vehicle id"),
+    ("members ragged", _tampered(SAMPLES[11], since=[1]), r"lost and since must have equal"),
+    ("members twice", _tampered(SAMPLES[11], lost=[3, 3]), r"^MembersMsg.lost: a vehicle is"),
+    ("members step<0", _tampered(SAMPLES[11], since=[1, -2]), r"^MembersMsg.since\[1\]: exp"),
     ("design nan", _tampered(SAMPLES[9], design={"a": [math.nan]}), r"design.a\[0\]: expected"),
     ("design bytes", _tampered(SAMPLES[9], design={"a": b"x"}), r"design.a: expected null, bo"),
     ("design list", _tampered(SAMPLES[9], design=[1]), r"^DesignMsg.design: expected a map"),

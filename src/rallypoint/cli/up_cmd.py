@@ -83,9 +83,10 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--supervise",
-        choices=["fail", "restart"],
+        choices=["fail", "continue", "restart"],
         help="what a lost vehicle does to the run (override supervision.vehicle): fail "
-        "(default: stop the run, exit 1) or restart (respawn it, realtime only)",
+        "(default: stop the run, exit 1), continue (go on without it where the N-1 table "
+        "says the rest converges) or restart (respawn it, realtime only)",
     )
     sec = p.add_mutually_exclusive_group()
     sec.add_argument(

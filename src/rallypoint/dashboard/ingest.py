@@ -41,6 +41,7 @@ from rallypoint.wire.messages import (
     DecodeError,
     EstimateMsg,
     HealthMsg,
+    MembersMsg,
     Message,
     ReferenceMsg,
     StartMsg,
@@ -130,6 +131,8 @@ class DashboardIngest:
         self._window_backlog = 0
         self._window_lag_s = 0.0
         self.newest_k = -1
+        #: vehicles the physics dropped from the fleet (``continue``): id -> step
+        self.dropped: dict[int, int] = {}
         self.newest_ns = 0
         self.run_complete = False
         self.clock: RealtimeClock | None = None
@@ -332,6 +335,12 @@ class DashboardIngest:
             c.logged += 1
         elif isinstance(msg, CommandMsg):
             self._say(f"rally point commanded to {msg.x0:g}")
+            c.logged += 1
+        elif isinstance(msg, MembersMsg):
+            for j, k in zip(msg.lost, msg.since, strict=True):
+                if j not in self.dropped:
+                    self.dropped[j] = k
+                    self._say(f"vehicle {j} dropped from the fleet from step {k}", "WARN")
             c.logged += 1
         else:  # design replies and anything else carried on the key space
             c.logged += 1

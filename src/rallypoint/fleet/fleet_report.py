@@ -37,6 +37,8 @@ class FleetReport:
         self.rejects = 0
         #: second copies of truth[k] that differ from the first: a forger on the truth key
         self.truth_conflicts = 0
+        #: vehicles dropped from the fleet (``continue``): no final health is waited for
+        self.lost: set[int] = set()
         self._final = asyncio.Event()
 
     def add_truth(self, msg: TruthMsg) -> None:
@@ -61,12 +63,18 @@ class FleetReport:
             self.physics_health = msg
         elif 1 <= msg.vehicle <= self.n:
             self.health[msg.vehicle] = msg
-        vehicles_done = len(self.health) == self.n and all(
-            h.extra.get("final") for h in self.health.values()
+        vehicles_done = all(
+            i in self.health and self.health[i].extra.get("final")
+            for i in range(1, self.n + 1)
+            if i not in self.lost
         )
         physics_done = self.physics_health is not None and self.physics_health.extra.get("final")
         if vehicles_done and physics_done:
             self._final.set()
+
+    def expect_without(self, vehicle: int) -> None:
+        """``continue``: a vehicle dropped from the fleet sends no final health."""
+        self.lost.add(vehicle)
 
     async def wait_final(self, n: int, timeout: float) -> bool:
         """Wait (up to ``timeout``) until every vehicle's final health arrived."""

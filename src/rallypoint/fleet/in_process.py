@@ -18,7 +18,7 @@ from __future__ import annotations
 import asyncio
 import secrets
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,7 +37,7 @@ from rallypoint.runtime.vehicle_node import VehicleNode
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
-from rallypoint.wire.messages import StartMsg, StopMsg
+from rallypoint.wire.messages import LostMsg, StartMsg, StopMsg
 
 __all__ = ["InProcessRun", "run_in_process"]
 
@@ -72,14 +72,20 @@ async def run_in_process(
     lockstep_resend_s: float = 0.2,
     timeout_s: float = 600.0,
     rogue: Rogue | None = None,
+    kill: Mapping[int, int] | None = None,
 ) -> InProcessRun:
     """Run ``res`` as a lockstep fleet on a :class:`MemoryBus` with ``fault`` scripted on it.
 
     ``rogue(endpoint, keys)``, if given, runs from the start as a task on an endpoint of its
     own: a peer that publishes whatever it likes (the attack tests). The launcher's side
     applies the launcher's rules (:class:`~rallypoint.fleet.run_watch.RunWatch`), and start
-    and stop carry a run token. Raises ``ValueError`` for a realtime scenario and
-    ``TimeoutError`` if the run is not over within ``timeout_s`` wall seconds.
+    and stop carry a run token.
+
+    ``kill`` maps a vehicle id to the step at whose start it dies as a scripted ``kill``
+    does (its endpoint closes: nothing more leaves it); the launcher's side then tells the
+    physics to go on without it, as ``[supervision] vehicle = "continue"`` does. Raises
+    ``ValueError`` for a realtime scenario and ``TimeoutError`` if the run is not over
+    within ``timeout_s`` wall seconds.
     """
     t = res.scenario.timing
     if t.clock != "lockstep":
@@ -125,6 +131,7 @@ async def run_in_process(
         coros["leader"] = leader.run_async()
     for v in vehicles:
         coros[f"vehicle-{v.spec.id}"] = v.run_async()
+    killed: set[str] = set()
 
     report = FleetReport(run.n)
     watch = RunWatch(
@@ -146,20 +153,36 @@ async def run_in_process(
         launcher.token(keys.alive("launcher"))
         put_start = launcher.publisher(keys.start)
         put_stop = launcher.publisher(keys.stop)
+        put_lost = launcher.publisher(keys.lost)
+
+        def die(v: VehicleNode) -> None:
+            name = f"vehicle-{v.spec.id}"
+            assert isinstance(v.transport, MemoryTransport)
+            v.transport.close()
+            killed.add(name)
+            reasons[name] = "SIGKILL (in-process)"
+            loop = asyncio.get_running_loop()
+            loop.call_soon(tasks[name].cancel)
+            loop.call_soon(put_lost.put, encode(LostMsg(v.spec.id, run.run_token)))
+
+        for v in vehicles:
+            if kill and v.spec.id in kill:
+                v.script = _Kill(kill[v.spec.id], v, die)  # type: ignore[assignment]
         for name, coro in coros.items():
             tasks[name] = asyncio.ensure_future(coro)
+            tasks[name].set_name(name)
         expected = [keys.ready("physics")] + [keys.ready("vehicle", i + 1) for i in range(run.n)]
         if leader_brief is not None:
             expected.append(keys.ready("leader"))
         all_tasks = list(tasks.values())
         try:
             async with asyncio.timeout(timeout_s):
-                await _until(ready.wait_for(expected, None), all_tasks)
+                await _until(ready.wait_for(expected, None), all_tasks, killed)
                 start = StartMsg(time.time_ns(), run.time_scale, run.sample_period, run.run_token)
                 put_start.put(encode(start))
                 if rogue is not None:
                     rogue_task = asyncio.ensure_future(rogue(bus.transport("rogue"), keys))
-                await _until(done.wait(), all_tasks)
+                await _until(done.wait(), all_tasks, killed)
                 # Lockstep nodes linger (re-sending their last messages) until the stop,
                 # which is repeated until all have left: it can be lost like any message.
                 stop = encode(StopMsg("run over", run.run_token))
@@ -194,16 +217,37 @@ async def run_in_process(
     )
 
 
-async def _until(wait: Coroutine[Any, Any, Any], tasks: list[asyncio.Task[int]]) -> None:
+class _Kill:
+    """A vehicle's fault script with one entry: die at the start of step ``at``."""
+
+    def __init__(self, at: int, node: VehicleNode, die: Callable[[VehicleNode], None]) -> None:
+        self.at, self.node, self.die, self.done = at, node, die, False
+
+    def __bool__(self) -> bool:
+        return not self.done
+
+    def check(self, k: int) -> None:
+        if not self.done and k >= self.at:
+            self.done = True
+            self.die(self.node)
+
+
+async def _until(
+    wait: Coroutine[Any, Any, Any], tasks: list[asyncio.Task[int]], killed: set[str]
+) -> None:
     """Await ``wait``, unless a node fails first (a node may end cleanly before the last
-    truth arrives: a vehicle is done after its last step)."""
+    truth arrives: a vehicle is done after its last step; a killed one is expected)."""
     waiter = asyncio.ensure_future(wait)
     pending = set(tasks)
     while not waiter.done():
         await asyncio.wait([waiter, *pending], return_when=asyncio.FIRST_COMPLETED)
         ended = [t for t in pending if t.done()]
         pending -= set(ended)
-        failed = [t for t in ended if t.cancelled() or t.exception() or t.result() != 0]
+        failed = [
+            t
+            for t in ended
+            if t.get_name() not in killed and (t.cancelled() or t.exception() or t.result() != 0)
+        ]
         if failed and not waiter.done():
             waiter.cancel()
             raise RuntimeError(f"in-process fleet: a node failed ({_describe(failed)})")

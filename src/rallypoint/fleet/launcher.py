@@ -11,9 +11,11 @@ policy), and at the end lets its children exit on their own before it stops any 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import secrets
+import signal
 import subprocess
 import sys
 import time
@@ -25,6 +27,7 @@ from typing import Any, TextIO
 from rallypoint.dashboard.linger import hand_over
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.going_on import GoingOn
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_watch import RunWatch
@@ -36,7 +39,7 @@ from rallypoint.fleet.secure_launch import (
     external_router,
     secure_fleet,
 )
-from rallypoint.fleet.supervisor import Supervisor
+from rallypoint.fleet.supervisor import Member, Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
@@ -153,8 +156,12 @@ class Launcher:
         self.watch: RunWatch | None = None  # what the launcher hears (set by _prepare)
         #: the dashboard still serving after the run (LaunchOptions.keep_serving)
         self.serving: subprocess.Popen[bytes] | None = None
+        #: ``continue``: which losses the fleet survives, and the survivors' summary
+        self.going_on = GoingOn(res)
         self.supervisor = Supervisor(
             self.scn.supervision,
+            survivable=self.going_on.why_not,
+            on_continue=self._go_on_without,
             out=opts.out if opts.progress else None,
             sim_time=lambda: self.watch.sim_time if self.watch is not None else None,
             faults=self.scn.faults,
@@ -367,12 +374,22 @@ class Launcher:
                 f"holds {key}): choose another --fleet"
             )
 
+    def _go_on_without(self, member: Member) -> None:
+        """``continue``: tell the physics; a process still running (hung) is killed by pid."""
+        self.going_on.lose(int(member.name.split("-")[1]))
+        self.report.expect_without(int(member.name.split("-")[1]))
+        proc = member.proc
+        if proc is not None and proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+
     async def _supervise(self, children: ChildProcesses, respawn: Callable[[str], None]) -> None:
         """Every 0.1 s: exit codes, hung processes, due respawns; a failure ends the run."""
         sup = self.supervisor
         while not self.done.is_set():
             for member in sup.poll():
                 respawn(member.name)
+            self.going_on.tick()
             if sup.failure is not None:
                 why = ""
                 for m in sup.members.values():
@@ -433,6 +450,9 @@ class Launcher:
             node.subscribe(self.keys.all_health, heard.on_health)
             node.subscribe(self.keys.physics_health, heard.on_health)
             node.subscribe(self.keys.reference, heard.on_reference)
+            node.subscribe(self.keys.members, self.going_on.on_members)
+            put_lost = node.publisher(self.keys.lost)
+            self.going_on.attach(put_lost.put, self.run_info.run_token)
             sup = self.supervisor
             start_payload: list[bytes] = []
             put_start = node.publisher(self.keys.start)
@@ -525,7 +545,11 @@ class Launcher:
                     self.serving = hand_over(children.procs, self.names)
                 children.stop_all()
             wall = time.monotonic() - t_start
+        if self.going_on.since:  # judged against the reference with the same losses
+            reference = self.going_on.reference(max(1, self.run_info.steps // 2000))
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
+        if self.going_on.enabled:
+            summary.update(self.going_on.fields(reference))
         summary["dashboard"] = self._dashboard_report()
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")
@@ -551,6 +575,8 @@ class Launcher:
     ) -> dict[str, Any]:
         res, run = self.res, self.run_info
         traj = self.report.trajectory(run.sample_period)
+        if traj is not None and self.going_on.since:
+            traj, ref = self.going_on.only_survivors(traj), self.going_on.only_survivors(ref)
         final_x0 = self.report.final_reference()
         predicted: float | None = None
         if res.profile is not None:

@@ -16,7 +16,9 @@ Policy (``[supervision]``, docs/runtime.md "Supervision"):
 - dashboard lost: reported, the fleet goes on;
 - vehicle lost: ``fail`` (default) ends the run; ``restart`` respawns a vehicle the launcher
   spawned, after ``backoff`` seconds (doubled per restart, at most ``max_restarts``), and the
-  launcher hands the respawned process the run's start so it rejoins with a fresh observer.
+  launcher hands the respawned process the run's start so it rejoins with a fresh observer;
+  ``continue`` goes on without it where the design's N−1 table says the survivors still
+  converge (``survivable``), and stops the run, saying why, where it does not.
 
 Every event is a :class:`FaultEvent` in summary.json's ``faults`` timeline and a line on the
 console as it happens (``vehicle-3 killed by SIGKILL at t=10.02 s: restarting in 0.5 s``).
@@ -36,10 +38,12 @@ from typing import Any, TextIO
 from rallypoint.runtime.participant import EXIT_LAUNCHER_LOST
 from rallypoint.scenario.schema import ProcessFault, SupervisionSpec
 
-__all__ = ["FaultEvent", "Member", "Supervisor", "describe_exit"]
+__all__ = ["CONTINUE_WITHOUT", "FaultEvent", "Member", "Supervisor", "describe_exit"]
 
 #: a spawned process whose token went is hung (not dead) if still running after this
 HUNG_GRACE_S = 0.3
+#: the action of the ``continue`` policy
+CONTINUE_WITHOUT = "go on without it (continue)"
 
 
 def describe_exit(code: int) -> str:
@@ -97,8 +101,14 @@ class Supervisor:
         hang_scale: float = 1.0,
         lease_s: float = 1.0,
         lockstep: bool = False,
+        survivable: Callable[[str], str | None] | None = None,
+        on_continue: Callable[[Member], None] | None = None,
     ) -> None:
         self.policy = policy
+        #: ``continue``: why the fleet cannot go on without a vehicle (None: it can)
+        self.survivable = survivable or (lambda _name: None)
+        #: ``continue``: the launcher's part (tell the physics, kill a hung process)
+        self.on_continue = on_continue
         self.out = out
         self.sim_time = sim_time
         #: ``[[faults]]``: the launcher resumes scripted hangs and respawns scripted restarts
@@ -284,6 +294,9 @@ class Supervisor:
             member.restarts += 1
             delay = self.policy.backoff * 2 ** (member.restarts - 1)
             member.restart_due = time.monotonic() + delay
+        elif action == CONTINUE_WITHOUT:
+            if self.on_continue is not None:
+                self.on_continue(member)
         elif action != "continue" and self.failure is None:
             self.failure = f"{member.name} {what} (detected by {by})"
             self.failure_is_host = host
@@ -298,6 +311,11 @@ class Supervisor:
             return f"restart in {self.policy.backoff * 2**member.restarts:g} s (scripted)"
         if member.role != "vehicle" or self.epoch_mono is None:
             return "stop the run"
+        if self.policy.vehicle == "continue":
+            why_not = self.survivable(member.name)
+            if why_not is not None:
+                return f"stop the run (the fleet cannot go on without it: {why_not})"
+            return CONTINUE_WITHOUT
         if self.policy.vehicle != "restart":
             return "stop the run"
         if member.proc is None:

@@ -7,6 +7,7 @@ same step, which is what the runtime's vehicles do when no message is late.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,14 +58,30 @@ def simulate_sampled(
     *,
     profile: RallyProfile | None = None,
     record_every: int = 1,
+    losses: Mapping[int, int] | None = None,
 ) -> SimResult:
     """Run the sampled fleet for ``round(duration / T_s)`` steps (docs/algorithm.md §6 steps 1–4).
 
     Samples k = 0, m, 2m, … (m = ``record_every``) and the final step are recorded.
+
+    ``losses`` maps a vehicle (0-based) to the step K from which the fleet goes on without
+    it (docs/runtime.md "Vehicle loss"): from step K its edges leave the graph for sensing
+    and for every neighbour's sums, and its actuator is zero from step K − 1 on (its computer
+    died before sending control K − 1). Its body stays in the plant, pushed by its
+    disturbance; the survivors no longer see it.
     """
     ts = law.sample_period
     steps = round(duration / ts)
-    fm = FleetMatrices.build(law.design, topology)
+    lost = dict(losses or {})
+    graphs: dict[frozenset[int], FleetMatrices] = {}
+
+    def fleet_at(k: int) -> FleetMatrices:
+        gone = frozenset(j for j, since in lost.items() if k >= since)
+        if gone not in graphs:
+            graphs[gone] = FleetMatrices.build(law.design, topology.without_edges_of(gone))
+        return graphs[gone]
+
+    zeroed = sorted((since - 1, j) for j, since in lost.items())
     c_d = law.design.shape.C_d
     plant = initial.plant.astype(np.float64, copy=True)
     est = np.asarray(initial.observer, dtype=np.float64).copy()
@@ -79,9 +96,13 @@ def simulate_sampled(
     for k in range(steps + 1):
         t = k * ts
         x0 = profile.value(t) if profile is not None else 0.0
+        fm = fleet_at(k)
         yr = fm.sensor_readings(plant[:, 0], plant[:, 1], x0)
         sx, sv, sy = fm.relative_terms(est[:, 0], est[:, 1], x0)
         u = law.control(est[:, 1], est[:, 2:], sx, sv)
+        for first, j in zeroed:
+            if k >= first:
+                u[j] = 0.0
         if r < n_rec and rec_idx[r] == k:
             t_rec[r], x0_rec[r] = t, x0
             out["x"][r], out["v"][r] = plant[:, 0], plant[:, 1]

@@ -106,6 +106,17 @@ class Topology:
         """H = L + diag(b) (sparse)."""
         return sp.csr_matrix(self.laplacian + sp.diags(self.b_vec))
 
+    def without_edges_of(self, gone: Iterable[int]) -> Topology:
+        """The same N vehicles with every edge of the (0-based) ``gone`` ones removed: what
+        the survivors sense and sum once those are lost (docs/runtime.md "Vehicle loss").
+        The survivors' rows of L and H are then those of G − gone; a lost vehicle keeps only
+        its own b entry, which no survivor reads."""
+        out = set(gone)
+        if not out:
+            return self
+        kept = tuple(e for e in self.edges if e[0] not in out and e[1] not in out)
+        return Topology(n=self.n, edges=kept, b=self.b)
+
     def neighbours(self, i: int) -> dict[int, float]:
         """0-based neighbour ids of vehicle i (0-based) with their weights a_ij."""
         row = self.adjacency.getrow(i)

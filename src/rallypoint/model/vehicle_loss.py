@@ -26,6 +26,7 @@ the survivors' own initial states and disturbances — exact in the same sense a
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
 from enum import StrEnum
 
@@ -35,7 +36,7 @@ from numpy.typing import NDArray
 from rallypoint.model.agreement import predicted_agreement, predicted_agreement_sampled
 from rallypoint.model.design import STABILITY_EPS, Controller, Design, certify_modes
 from rallypoint.model.margins import sampled_stability
-from rallypoint.model.reference import InitialState
+from rallypoint.model.reference import InitialState, simulate_sampled
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
@@ -92,11 +93,48 @@ class VehicleLoss:
 
 def without_vehicle(topology: Topology, j: int) -> tuple[Topology, IntArray]:
     """G − j (``j`` 0-based) renumbered 0..N−2, and the original 0-based ids it keeps."""
-    keep = np.array([k for k in range(topology.n) if k != j], dtype=np.int64)
+    return without_vehicles(topology, (j,))
+
+
+def without_vehicles(topology: Topology, gone: Iterable[int]) -> tuple[Topology, IntArray]:
+    """G minus the (0-based) ``gone`` vehicles, renumbered, and the original ids it keeps."""
+    out = set(gone)
+    keep = np.array([k for k in range(topology.n) if k not in out], dtype=np.int64)
     new_id = {int(k): i for i, k in enumerate(keep)}
-    edges = tuple((new_id[a], new_id[b], w) for a, b, w in topology.edges if a != j and b != j)
+    edges = tuple(
+        (new_id[a], new_id[b], w) for a, b, w in topology.edges if a not in out and b not in out
+    )
     b_vec = tuple(topology.b[int(k)] for k in keep)
-    return Topology(n=topology.n - 1, edges=edges, b=b_vec), keep
+    return Topology(n=len(keep), edges=edges, b=b_vec), keep
+
+
+def stop_after_losses(
+    law: SampledLaw, topology: Topology, initial: InitialState, losses: Mapping[int, int]
+) -> float | None:
+    """Where a leaderless fleet stops when it goes on without the vehicles of ``losses``
+    (0-based id → the step K from which it is dropped; docs/runtime.md "Vehicle loss").
+
+    The sampled loop is a linear map of the whole state (plants and observers), so the stop
+    point is a linear functional of the state at any step: run the reference
+    (:func:`~rallypoint.model.reference.simulate_sampled`, with the same losses) to the last
+    K, then apply the sampled Lemma 1 (docs/algorithm.md §3, §6) to the survivors' graph
+    G − lost from the survivors' state there. Exact in lockstep, where the run equals that
+    reference; the designed prediction in realtime. None unless leaderless, and when the
+    survivors are split (no common point) or uncertified.
+    """
+    if law.design.controller is not Controller.LEADERLESS or not losses:
+        return None
+    last = max(losses.values())
+    sim = simulate_sampled(
+        law, topology, initial, last * law.sample_period, record_every=max(1, last), losses=losses
+    )
+    reduced, keep = without_vehicles(topology, losses)
+    if len(reduced.components()) != 1:
+        return None
+    nz = initial.z.shape[1]
+    plant, est = sim.final_plant[keep], sim.final_observer[keep]
+    state = InitialState(x=plant[:, 0], v=plant[:, 1], z=plant[:, 2 : 2 + nz], observer=est)
+    return predicted_agreement_sampled(law, reduced, state)
 
 
 def _structure(

@@ -21,6 +21,8 @@ from rallypoint.model.margins import (
     max_stable_sample_period,
     sampled_stability,
 )
+from rallypoint.model.vehicle_loss import Verdict as LossVerdict
+from rallypoint.model.vehicle_loss import n_minus_1
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import STALENESS, LinkImpairment
 
@@ -295,4 +297,47 @@ def design_checks(
         sample_period_check(res, max_stable),
         *delay_checks(res, margins=margins, quick=quick),
         duration_check(res),
+        *continue_checks(res),
+    ]
+
+
+def continue_refusals(res: Resolved) -> dict[str, str]:
+    """``[supervision] vehicle = "continue"``: vehicle name -> why the fleet cannot go on
+    without it, from the N−1 table (docs/algorithm-notes.md "Losing a vehicle (N−1)"):
+    every loss whose verdict is not ``ok``. Empty for other policies."""
+    if res.scenario.supervision.vehicle != "continue":
+        return {}
+    if res.topology.n < 3:
+        return {f"vehicle-{i + 1}": "a lone survivor has no graph" for i in range(res.topology.n)}
+    out = {}
+    for row in n_minus_1(res.design, res.topology, res.law):
+        if row.verdict is LossVerdict.OK:
+            continue
+        cut = f" (cuts off {', '.join(map(str, row.cut_off))})" if row.cut_off else ""
+        what = (
+            "the survivors are split" + cut
+            if row.verdict is LossVerdict.DISCONNECTS
+            else "the gains no longer certify the survivors"
+        )
+        out[f"vehicle-{row.vehicle}"] = f"N−1 verdict {row.verdict}: {what}"
+    return out
+
+
+def continue_checks(res: Resolved) -> list[Check]:
+    """One line for a ``continue`` policy: which single losses would still stop the run."""
+    if res.scenario.supervision.vehicle != "continue":
+        return []
+    refused = continue_refusals(res)
+    if not refused:
+        return [Check("continue", "ok", "the fleet survives the loss of any one vehicle (N−1)")]
+    names = ", ".join(sorted(refused, key=lambda n: int(n.split("-")[1])))
+    return [
+        Check(
+            "continue",
+            "warn",
+            f"losing {names} would still stop the run (N−1 table: "
+            + "; ".join(refused[n] for n in sorted(refused))
+            + ")",
+            {"refused": refused},
+        )
     ]

@@ -71,6 +71,8 @@ class _Publisher(_Declared):
         self.sent = 0
 
     def put(self, payload: bytes) -> None:
+        if self._release is None:
+            return  # undeclared (its endpoint closed: a dead process sends nothing)
         self._bus.publish(self.key, bytes(payload))
         self.sent += 1
 

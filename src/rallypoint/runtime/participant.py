@@ -170,6 +170,11 @@ class Participant:
         if self._loop is not None:
             call_in_loop(self._loop, self._fail, reason)
 
+    def leave(self, reason: str) -> None:
+        """Stop this process from any thread, for ``reason`` (as if told to stop)."""
+        if self._loop is not None:
+            call_in_loop(self._loop, self._fail, reason)
+
     def _fail(self, reason: str) -> None:
         self.stopped.set()
         if self.on_stop is not None:

@@ -36,6 +36,8 @@ from rallypoint.wire.messages import (
     ControlMsg,
     DecodeError,
     HealthMsg,
+    LostMsg,
+    MembersMsg,
     Message,
     ReferenceMsg,
     SensorMsg,
@@ -44,6 +46,9 @@ from rallypoint.wire.messages import (
 
 QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
 LEADER = -1
+#: steps after a loss on which the membership is published again (with its sensors), so a
+#: lost copy costs nobody the run; it is cumulative and idempotent
+MEMBERS_REPEAT = 20
 
 
 class PhysicsNode:
@@ -102,6 +107,50 @@ class PhysicsNode:
         self._stats = LoopStats(None)
         self._put_sensor: list[Callable[[Message], None]] = []
         self._put_truth: Callable[[Message], None] = lambda _m: None
+        self._put_members: Callable[[Message], None] = lambda _m: None
+        #: vehicles dropped from the fleet (``continue``): id -> the step K from which the
+        #: graph is without them (docs/runtime.md "Vehicle loss")
+        self.lost: dict[int, int] = {}
+        self._members_due = 0
+        self.controls_from_lost = 0
+
+    def _on_lost(self, msg: LostMsg, _key: str, _now: int) -> None:
+        """The launcher says: go on without vehicle j. The physics, which alone paces the
+        steps, picks the step K from which the graph is without j and tells everyone.
+
+        Lockstep, K = (last sensors published) + 1: the fleet is waiting for j's control of
+        the published step, which a dead j never sends; its actuator is zero for that step
+        and the sensors of step K leave without j's edges, so the choice is the same in
+        every run of a scripted fault. Realtime, K is the next period."""
+        assert self._part is not None
+        if self.run.run_token and msg.token != self.run.run_token:
+            raise DecodeError("LostMsg.token: not this run's launcher", "token")
+        j = msg.vehicle
+        if not 1 <= j <= self.n:
+            raise DecodeError(f"LostMsg.vehicle: expected 1..{self.n}, got {j}", "value")
+        with self._part.lock:
+            if j in self.lost:
+                self._put_members(self._members_msg())  # a repeat: say it again, nothing more
+                return
+            since = (self.published if self._clock is None else self._period_k) + 1
+            self.lost[j] = max(since, 1)
+            self.u[j - 1] = 0.0  # a dead computer commands nothing: the actuator is zeroed
+            self.switches[j - 1].clear()
+            self.fleet = FleetMatrices.build(
+                self.law.design, self.topology.without_edges_of(i - 1 for i in self.lost)
+            )
+            self._members_due = MEMBERS_REPEAT
+            self._put_members(self._members_msg())
+            print(f"physics: going on without vehicle {j} from step {self.lost[j]}", flush=True)
+            if self._clock is None:
+                self._lockstep_advance()
+
+    def _members_msg(self) -> MembersMsg:
+        ids = sorted(self.lost)
+        return MembersMsg(tuple(ids), tuple(self.lost[i] for i in ids), self.run.run_token)
+
+    def _active(self) -> list[int]:
+        return [i for i in self._vehicle_ids if i not in self.lost]
 
     def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
         part = key.rsplit("/", 2)[-2]
@@ -112,6 +161,9 @@ class PhysicsNode:
             )
         check_stamp("ControlMsg", msg.k, self._step_now())
         check_values("ControlMsg.u", (msg.u,), self.run.value_bound)
+        if i in self.lost:
+            self.controls_from_lost += 1  # a dropped vehicle that woke up: not obeyed
+            return
         sent = self._sensor_sent_ns.get(msg.k)
         # 0: a control computed before its sensor left (a realtime hold-last step) — no loop.
         if sent is not None and 0 < sent[i - 1] <= now and len(self.loop_latency_ns) < 1_000_000:
@@ -251,6 +303,9 @@ class PhysicsNode:
             sent[i] = time.monotonic_ns()
             self._put_sensor[i](msg)
         self._put_truth(truth)
+        if self._members_due > 0:
+            self._members_due -= 1
+            self._put_members(self._members_msg())
 
     def _publish(self, k: int) -> None:
         self._send(k, *self._messages(k))
@@ -283,13 +338,13 @@ class PhysicsNode:
             if self.script:
                 self.script.check(k + 1)
             if k >= 0:
-                if not all(self._have(i, k) for i in self._vehicle_ids):
+                if not all(self._have(i, k) for i in self._active()):
                     return
                 if run.has_leader and not self._have(LEADER, k + 1):
                     return
                 t0 = time.monotonic_ns()
                 self._release(k)
-                for i in self._vehicle_ids:
+                for i in self._active():
                     got = self.box.take(i, k)  # newest delivered by now (hold-last)
                     self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
                 self.state = self.law.plant_step(self.state, self.u)
@@ -319,7 +374,9 @@ class PhysicsNode:
             ]
             self._put_truth = part.publisher(keys.truth, remember=remember)
             put_health = part.publisher(keys.physics_health, express=False)
+            self._put_members = part.publisher(keys.members, remember=remember)
             part.on_direct(keys.all_controls, ControlMsg, self._on_control)
+            part.on_direct(keys.lost, LostMsg, self._on_lost)
             if run.has_leader:
                 part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
             peers = [part.peer_alive("vehicle", i + 1) for i in range(self.n)]
@@ -375,6 +432,9 @@ class PhysicsNode:
                     extra={
                         "final": 1,
                         "late_controls": self.late_controls,
+                        "vehicles_lost": len(self.lost),
+                        "controls_from_lost": self.controls_from_lost,
+                        **{f"lost_since:{i}": k for i, k in self.lost.items()},
                         "resent": part.resent,
                         "conflicts": sum(link.conflicts for link in self.links.values()),
                         "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),

@@ -50,6 +50,7 @@ from rallypoint.wire.messages import (
     EstimateMsg,
     HealthMsg,
     LinkHealth,
+    MembersMsg,
     Message,
     ReferenceMsg,
     SensorMsg,
@@ -92,6 +93,9 @@ class VehicleNode:
         self.sources = (
             [SENSOR] + [j for j, _ in self.neighbours] + ([LEADER] if self.uses_leader else [])
         )
+        #: neighbours dropped from the fleet (``continue``): j -> the step K from which
+        #: they leave this vehicle's sums and innovation (docs/runtime.md "Vehicle loss")
+        self.dropped: dict[int, int] = {}
         self.missed_inputs = 0
         self.stale_steps = 0
         self.skipped_steps = 0
@@ -149,6 +153,33 @@ class VehicleNode:
         check_stamp("ReferenceMsg", msg.k, self._step_now())
         check_values("ReferenceMsg.x0", (msg.x0,), self.run.value_bound)
         self._input(LEADER, msg.k, msg.x0, now)
+
+    def _on_members(self, msg: MembersMsg, _key: str, _now: int) -> None:
+        """The physics says who has left the fleet and from which step (cumulative)."""
+        assert self._part is not None
+        if self.run.run_token and msg.token != self.run.run_token:
+            raise DecodeError("MembersMsg.token: not this run's physics", "token")
+        for since in msg.since:
+            check_stamp("MembersMsg.since", since, self._step_now())
+        if self.spec.id in msg.lost:
+            # We were given up for lost (hung past the lease, say): our estimates and controls
+            # are ignored from now on, so stop rather than run a loop nobody listens to.
+            self._part.leave("dropped from the fleet")
+            return
+        nbrs = {j for j, _ in self.neighbours}
+        with self._part.lock:
+            fresh = False
+            for j, since in zip(msg.lost, msg.since, strict=True):
+                if j in nbrs and j not in self.dropped:
+                    self.dropped[j] = since
+                    fresh = True
+            if fresh:
+                self._advance()
+
+    def _active(self, source: int, k: int) -> bool:
+        """Whether step k needs (and uses) this input: not a neighbour dropped by then."""
+        since = self.dropped.get(source)
+        return since is None or k < since
 
     def _step_now(self) -> int:
         """The step an honest sender's stamps are measured against (runtime/trust.py)."""
@@ -215,10 +246,10 @@ class VehicleNode:
 
     def _ready(self, k: int) -> bool:
         if self.lockstep:
-            return all(link.complete(k) for link in self.links.values())
+            return all(link.complete(k) for s, link in self.links.items() if self._active(s, k))
         # Realtime: the stamp itself, not a newer one — a stamp k+1 that overtook k must not
         # start step k on a held value while k may still come within the input wait.
-        return all(self.box.get(s, k) is not None for s in self.sources)
+        return all(self.box.get(s, k) is not None for s in self.sources if self._active(s, k))
 
     def _advance(self) -> None:
         """Run every step whose inputs are complete (lock held)."""
@@ -354,6 +385,7 @@ class VehicleNode:
                 part.on_direct(keys.estimate(j), EstimateMsg, self._on_estimate)
             if self.uses_leader:
                 part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
+            part.on_direct(keys.members, MembersMsg, self._on_members)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", j) for j, _ in self.neighbours
             ]
@@ -406,7 +438,8 @@ class VehicleNode:
             # Counted at use, in both clocks and whichever path ran the step: each stamp
             # a step needs, once; missing if not here (lost unless it turns up: late).
             for s in self.sources:
-                self.box.need(s, k)
+                if self._active(s, k):
+                    self.box.need(s, k)
         sensor = self.box.take(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
@@ -417,6 +450,8 @@ class VehicleNode:
         stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
         self.own.record(k, est)
         for j, w in self.neighbours:
+            if self.dropped and not self._active(j, k):
+                continue  # gone from the fleet: out of the sums and the innovation alike
             got = self.box.take(j, k, now)
             if got is None:
                 continue  # never heard from j: leave it out rather than invent a value
@@ -506,6 +541,7 @@ class VehicleNode:
             + sum(link.conflicts for link in self.links.values()),
             "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
+            **{f"dropped_since:{j}": k for j, k in self.dropped.items()},
             **process_usage(memory=final),
         }
         for src, imp in self.imp.items():

@@ -233,7 +233,7 @@ class ProcessFault:
 
 
 #: what the launcher may do when a vehicle fails ([supervision] vehicle)
-VEHICLE_POLICIES = ("fail", "restart")
+VEHICLE_POLICIES = ("fail", "continue", "restart")
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Keys (all optional)::
 
     [supervision]
-    vehicle = "fail"     # fail | restart: a vehicle that exits, is killed or hangs
+    vehicle = "fail"     # fail | continue | restart: a vehicle that exits, is killed or hangs
     max_restarts = 3     # restart: respawns per vehicle before the run fails
     backoff = 0.5        # restart: seconds before the first respawn, doubled each time
 
@@ -12,6 +12,12 @@ The physics, the leader and the launcher are not negotiable: losing one ends the
 ``restart`` applies to vehicles the launcher spawned (it cannot respawn one started by
 hand on another host: that is a ``fail``) and to realtime runs (a lockstep fleet waits
 for the lost vehicle's stamps and has no instant at which a newcomer could join).
+
+``continue`` goes on without the lost vehicle: its neighbours drop its edges from their sums
+and innovation and the physics from the sensing (docs/runtime.md "Vehicle loss"), in both
+clocks. It applies only where the design's N−1 table says the survivors still reach
+consensus with the gains they have (verdict ``ok``); losing any other vehicle stops the
+run, with that reason. A hung vehicle (realtime) is killed by pid before the fleet goes on.
 """
 
 from __future__ import annotations

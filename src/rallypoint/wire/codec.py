@@ -29,6 +29,8 @@ from rallypoint.wire.messages import (
     EstimateMsg,
     HealthMsg,
     LinkHealth,
+    LostMsg,
+    MembersMsg,
     Message,
     ReferenceMsg,
     SensorMsg,
@@ -113,6 +115,8 @@ MESSAGE_FOR_KIND: Mapping[KeyKind, type[Message]] = {
     KeyKind.START: StartMsg,
     KeyKind.STOP: StopMsg,
     KeyKind.DESIGN: DesignMsg,
+    KeyKind.LOST: LostMsg,
+    KeyKind.MEMBERS: MembersMsg,
 }
 """The message type each key kind carries (liveliness keys carry none)."""
 

@@ -32,6 +32,8 @@ class KeyKind(StrEnum):
     START = "start"
     STOP = "stop"
     DESIGN = "design"
+    LOST = "lost"
+    MEMBERS = "members"
     ALIVE = "alive"
 
 
@@ -82,9 +84,11 @@ _FIXED = {
     ("leader", "command"): KeyKind.COMMAND,
     ("physics", "truth"): KeyKind.TRUTH,
     ("physics", "health"): KeyKind.PHYSICS_HEALTH,
+    ("physics", "members"): KeyKind.MEMBERS,
     ("run", "start"): KeyKind.START,
     ("run", "stop"): KeyKind.STOP,
     ("run", "design"): KeyKind.DESIGN,
+    ("run", "lost"): KeyKind.LOST,
 }
 _ROLES = {r.value: r for r in Role}
 
@@ -184,6 +188,16 @@ class Keys:
     def stop(self) -> str:
         """Launcher -> all: :class:`StopMsg`."""
         return f"{self.prefix}/run/stop"
+
+    @property
+    def lost(self) -> str:
+        """Launcher -> physics: :class:`LostMsg`, go on without a vehicle (``continue``)."""
+        return f"{self.prefix}/run/lost"
+
+    @property
+    def members(self) -> str:
+        """Physics -> all: :class:`MembersMsg`, the vehicles dropped and from which step."""
+        return f"{self.prefix}/physics/members"
 
     @property
     def design(self) -> str:

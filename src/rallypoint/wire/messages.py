@@ -444,6 +444,60 @@ class StopMsg(Message):
     token: str = ""
 
 
+def _small_ids(value: Any, where: str) -> tuple[int, ...]:
+    if not isinstance(value, list | tuple) or len(value) > MAX_SMALL_ARRAY:
+        raise _bad(where, f"an array of at most {MAX_SMALL_ARRAY} vehicle ids", value)
+    return tuple(_vehicle(x, f"{where}[{j}]") for j, x in enumerate(value))
+
+
+def _small_counts(value: Any, where: str) -> tuple[int, ...]:
+    if not isinstance(value, list | tuple) or len(value) > MAX_SMALL_ARRAY:
+        raise _bad(where, f"an array of at most {MAX_SMALL_ARRAY} ints >= 0", value)
+    return tuple(_count(x, f"{where}[{j}]") for j, x in enumerate(value))
+
+
+@dataclass(frozen=True, slots=True)
+class LostMsg(Message):
+    """Launcher -> physics: go on without vehicle ``vehicle`` (``[supervision] vehicle =
+    "continue"``); obeyed only with the run's ``token``."""
+
+    TYPE: ClassVar[str] = "lost"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("vehicle", _vehicle),
+        ("token", _text),
+    )
+    vehicle: int
+    token: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class MembersMsg(Message):
+    """Physics -> all: every vehicle dropped from the fleet so far, ``lost[i]`` from step
+    ``since[i]`` on (its edges leave the graph, docs/runtime.md "Vehicle loss"); obeyed
+    only with the run's ``token``. Cumulative, so a re-send or a late joiner loses nothing.
+    """
+
+    TYPE: ClassVar[str] = "members"
+    _CHECKS: ClassVar[tuple[tuple[str, Checker], ...]] = (
+        ("lost", _small_ids),
+        ("since", _small_counts),
+        ("token", _text),
+    )
+    lost: tuple[int, ...]
+    since: tuple[int, ...]
+    token: str = ""
+
+    def __post_init__(self) -> None:
+        _run_checks(self, self._CHECKS)
+        if len(self.lost) != len(self.since):
+            raise DecodeError(
+                f"MembersMsg: lost and since must have equal lengths, got {len(self.lost)} "
+                f"and {len(self.since)}"
+            )
+        if len(set(self.lost)) != len(self.lost):
+            raise DecodeError("MembersMsg.lost: a vehicle is listed twice")
+
+
 @dataclass(frozen=True, slots=True)
 class DesignMsg(Message):
     """The resolved design (gains, graph, ...) as a JSON-like map, for late joiners.
@@ -468,5 +522,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     StartMsg,
     StopMsg,
     DesignMsg,
+    LostMsg,
+    MembersMsg,
 )
 """Every message class, one per ``"type"`` tag."""

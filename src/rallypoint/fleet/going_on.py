@@ -1,0 +1,136 @@
+"""The launcher's part of ``[supervision] vehicle = "continue"``: go on without a lost vehicle.
+
+docs/runtime.md "Vehicle loss". The supervisor decides (a vehicle died or hung); this module
+knows, before the run, which losses the fleet survives — the design's N−1 table
+(:mod:`rallypoint.model.vehicle_loss`): only a loss whose verdict is ``ok`` (the survivors
+stay connected with H ≻ 0 and the gains designed for the whole fleet still certify every
+mode) is gone on from; any other stops the run, with the table's reason — and during the
+run it carries the decision out:
+
+1. tells the physics, on ``run/lost`` (:class:`LostMsg`, with the run token), again every
+   supervision tick until the physics' ``physics/members`` (:class:`MembersMsg`) lists the
+   vehicle: a lost message must not leave the fleet waiting;
+2. kills the process by pid if it is still running (a hang): it must not come back into a
+   fleet that has dropped it (one started by hand is told by the members message, and stops);
+3. for the summary, keeps the step K the physics chose, and judges the survivors only: their
+   spread and speeds, and, leaderless, where they should stop — the reference run with the
+   same losses (exact in lockstep) and the sampled Lemma 1 from the state at K.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from rallypoint.model.design import Controller
+from rallypoint.model.reference import SimResult, simulate_sampled
+from rallypoint.model.trajectory import Trajectory
+from rallypoint.model.vehicle_loss import stop_after_losses
+from rallypoint.report.design_checks import continue_refusals
+from rallypoint.scenario.resolve import Resolved
+from rallypoint.wire.codec import decode, encode
+from rallypoint.wire.messages import DecodeError, LostMsg, MembersMsg
+
+__all__ = ["GoingOn"]
+
+
+class GoingOn:
+    """What ``continue`` needs of the launcher, for one run."""
+
+    def __init__(self, res: Resolved) -> None:
+        self.res = res
+        self.token = ""  # the run's token, once the run is prepared (attach)
+        self.enabled = res.scenario.supervision.vehicle == "continue"
+        #: vehicle name -> why the fleet cannot go on without it (absent: it can)
+        self.refusals = continue_refusals(res)
+        #: vehicles the launcher has given up on, not yet confirmed by the physics
+        self.pending: set[int] = set()
+        #: vehicle id -> the step K from which the fleet is without it (the physics' word)
+        self.since: dict[int, int] = {}
+        self.rejects = 0
+        self._put: Callable[[bytes], None] | None = None
+
+    # --- before the run ------------------------------------------------------------------
+
+    def why_not(self, name: str) -> str | None:
+        """Why the fleet cannot go on without ``name`` (None: it can)."""
+        return self.refusals.get(name)
+
+    # --- during the run ------------------------------------------------------------------
+
+    def attach(self, put_lost: Callable[[bytes], None], run_token: str) -> None:
+        """The publisher of ``run/lost`` and the run's token, once the session is open."""
+        self._put, self.token = put_lost, run_token
+
+    def lose(self, vehicle: int) -> None:
+        """The supervisor gave ``vehicle`` up: tell the physics (now and every tick)."""
+        self.pending.add(vehicle)
+        self.tick()
+
+    def tick(self) -> None:
+        """Every supervision tick: repeat what the physics has not confirmed yet."""
+        if self._put is None:
+            return
+        for j in sorted(self.pending - set(self.since)):
+            self._put(encode(LostMsg(j, self.token)))
+
+    def on_members(self, _key: str, payload: bytes) -> None:
+        """``physics/members``: the step each vehicle was dropped from (token checked)."""
+        try:
+            msg = decode(payload, MembersMsg)
+            if self.token and msg.token != self.token:
+                raise DecodeError("MembersMsg.token: not this run's physics", "token")
+        except DecodeError:
+            self.rejects += 1
+            return
+        for j, k in zip(msg.lost, msg.since, strict=True):
+            self.since.setdefault(j, k)
+
+    # --- the summary ---------------------------------------------------------------------
+
+    def survivors(self, n: int) -> list[int]:
+        """0-based ids of the vehicles still in the fleet at the end."""
+        return [i for i in range(n) if i + 1 not in self.since]
+
+    def reference(self, record_every: int) -> SimResult:
+        """The sampled reference with the same losses (docs/runtime.md "Vehicle loss")."""
+        res = self.res
+        return simulate_sampled(
+            res.law,
+            res.topology,
+            res.initial,
+            res.scenario.timing.duration,
+            profile=res.profile,
+            record_every=record_every,
+            losses={j - 1: k for j, k in self.since.items()},
+        )
+
+    def only_survivors(self, traj: Trajectory) -> Trajectory:
+        """The trajectory of the survivors alone (what ``continue`` is judged on)."""
+        keep = self.survivors(traj.x.shape[1])
+        cols = {
+            name: getattr(traj, name)[:, keep]
+            for name in ("x", "v", "x_hat", "v_hat", "d", "d_hat", "u")
+        }
+        return replace(traj, **cols)
+
+    def fields(self, ref: SimResult) -> dict[str, Any]:
+        """summary.json's ``continue`` fields."""
+        res = self.res
+        keep = self.survivors(res.topology.n)
+        stop = None
+        if res.design.controller is Controller.LEADERLESS and self.since:
+            stop = stop_after_losses(
+                res.law, res.topology, res.initial, {j - 1: k for j, k in self.since.items()}
+            )
+        return {
+            "lost_vehicles": {str(j): k for j, k in sorted(self.since.items())},
+            "lost_unconfirmed": sorted(self.pending - set(self.since)),
+            "survivors": [i + 1 for i in keep],
+            "predicted_agreement_after_loss": stop,
+            "reference_survivors_final_x": [float(a) for a in np.asarray(ref.final_plant)[keep, 0]],
+            "members_rejects": self.rejects,
+        }
