@@ -77,7 +77,14 @@ def test_a_scripted_restart_in_realtime_rejoins(tmp_path: Path) -> None:
     assert event["process"] == "vehicle-5" and event["action"].endswith("(scripted)")
     assert event["rejoined_at_s"] is not None
     assert s["died"] == [] and set(s["exit_codes"].values()) == {0}
+    (k_lost, k_back) = s["restart_outages"]["5"]
+    assert k_lost == 200 and k_back > k_lost  # scripted at 2 s; back where it joined
     skip_if_host_overloaded(s)
+    # Where the fleet is at the end: the reference with that outage says it, the fault-free
+    # one does not.
+    reached = s["reached_agreement"]
+    after, plain = s["predicted_agreement_after_restart"], s["predicted_agreement"]
+    assert abs(reached - after) < abs(reached - plain) / 3
 
 
 @pytest.mark.parametrize(

@@ -247,3 +247,25 @@ def test_continue_goes_on_without_a_survivable_vehicle_and_stops_for_the_others(
     assert sup.timeline()[1]["action"] == (
         "stop the run (the fleet cannot go on without it: N−1 verdict disconnects)"
     )
+
+
+def test_continue_checks_a_second_loss_against_the_graph_the_first_left() -> None:
+    from rallypoint.fleet.going_on import GoingOn
+    from rallypoint.scenario.load import load_scenario
+    from rallypoint.scenario.resolve import resolve
+    from tests.fleet_run import config
+
+    res = resolve(load_scenario(config("paper-leaderless"), {"supervision.vehicle": "continue"}))
+    going = GoingOn(res)
+    # paper-leaderless: edges 1–2, 1–3, 2–4, 3–4, 4–5; losing 4 cuts 5 off (N−1 table)
+    assert going.why_not("vehicle-3") is None
+    assert going.why_not("vehicle-4") is not None and "cuts off 5" in going.why_not("vehicle-4")
+    going.pending.add(3)
+    second = {i: going.why_not(f"vehicle-{i}") for i in (1, 2, 4, 5)}
+    # without 3 the fleet is the path 1–2–4–5: its inner vehicles now split it, its ends not
+    assert second == {
+        1: None,
+        2: "after vehicle-3, its loss is disconnects",
+        4: "after vehicle-3, its loss is disconnects",
+        5: None,
+    }

@@ -104,3 +104,23 @@ def test_without_vehicles_renumbers_and_keeps_the_survivors_edges() -> None:
     # only 5–1 survives, between the new ids of vehicles 1 and 5
     assert [(frozenset(e[:2]), e[2]) for e in reduced.edges] == [(frozenset({0, 2}), 1.0)]
     assert reduced.b == (0.0, 0.0, 0.0)
+
+
+def test_the_reference_with_an_outage_holds_what_was_heard_then_starts_a_fresh_observer() -> None:
+    """``restart`` (hold-last while out, a fresh observer at R): the prediction's model."""
+    res = _resolved("paper-leaderless", 60.0)
+    k_out, k_back = 200, 260
+    sim = simulate_sampled(
+        res.law, res.topology, res.initial, 60.0, record_every=1, outages={2: (k_out, k_back)}
+    )
+    tr = sim.trajectory
+    assert np.all(tr.u[k_out:k_back, 2] == tr.u[k_out - 1, 2])  # the physics holds u
+    assert np.all(tr.x_hat[k_out:k_back, 2] == tr.x_hat[k_out, 2])  # neighbours hold x̂
+    obs0 = np.asarray(res.initial.observer[2], dtype=np.float64)
+    back = np.linalg.matrix_power(res.law.Phi, k_back) @ obs0
+    assert tr.x_hat[k_back, 2] == pytest.approx(back[0], abs=1e-12)
+    assert tr.u[k_back, 2] != tr.u[k_out - 1, 2]  # back in the loop
+    plain = simulate_sampled(res.law, res.topology, res.initial, 60.0, record_every=1)
+    np.testing.assert_array_equal(tr.x[:k_out], plain.trajectory.x[:k_out])
+    assert np.ptp(tr.x[-1]) < 1e-3  # the whole fleet converges again
+    assert abs(tr.x[-1].mean() - plain.trajectory.x[-1].mean()) > 1e-3  # somewhere else

@@ -28,13 +28,18 @@ import numpy as np
 from rallypoint.model.design import Controller
 from rallypoint.model.reference import SimResult, simulate_sampled
 from rallypoint.model.trajectory import Trajectory
-from rallypoint.model.vehicle_loss import stop_after_losses
+from rallypoint.model.vehicle_loss import (
+    Verdict,
+    stop_after_losses,
+    vehicle_loss,
+    without_vehicles,
+)
 from rallypoint.report.design_checks import continue_refusals
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import decode, encode
 from rallypoint.wire.messages import DecodeError, LostMsg, MembersMsg
 
-__all__ = ["GoingOn"]
+__all__ = ["GoingOn", "restart_fields"]
 
 
 class GoingOn:
@@ -56,8 +61,21 @@ class GoingOn:
     # --- before the run ------------------------------------------------------------------
 
     def why_not(self, name: str) -> str | None:
-        """Why the fleet cannot go on without ``name`` (None: it can)."""
-        return self.refusals.get(name)
+        """Why the fleet cannot go on without ``name`` (None: it can): the N−1 table for a
+        first loss; after earlier losses, the same check on the graph they left."""
+        if not self.pending:
+            return self.refusals.get(name)
+        res, j = self.res, int(name.split("-")[1]) - 1
+        reduced, keep = without_vehicles(res.topology, [g - 1 for g in self.pending])
+        if j not in keep.tolist():
+            return None
+        if reduced.n < 3:
+            return "a lone survivor has no graph"
+        row = vehicle_loss(res.design, reduced, res.law, keep.tolist().index(j))
+        if row.verdict is Verdict.OK:
+            return None
+        lost = ", ".join(f"vehicle-{g}" for g in sorted(self.pending))
+        return f"after {lost}, its loss is {row.verdict}"
 
     # --- during the run ------------------------------------------------------------------
 
@@ -134,3 +152,31 @@ class GoingOn:
             "reference_survivors_final_x": [float(a) for a in np.asarray(ref.final_plant)[keep, 0]],
             "members_rejects": self.rejects,
         }
+
+
+def restart_fields(
+    res: Resolved, outages: dict[int, tuple[int, int]], record_every: int
+) -> dict[str, Any]:
+    """``restart``: where the fleet should stop after its vehicles' outages.
+
+    ``outages`` maps a vehicle id to (K, R): lost at step K (the scripted step, or the
+    newest truth when the loss was detected), back at step R (the step the respawned
+    process began at, from its health). The reference with the same outages (hold-last while
+    out, a fresh observer at R: :func:`~rallypoint.model.reference.simulate_sampled`) says
+    where a leaderless fleet ends; realtime only, so the prediction is as good as K and R.
+    """
+    fields: dict[str, Any] = {
+        "restart_outages": {str(j): [k, r] for j, (k, r) in sorted(outages.items())},
+        "predicted_agreement_after_restart": None,
+    }
+    if res.design.controller is Controller.LEADERLESS and outages:
+        sim = simulate_sampled(
+            res.law,
+            res.topology,
+            res.initial,
+            res.scenario.timing.duration,
+            record_every=record_every,
+            outages={j - 1: kr for j, kr in outages.items()},
+        )
+        fields["predicted_agreement_after_restart"] = float(sim.final_plant[:, 0].mean())
+    return fields

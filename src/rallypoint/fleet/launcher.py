@@ -27,7 +27,7 @@ from typing import Any, TextIO
 from rallypoint.dashboard.linger import hand_over
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
-from rallypoint.fleet.going_on import GoingOn
+from rallypoint.fleet.going_on import GoingOn, restart_fields
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_watch import RunWatch
@@ -374,6 +374,24 @@ class Launcher:
                 f"holds {key}): choose another --fleet"
             )
 
+    def _outages(self) -> dict[int, tuple[int, int]]:
+        """Vehicles respawned once and back: id -> (step lost, step rejoined)."""
+        out: dict[int, tuple[int, int]] = {}
+        ts = self.run_info.sample_period
+        for m in self.supervisor.members.values():
+            if m.role != "vehicle" or m.restarts != 1 or not m.events:
+                continue
+            event, j = m.events[0], int(m.name.split("-")[1])
+            health = self.report.health.get(j)
+            back = health.extra.get("first_step") if health is not None else None
+            if event.rejoined_at_s is None or event.sim_time_s is None or not back:
+                continue
+            scripted = [f.at for f in self.scn.faults if f.process == m.name]
+            lost_at = scripted[0] if event.action.endswith("(scripted)") and scripted else None
+            k = round((lost_at if lost_at is not None else event.sim_time_s) / ts)
+            out[j] = (k, int(back))
+        return out
+
     def _go_on_without(self, member: Member) -> None:
         """``continue``: tell the physics; a process still running (hung) is killed by pid."""
         self.going_on.lose(int(member.name.split("-")[1]))
@@ -550,6 +568,9 @@ class Launcher:
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
         if self.going_on.enabled:
             summary.update(self.going_on.fields(reference))
+        outages = self._outages()
+        if outages:
+            summary.update(restart_fields(self.res, outages, max(1, self.run_info.steps // 2000)))
         summary["dashboard"] = self._dashboard_report()
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")

@@ -59,6 +59,7 @@ def simulate_sampled(
     profile: RallyProfile | None = None,
     record_every: int = 1,
     losses: Mapping[int, int] | None = None,
+    outages: Mapping[int, tuple[int, int]] | None = None,
 ) -> SimResult:
     """Run the sampled fleet for ``round(duration / T_s)`` steps (docs/algorithm.md §6 steps 1–4).
 
@@ -69,6 +70,13 @@ def simulate_sampled(
     and for every neighbour's sums, and its actuator is zero from step K − 1 on (its computer
     died before sending control K − 1). Its body stays in the plant, pushed by its
     disturbance; the survivors no longer see it.
+
+    ``outages`` maps a vehicle (0-based) to ``(K, R)``: it dies at the start of step K and a
+    fresh process takes its place at step R (``restart``, docs/runtime.md "Supervision").
+    In between the graph is unchanged and everyone holds what they last heard: the physics
+    its control of step K − 1, its neighbours its estimate stamped K. At R its observer
+    starts again from its initial estimate carried open loop (u = 0, no innovation) to R, as
+    a respawned vehicle catches up to the current step.
     """
     ts = law.sample_period
     steps = round(duration / ts)
@@ -82,6 +90,8 @@ def simulate_sampled(
         return graphs[gone]
 
     zeroed = sorted((since - 1, j) for j, since in lost.items())
+    out_of = dict(outages or {})
+    held: dict[int, tuple[float, FloatArray]] = {}  # j -> (control, estimate) while out
     c_d = law.design.shape.C_d
     plant = initial.plant.astype(np.float64, copy=True)
     est = np.asarray(initial.observer, dtype=np.float64).copy()
@@ -92,7 +102,7 @@ def simulate_sampled(
     t_rec = np.empty(n_rec)
     x0_rec = np.empty(n_rec)
     r = 0
-    u = np.zeros(n)
+    u = u_prev = np.zeros(n)
     for k in range(steps + 1):
         t = k * ts
         x0 = profile.value(t) if profile is not None else 0.0
@@ -103,6 +113,11 @@ def simulate_sampled(
         for first, j in zeroed:
             if k >= first:
                 u[j] = 0.0
+        for j, (gone, back) in out_of.items():
+            if k == gone:
+                held[j] = (float(u_prev[j]), est[j].copy())
+            if gone <= k < back:
+                u[j] = held[j][0]
         if r < n_rec and rec_idx[r] == k:
             t_rec[r], x0_rec[r] = t, x0
             out["x"][r], out["v"][r] = plant[:, 0], plant[:, 1]
@@ -114,6 +129,13 @@ def simulate_sampled(
             break
         est = law.observer_step(est, u, sy - yr)
         plant = law.plant_step(plant, u)
+        u_prev = u
+        for j, (gone, back) in out_of.items():
+            if gone < k + 1 < back:
+                est[j] = held[j][1]  # dead: its neighbours keep its last estimate
+            elif k + 1 == back:
+                obs0 = np.asarray(initial.observer[j], dtype=np.float64)
+                est[j] = np.linalg.matrix_power(law.Phi, back) @ obs0
     traj = Trajectory(
         t=t_rec,
         x=out["x"],

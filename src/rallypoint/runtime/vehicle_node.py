@@ -96,6 +96,8 @@ class VehicleNode:
         #: neighbours dropped from the fleet (``continue``): j -> the step K from which
         #: they leave this vehicle's sums and innovation (docs/runtime.md "Vehicle loss")
         self.dropped: dict[int, int] = {}
+        #: the step this process began at: 0, or where a respawned one joined the run
+        self.first_step = 0
         self.missed_inputs = 0
         self.stale_steps = 0
         self.skipped_steps = 0
@@ -402,6 +404,8 @@ class VehicleNode:
                 self.stats = LoopStats(self.clock if run.clock == "realtime" else None)
                 self._put_estimate(self._estimate_msg(0, self.est, 0.0))
                 self.next_k = 0
+                self._catch_up()  # a respawned vehicle joins at the current step
+                self.first_step = self.next_k
                 self._advance()
             ok = True
             if run.clock == "lockstep":
@@ -541,6 +545,7 @@ class VehicleNode:
             + sum(link.conflicts for link in self.links.values()),
             "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
+            "first_step": self.first_step,
             **{f"dropped_since:{j}": k for j, k in self.dropped.items()},
             **process_usage(memory=final),
         }
