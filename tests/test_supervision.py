@@ -90,6 +90,7 @@ def test_a_killed_physics_ends_the_run_at_once_with_the_cause(tmp_path: Path) ->
     assert s["died"] == ["physics killed by SIGKILL (detected by liveliness)"] or s["died"] == [
         "physics killed by SIGKILL (detected by exit code)"
     ]
+    assert s["cause"] == s["died"][0]
     assert s["steps_seen"] < s["steps_expected"] / 2
     assert children_gone([int(p) for p in s["pids"].values()], 2.0) == []
 

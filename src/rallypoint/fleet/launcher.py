@@ -71,6 +71,10 @@ CONNECT_TIMEOUT_MS = 5000
 LOCKSTEP_LEASE_S = 10.0
 #: children exit on their own this long after the last step before they are signalled
 CLEAN_EXIT_S = 3.0
+#: a failed run waits this long for final health still in flight (a dead process sends none)
+FAILED_FINAL_S = 0.3
+#: a failed run signals a child this long after the stop, and each escalation as long again
+FAILED_GRACE_S = 0.5
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
@@ -508,7 +512,11 @@ class Launcher:
                     put_stop.put(encode(StopMsg(why, self.run_info.run_token)))
                 # A clean finish: every process publishes its final health and exits by
                 # itself (exit 0); a stop covers the rest, signals (by pid) the stragglers.
-                await self.report.wait_final(self.res.topology.n, timeout=3.0 if started else 0.0)
+                # A failed run: only what is in flight still comes (never a dead process's
+                # final health), and the children are signalled soon after the stop.
+                failed = bool(self.died)
+                final_s = (FAILED_FINAL_S if failed else 3.0) if started else 0.0
+                await self.report.wait_final(self.res.topology.n, timeout=final_s)
                 # Lockstep processes linger after their last step, re-sending what they
                 # sent last in case it was lost, until this stop: then all exit 0.
                 await _exited(
@@ -523,6 +531,8 @@ class Launcher:
                     and not (self.interrupted.is_set() or self.died)
                 ):
                     self.serving = hand_over(children.procs, self.names)
+                if failed:
+                    children.grace_s = FAILED_GRACE_S
                 children.stop_all()
             wall = time.monotonic() - t_start
         summary = self._summary(reference.trajectory, children, ready_s, wall, started)
