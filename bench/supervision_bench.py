@@ -1,7 +1,7 @@
 """Supervision benchmarks (issue 11, "what it must show"), with real `rallypoint up` processes:
 
     PYTHONPATH=src .venv/bin/python bench/supervision_bench.py [--quick] [--runs N] [--out PATH]
-        [--sections detect,restart,hang,physics,lockstep] [--merge A.json B.json ...]
+        [--sections detect,restart,hang,physics,launcher,lockstep] [--merge A.json B.json ...]
 
 1. detection latency of a SIGKILLed vehicle (vehicle 3, ~10 simulated s in), realtime
    paper-leaderless and ring-10, ``fail`` policy: ``faults[0].detected_monotonic`` minus the
@@ -13,7 +13,12 @@
 4. SIGKILL of the physics: kill → ``up``'s exit;
 5. lockstep never stalls: paper-leaderless lockstep, 5 s, under a 2-process CPU hog, each run
    with ``RALLYPOINT_TEST_DROP_PUTS=0.01`` and one vehicle SIGSTOPped for 3 s ~1 s after the
-   start; stalls, truth rows against ``simulate_sampled``, missing rows, wall time, re-sends.
+   start; stalls, truth rows against ``simulate_sampled``, missing rows, wall time, re-sends;
+6. SIGKILL of the launcher (``up``) at five moments from its first spawn to the running fleet
+   (``LAUNCHER_MOMENTS``): kill → every child gone (children found by pid, and by the
+   ``RALLYPOINT_LAUNCHER_PID`` in their environment), and whether any is left after 2 s.
+   (Section 5 runs last, under its hog: the order is detect, restart, hang, physics,
+   launcher, lockstep.)
 
 Realtime sections use ``--time-scale`` (recorded per section) so that "10 simulated s in" is a
 few wall seconds. Every pid is signalled by number, never by name. The bench measures and
@@ -36,6 +41,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -325,17 +331,24 @@ def stop_vehicle(tmp: Path, time_scale: float, stop_sim_s: float) -> dict[str, A
             os.kill(victim, signal.SIGCONT)
         t_cont = time.monotonic()
         code = up.wait_exit(120)
-        _, s = up.summary()
+        run_dir, s = up.summary()
         rec.update(base_record(up, code, s, l0))
         gone_check(up, s, rec)
         ev = fault0(s)
         rec["line_seen_while_stopped"] = seen
         rec["stopped_for_s"] = t_cont - t_stop
-        if ev is not None:
+        if ev is not None and s is not None and run_dir is not None:
             rec["detected_by"], rec["what"] = ev["detected_by"], ev["what"]
             rec["stop_to_detection_s"] = ev["detected_monotonic"] - t_stop
             rec["detected_while_stopped"] = ev["detected_monotonic"] <= t_cont
             rec["stop_to_line_seen_s"] = t_seen - t_stop if seen else None
+            # the issue's bound: the run's Zenoh lease + one sample period (in wall seconds)
+            scn = tomllib.loads((run_dir / "config.toml").read_text())
+            lease = float(scn.get("zenoh", {}).get("lease", 1.0))
+            period = float(s["sample_period"]) / float(s.get("time_scale") or 1.0)
+            rec["lease_s"], rec["wall_period_s"] = lease, period
+            rec["within_lease_plus_period"] = rec["stop_to_detection_s"] <= lease + period
+            rec["beyond_lease_s"] = rec["stop_to_detection_s"] - lease
         problems = []
         if ev is None or not str(ev.get("what", "")).startswith("hung"):
             problems.append(f"no hang event: {ev}")
@@ -389,6 +402,71 @@ def kill_physics(tmp: Path, time_scale: float, kill_sim_s: float) -> dict[str, A
         if rec.get("none_left_after_2s") is not True:
             problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
         rec["problems"], rec["ok"] = problems, not problems
+        return rec
+    finally:
+        up.close()
+
+
+# --- 6: SIGKILL the launcher at a given moment --------------------------------------------
+
+#: when the launcher is killed: (label, status line to wait for, seconds after it)
+LAUNCHER_MOMENTS: list[tuple[str, str, float]] = [
+    ("first-spawn", r"started \S+ \(pid \d+\)", 0.0),  # its first child is importing
+    ("all-spawned", r"started vehicle-5 \(pid \d+\)", 0.0),  # start-up, nobody ready yet
+    ("mid-start-up", r"started vehicle-5 \(pid \d+\)", 1.0),  # some ready, some not
+    ("at-start", r"processes ready after .*: start$", 0.0),  # the epoch just published
+    ("running", r"processes ready after .*: start$", 3.0),
+]
+
+
+def launcher_children(launcher_pid: int) -> list[int]:
+    """Every live process whose environment names ``launcher_pid`` as its launcher
+    (``RALLYPOINT_LAUNCHER_PID``): also one forked before its ``started`` line was written,
+    and one already re-parented after the launcher's death."""
+    needle = f"RALLYPOINT_LAUNCHER_PID={launcher_pid}".encode()
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / "environ").read_bytes()
+        except OSError:
+            continue
+        if needle in env.split(b"\0") and pid_alive(int(d.name)):
+            found.append(int(d.name))
+    return found
+
+
+def kill_launcher(tmp: Path, moment: str) -> dict[str, Any]:
+    """SIGKILL ``up`` (no clean-up code of it runs) at ``moment``; kill → every child gone."""
+    _, pattern, after_s = next(m for m in LAUNCHER_MOMENTS if m[0] == moment)
+    args = ["--no-dashboard", "--duration", "60"]
+    l0 = load()
+    up = Up(tmp, PAPER, args, child_env())
+    rec: dict[str, Any] = {"fleet": "paper-leaderless", "moment": moment, "after_s": after_s}
+    try:
+        if not up.wait_line(pattern, START_TIMEOUT):
+            rec.update(problems=[f"no line /{pattern}/"], ok=False, load_after=load())
+            return rec
+        sleep_until(time.monotonic() + after_s)
+        children = launcher_children(up.proc.pid)
+        rec["children_at_kill"] = len(children)
+        rec["started_lines_at_kill"] = len(re.findall(r"started \S+ \(pid", up.text()))
+        signal_pid(up.proc.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        rec["exit_code"] = up.wait_exit(10)
+        # children forked but not yet listed at the kill are found by their environment too
+        left2 = left_after(sorted(set(children) | set(launcher_children(up.proc.pid))), 2.0)
+        rec["left_after_2s"] = left2
+        rec["none_left_after_2s"] = left2 == []
+        left = left_after(left2, 60.0)
+        rec["kill_to_children_gone_s"] = time.monotonic() - t_kill if not left else None
+        for pid in left:  # not ours to leave behind: by pid
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        rec["load_before"], rec["load_after"] = l0, load()
+        rec["problems"] = [] if left2 == [] else [f"left after 2 s: {left2}"]
+        rec["ok"] = not rec["problems"]
         return rec
     finally:
         up.close()
@@ -560,9 +638,11 @@ def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dic
     if rs:
         doc["hang"] = {
             "time_scale": cfg["time_scale"],
-            "lease_s": 1.0,
+            "lease_s": sorted({r.get("lease_s") for r in rs if r.get("lease_s")}),
             "stop_at_sim_s": 4.0,
             "stop_to_detection_s": stats([r.get("stop_to_detection_s") for r in rs]),
+            "beyond_lease_s": stats([r.get("beyond_lease_s") for r in rs]),
+            "within_lease_plus_period": sum(bool(r.get("within_lease_plus_period")) for r in rs),
             "detected_while_stopped": sum(bool(r.get("detected_while_stopped")) for r in rs),
             "ok": sum(bool(r.get("ok")) for r in rs),
             "n": len(rs),
@@ -582,6 +662,19 @@ def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dic
             "load_1min": loads_of(rs),
             "runs": rs,
         }
+    for moment, _, after_s in LAUNCHER_MOMENTS:
+        rs = recs.get(f"launcher/{moment}", [])
+        if rs:
+            doc.setdefault("launcher_kill", {})[moment] = {
+                "after_s": after_s,
+                "kill_to_children_gone_s": stats([r.get("kill_to_children_gone_s") for r in rs]),
+                "children_at_kill": [r.get("children_at_kill") for r in rs],
+                "none_left_after_2s": sum(r.get("none_left_after_2s") is True for r in rs),
+                "ok": sum(bool(r.get("ok")) for r in rs),
+                "n": len(rs),
+                "load_1min": loads_of(rs),
+                "runs": rs,
+            }
     rs = recs.get("lockstep", [])
     if rs:
         doc["lockstep"] = {
@@ -624,7 +717,10 @@ def main() -> int:
     ap.add_argument("--stop-runs", type=int, default=3)
     ap.add_argument("--physics-runs", type=int, default=3)
     ap.add_argument("--lockstep-runs", type=int, default=20)
-    ap.add_argument("--sections", default="detect,restart,hang,physics,lockstep", help="comma list")
+    ap.add_argument("--launcher-runs", type=int, default=3, help="runs per launcher-kill moment")
+    ap.add_argument(
+        "--sections", default="detect,restart,hang,physics,launcher,lockstep", help="comma list"
+    )
     ap.add_argument("--time-scale", type=float, default=2.0, help="realtime detection runs")
     ap.add_argument(
         "--attempts",
@@ -706,7 +802,7 @@ def main() -> int:
     try:
         with tempfile.TemporaryDirectory(prefix="sup-bench-") as tmpd:
             tmp = Path(tmpd)
-            rounds = max(a.runs, a.restart_runs, a.stop_runs, a.physics_runs)
+            rounds = max(a.runs, a.restart_runs, a.stop_runs, a.physics_runs, a.launcher_runs)
             det = ("detection_latency_s", "detected_by", "none_left_after_2s")
             for i in range(rounds):
                 for fleet in ["paper-leaderless"] if a.quick else list(FLEETS):
@@ -746,6 +842,11 @@ def main() -> int:
                     rec = guarded(kill_physics, tmp / f"physics-{i}", a.time_scale, 10.0)
                     keys = ["kill_to_exit_s", "kill_to_children_gone_s", "detection_latency_s"]
                     add("physics", rec, keys)
+                for moment, _, _ in LAUNCHER_MOMENTS:
+                    if "launcher" in sections and i < a.launcher_runs:
+                        rec = guarded(kill_launcher, tmp / f"launcher-{moment}-{i}", moment)
+                        keys = ["kill_to_children_gone_s", "children_at_kill", "none_left_after_2s"]
+                        add(f"launcher/{moment}", rec, keys)
             if "lockstep" in sections:
                 duration = 5.0
                 ref = lockstep_reference(duration)
@@ -769,7 +870,7 @@ def main() -> int:
     return 0
 
 
-SECTION_KEYS = ("detection", "restart", "hang", "physics_kill", "lockstep")
+SECTION_KEYS = ("detection", "restart", "hang", "physics_kill", "launcher_kill", "lockstep")
 
 
 def merge(paths: list[Path], out: Path) -> int:
