@@ -208,6 +208,9 @@ def test_secure_fleet_over_three_namespaces_equals_reference(tmp_path: Path, hos
         vehicle_codes = [p.wait(timeout=60) for p in procs[2:]]
     finally:
         stop_all(procs, grace_s=3.0)
+        for p in procs:  # the impostor's pipe (closed already after communicate())
+            if p.stdout is not None:
+                p.stdout.close()
         log.close()
     text = (tmp_path / "procs.log").read_text()
     run_dir = next(runs.iterdir())

@@ -114,11 +114,14 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, subp
         idle = cli(cwd, *cmd)
         assert idle.returncode == 1, (cmd, idle.stderr)
         assert len(idle.stderr.strip().splitlines()) == 1 and "no run" in idle.stderr
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "rallypoint.cli.main", "up", str(LEADER_FOLLOWER),
-         "--clock", "lockstep", "--duration", "1200", "--no-dashboard", "--quiet"],
-        cwd=cwd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
+    # Its output goes to a file, not a pipe: a pipe nobody reads could fill up and block the
+    # launcher, and one left open after the module is a ResourceWarning in a later test.
+    with (cwd / "up.out").open("w") as out:  # the child keeps its own copy
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rallypoint.cli.main", "up", str(LEADER_FOLLOWER),
+             "--clock", "lockstep", "--duration", "1200", "--no-dashboard", "--quiet"],
+            cwd=cwd, env=_env(), stdout=out, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
     try:
         deadline = time.monotonic() + TIMEOUT
         log = None
@@ -184,6 +187,9 @@ def test_ps_logs_and_command_find_the_running_fleet(
         if follow.poll() is None:
             follow.kill()
             follow.wait()
+        for pipe in (follow.stdout, follow.stderr):  # closed already after communicate()
+            if pipe is not None:
+                pipe.close()
     # The physics writes its last words when it stops: -f printed them, then ended.
     assert follow.returncode == 0 and "stopped" in out, out
     after = cli(cwd, "ps")

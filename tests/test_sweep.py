@@ -917,6 +917,9 @@ def test_real_sweep_ctrl_c(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        for pipe in (proc.stdout, proc.stderr):  # closed already after communicate()
+            if pipe is not None:
+                pipe.close()
     assert proc.returncode == 1, err[-2000:]
     rows = read_csv(out / "sweep.csv")
     assert 1 <= len(rows) < 3
