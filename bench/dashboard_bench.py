@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from rallypoint.fleet.launcher import program_argv
+from rallypoint.fleet.launch_options import program_argv
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint

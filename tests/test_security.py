@@ -166,7 +166,8 @@ def test_the_launcher_reports_a_childs_refused_credentials_as_a_config_error(
 ) -> None:
     import asyncio
 
-    from rallypoint.fleet.launcher import Launcher, LaunchOptions
+    from rallypoint.fleet.launch_options import LaunchOptions
+    from rallypoint.fleet.launcher import Launcher
     from rallypoint.scenario.load import load_scenario
     from rallypoint.scenario.resolve import resolve
     from tests.fleet_run import config

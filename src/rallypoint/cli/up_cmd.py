@@ -17,7 +17,8 @@ from rallypoint.cli.common import (
     positive_float,
 )
 from rallypoint.dashboard.linger import default_serve_after, keep_serving, stop_serving
-from rallypoint.fleet.launcher import FleetNameTakenError, Launcher, LaunchOptions, LaunchResult
+from rallypoint.fleet.launch_options import FleetNameTakenError, LaunchOptions, LaunchResult
+from rallypoint.fleet.launcher import Launcher
 from rallypoint.runtime.session import SessionError
 from rallypoint.runtime.tls import CredentialError
 from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials

@@ -19,12 +19,14 @@ run it carries the decision out:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.reference import SimResult, simulate_sampled
 from rallypoint.model.trajectory import Trajectory
@@ -36,10 +38,11 @@ from rallypoint.model.vehicle_loss import (
 )
 from rallypoint.report.design_checks import continue_refusals
 from rallypoint.scenario.resolve import Resolved
+from rallypoint.scenario.schema import ProcessFault
 from rallypoint.wire.codec import decode, encode
 from rallypoint.wire.messages import DecodeError, LostMsg, MembersMsg
 
-__all__ = ["GoingOn", "restart_fields"]
+__all__ = ["GoingOn", "outages_of", "restart_fields"]
 
 
 class GoingOn:
@@ -180,3 +183,29 @@ def restart_fields(
         )
         fields["predicted_agreement_after_restart"] = float(sim.final_plant[:, 0].mean())
     return fields
+
+
+def outages_of(
+    supervisor: Supervisor,
+    report: FleetReport,
+    faults: Sequence[ProcessFault],
+    sample_period: float,
+) -> dict[int, tuple[int, int]]:
+    """Vehicles respawned once and back: id -> (step lost, step rejoined).
+
+    The step lost is the scripted one, or the newest truth when the loss was detected; the
+    step rejoined is the one the respawned process says it began at (its health)."""
+    out: dict[int, tuple[int, int]] = {}
+    for m in supervisor.members.values():
+        if m.role != "vehicle" or m.restarts != 1 or not m.events:
+            continue
+        event, j = m.events[0], int(m.name.split("-")[1])
+        health = report.health.get(j)
+        back = health.extra.get("first_step") if health is not None else None
+        if event.rejoined_at_s is None or event.sim_time_s is None or not back:
+            continue
+        scripted = [f.at for f in faults if f.process == m.name]
+        lost_at = scripted[0] if event.action.endswith("(scripted)") and scripted else None
+        k = round((lost_at if lost_at is not None else event.sim_time_s) / sample_period)
+        out[j] = (k, int(back))
+    return out

@@ -17,19 +17,24 @@ import os
 import secrets
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from rallypoint.dashboard.linger import hand_over
 from rallypoint.fleet.assemble import build_briefs, build_dashboard_brief, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
-from rallypoint.fleet.going_on import GoingOn, restart_fields
-from rallypoint.fleet.procs import ChildProcesses
+from rallypoint.fleet.going_on import GoingOn, outages_of, restart_fields
+from rallypoint.fleet.launch_options import (
+    FleetNameTakenError,
+    LaunchOptions,
+    LaunchResult,
+    program_argv,
+)
+from rallypoint.fleet.procs import ChildProcesses, first_of, wait_exited
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
+from rallypoint.fleet.run_summary import summary_body
 from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.secure_launch import (
@@ -40,23 +45,20 @@ from rallypoint.fleet.secure_launch import (
     secure_fleet,
 )
 from rallypoint.fleet.supervisor import Member, Supervisor
-from rallypoint.model.design import Controller
-from rallypoint.model.metrics import assess
 from rallypoint.model.reference import simulate_sampled
-from rallypoint.model.trajectory import Trajectory
-from rallypoint.report.design_report import delayed_stop_points, design_report, fixed_delay
-from rallypoint.report.summary import outcome_fields, write_json
+from rallypoint.report.design_report import design_report
+from rallypoint.report.summary import write_json
 from rallypoint.report.verdict import judge
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo
 from rallypoint.runtime.briefs import write_brief as _write_brief
 from rallypoint.runtime.fault_script import INCARNATION_ENV
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
-from rallypoint.runtime.tls import EXIT_CONFIG, Credentials, last_error_line
+from rallypoint.runtime.tls import EXIT_CONFIG, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
-from rallypoint.wire.keys import ROLES, Keys
+from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import (
     StartMsg,
     StopMsg,
@@ -84,55 +86,6 @@ CHILD_ENV = {
     "MKL_NUM_THREADS": "1",
     "MALLOC_ARENA_MAX": "2",
 }
-
-
-class FleetNameTakenError(RuntimeError):
-    """Another launcher already runs a fleet of this name on the same network."""
-
-
-@dataclass
-class LaunchOptions:
-    """How `up` runs (CLI flags)."""
-
-    runs_root: Path = Path("runs")
-    fleet: str | None = None
-    #: "mesh": peers meshed by gossip; "router": the launcher routes, children are clients;
-    #: "auto": mesh up to MESH_MAX vehicles (every link costs every process), router above
-    topology: str = "auto"
-    spawn: frozenset[str] = frozenset(ROLES)
-    listen: tuple[str, ...] = ()
-    progress: bool = True
-    ready_timeout: float = 60.0
-    run_id: str | None = None
-    out: TextIO = field(default_factory=lambda: sys.stderr)
-    #: start the Rerun dashboard (unless the scenario's rerun.sink is "none")
-    dashboard: bool = True
-    #: override the scenario's [rerun] section: sink, url, web_port, grpc_port
-    rerun: str | None = None
-    rerun_url: str | None = None
-    web_port: int | None = None
-    grpc_port: int | None = None
-    #: serve: leave the dashboard serving after the run (``Launcher.serving``; caller stops it)
-    keep_serving: bool = False
-    #: "mtls" | "none" | "auto" (docs/runtime.md, "Security"); None: the scenario's
-    security: str | None = None
-    #: the launcher's own certificate, for mtls through a router elsewhere
-    credentials: Credentials | None = None
-
-
-@dataclass
-class LaunchResult:
-    """What `up` ends with."""
-
-    run_dir: Path
-    summary: dict[str, Any]
-    exit_code: int
-
-
-def program_argv(role: str, brief: Path) -> list[str]:
-    """How to start one process: the installed package's entry point, with the current
-    interpreter (never a path into a source tree, so an installed rallypoint works too)."""
-    return [sys.executable, "-m", "rallypoint.fleet.programs", role, "--brief", str(brief)]
 
 
 def _new_run_id(name: str) -> str:
@@ -378,24 +331,6 @@ class Launcher:
                 f"holds {key}): choose another --fleet"
             )
 
-    def _outages(self) -> dict[int, tuple[int, int]]:
-        """Vehicles respawned once and back: id -> (step lost, step rejoined)."""
-        out: dict[int, tuple[int, int]] = {}
-        ts = self.run_info.sample_period
-        for m in self.supervisor.members.values():
-            if m.role != "vehicle" or m.restarts != 1 or not m.events:
-                continue
-            event, j = m.events[0], int(m.name.split("-")[1])
-            health = self.report.health.get(j)
-            back = health.extra.get("first_step") if health is not None else None
-            if event.rejoined_at_s is None or event.sim_time_s is None or not back:
-                continue
-            scripted = [f.at for f in self.scn.faults if f.process == m.name]
-            lost_at = scripted[0] if event.action.endswith("(scripted)") and scripted else None
-            k = round((lost_at if lost_at is not None else event.sim_time_s) / ts)
-            out[j] = (k, int(back))
-        return out
-
     def _go_on_without(self, member: Member) -> None:
         """``continue``: tell the physics; a process still running (hung) is killed by pid."""
         self.going_on.lose(int(member.name.split("-")[1]))
@@ -513,7 +448,7 @@ class Launcher:
                     sup.say(f"dashboard web viewer at {url}")
                 watch = asyncio.ensure_future(self._supervise(children, spawn))
                 expected = self._expected_ready()
-                ok = await _first(
+                ok = await first_of(
                     ready.wait_for(expected, self.opts.ready_timeout), self.done, self.interrupted
                 )
                 ready_s = time.monotonic() - t_start
@@ -537,7 +472,7 @@ class Launcher:
                         await asyncio.sleep(0.02)
                     started = True
                     t_run = time.monotonic()
-                    await _first(self.done.wait(), self.interrupted)
+                    await first_of(self.done.wait(), self.interrupted)
                     self.run_phase_s = time.monotonic() - t_run
                 elif ok is False:
                     missing = sorted(set(expected) - ready.alive)
@@ -557,7 +492,7 @@ class Launcher:
                 await self.report.wait_final(self.res.topology.n, timeout=final_s)
                 # Lockstep processes linger after their last step, re-sending what they
                 # sent last in case it was lost, until this stop: then all exit 0.
-                await _exited(
+                await wait_exited(
                     children,
                     CLEAN_EXIT_S if started and not self.died else 0.0,
                     lambda: put_stop.put(encode(StopMsg("run over", self.run_info.run_token))),
@@ -575,10 +510,12 @@ class Launcher:
             wall = time.monotonic() - t_start
         if self.going_on.since:  # judged against the reference with the same losses
             reference = self.going_on.reference(max(1, self.run_info.steps // 2000))
-        summary = self._summary(reference.trajectory, children, ready_s, wall, started)
+        summary = summary_body(self, reference.trajectory, children, ready_s, wall, started)
         if self.going_on.enabled:
             summary.update(self.going_on.fields(reference))
-        outages = self._outages()
+        outages = outages_of(
+            self.supervisor, self.report, self.scn.faults, self.run_info.sample_period
+        )
         if outages:
             summary.update(restart_fields(self.res, outages, max(1, self.run_info.steps // 2000)))
         summary["dashboard"] = self._dashboard_report()
@@ -595,106 +532,3 @@ class Launcher:
         code = verdict.exit_code
         code = EXIT_CONFIG if self.config_error else code
         return LaunchResult(self.run_dir, summary, code)
-
-    def _summary(
-        self,
-        ref: Trajectory,
-        children: ChildProcesses,
-        ready_s: float,
-        wall: float,
-        started: bool,
-    ) -> dict[str, Any]:
-        res, run = self.res, self.run_info
-        traj = self.report.trajectory(run.sample_period)
-        if traj is not None and self.going_on.since:
-            traj, ref = self.going_on.only_survivors(traj), self.going_on.only_survivors(ref)
-        final_x0 = self.report.final_reference()
-        predicted: float | None = None
-        if res.profile is not None:
-            # The rally point in force at the end (a live command may have moved it).
-            predicted = (
-                final_x0 if final_x0 is not None else res.profile.final(self.scn.timing.duration)
-            )
-        elif res.design.controller is Controller.LEADERLESS:
-            predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
-        body: dict[str, Any] = {
-            "faults": self.supervisor.timeline(),
-            "failure_is_host": self.supervisor.failure_is_host,
-            "launcher_worst_stall_s": self.supervisor.worst_gap_s,
-            "scripted_faults": self.supervisor.scripted(),
-            "scenario": self.scn.name,
-            "controller": res.design.controller.value,
-            "mode": "fleet",
-            "clock": run.clock,
-            "time_scale": run.time_scale,
-            "run_id": self.run_id,
-            "fleet": self.fleet,
-            "vehicles": res.topology.n,
-            "sample_period": run.sample_period,
-            "duration": self.scn.timing.duration,
-            "steps_expected": run.steps,
-            "steps_seen": int(traj.t.size) if traj is not None else 0,
-            "interrupted": self.interrupted.is_set(),
-            "started": started,
-            "died": self.died,
-            "exit_codes": {self.names.get(k, str(k)): v for k, v in children.exit_codes.items()},
-            "pids": {name: pid for pid, name in self.names.items()},
-            "ready_after_s": ready_s,
-            "wall_time_s": wall,
-            "run_phase_s": self.run_phase_s,
-            "zenoh_topology": self.topology_used,
-            "security": self.security,
-            "cause": self.died[0] if self.died else None,
-            "sim_speed": (
-                self.scn.timing.duration / self.run_phase_s if self.run_phase_s else None
-            ),
-        }
-        if traj is not None and traj.t.size:
-            out = assess(traj, res.tolerances, predicted)
-            body.update(outcome_fields(out, predicted))
-            body["reference_final_x"] = [float(a) for a in ref.x[-1]]
-        else:
-            body.update({"converged": False, "predicted_agreement": predicted})
-        delay, plain = fixed_delay(res.scenario.network, run.sample_period)
-        if delay and plain:  # exact only then (docs/algorithm.md §6); hold/predict/aligned
-            policy = res.scenario.network.staleness
-            stops = delayed_stop_points(res, delay, (policy,)) or {}
-            body["predicted_agreement_delayed"] = stops.get(policy)
-        body.update(self.report.process_stats())
-        return body
-
-
-async def _exited(
-    children: ChildProcesses,
-    timeout_s: float,
-    nudge: Callable[[], None],
-    by_hand: Callable[[], list[str]] = list,
-) -> None:
-    """Wait up to ``timeout_s`` for every child — and every process started by hand, by its
-    token — to leave on its own; ``nudge()`` (the stop) first and then every 0.5 s, for one
-    that missed it. (A lockstep process lingers until it hears the stop.)"""
-    deadline = time.monotonic() + timeout_s
-    last = 0.0
-    while True:
-        if time.monotonic() - last >= 0.5:
-            nudge()
-            last = time.monotonic()
-        if not (children.running() or by_hand()) or time.monotonic() >= deadline:
-            return
-        await asyncio.sleep(0.05)
-
-
-async def _first(*waits: Any) -> bool | None:
-    """Await the first of several coroutines/events; True/False from a wait_for, None if an
-    event fired first."""
-    tasks = []
-    for w in waits:
-        tasks.append(asyncio.ensure_future(w.wait() if isinstance(w, asyncio.Event) else w))
-    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    for p in pending:
-        p.cancel()
-    first = tasks[0]
-    if first in done and not first.cancelled():
-        result = first.result()
-        return bool(result) if isinstance(result, bool) else None
-    return None

@@ -8,17 +8,18 @@ reaped yet, so a recycled pid can never be hit.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import signal
 import subprocess
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Any, Self
 
-__all__ = ["ChildProcesses", "alive_pids", "spawn", "stop_all"]
+__all__ = ["ChildProcesses", "alive_pids", "first_of", "spawn", "stop_all", "wait_exited"]
 
 
 def spawn(
@@ -156,3 +157,39 @@ class ChildProcesses:
         tb: TracebackType | None,
     ) -> None:
         self.stop_all()
+
+
+async def wait_exited(
+    children: ChildProcesses,
+    timeout_s: float,
+    nudge: Callable[[], None],
+    by_hand: Callable[[], list[str]] = list,
+) -> None:
+    """Wait up to ``timeout_s`` for every child — and every process started by hand, by its
+    token — to leave on its own; ``nudge()`` (the stop) first and then every 0.5 s, for one
+    that missed it. (A lockstep process lingers until it hears the stop.)"""
+    deadline = time.monotonic() + timeout_s
+    last = 0.0
+    while True:
+        if time.monotonic() - last >= 0.5:
+            nudge()
+            last = time.monotonic()
+        if not (children.running() or by_hand()) or time.monotonic() >= deadline:
+            return
+        await asyncio.sleep(0.05)
+
+
+async def first_of(*waits: Any) -> bool | None:
+    """Await the first of several coroutines/events; True/False from a wait_for, None if an
+    event fired first."""
+    tasks = []
+    for w in waits:
+        tasks.append(asyncio.ensure_future(w.wait() if isinstance(w, asyncio.Event) else w))
+    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for p in pending:
+        p.cancel()
+    first = tasks[0]
+    if first in done and not first.cancelled():
+        result = first.result()
+        return bool(result) if isinstance(result, bool) else None
+    return None
