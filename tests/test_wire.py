@@ -37,6 +37,7 @@ from rallypoint.wire import (
     decode_any,
     encode,
 )
+from rallypoint.wire.codec import MAX_REJECT_KEYS
 
 # --- strategies ------------------------------------------------------------------------
 
@@ -350,7 +351,8 @@ GOOD_HEALTH = SAMPLES[6]
 
 BAD_PAYLOADS: list[tuple[str, bytes, str]] = [
     ("empty", b"", r"^payload: not msgpack"),
-    ("reserved byte", b"\xc1", r"^payload: not msgpack"),
+    # 0xC1, the byte msgpack never uses, starts a fast record (wire/fast.py): a truncated one
+    ("reserved byte", b"\xc1", r"^payload: fast record of 1 bytes is truncated"),
     ("truncated", encode(ESTIMATE)[:-3], r"^payload: not msgpack"),
     ("trailing bytes", encode(ESTIMATE) + b"\x00", r"^payload: not msgpack"),
     ("not a map", pack([1, 2]), r"^payload: expected a msgpack map, got array of 2$"),
@@ -452,15 +454,26 @@ def test_invalid_construction_raises_decode_error_naming_the_field() -> None:
         encode({"v": 1})  # type: ignore[arg-type]
 
 
-def test_reject_counter_counts_by_reason() -> None:
+def test_reject_counter_counts_by_reason_and_by_key() -> None:
     counter = RejectCounter()
-    for payload in [b"\xc1", b"", _tampered(ESTIMATE, x=math.nan), _tampered(ESTIMATE, v=2)]:
+    payloads = [b"\xc1", b"", _tampered(ESTIMATE, x=math.nan), _tampered(ESTIMATE, v=2)]
+    for i, payload in enumerate(payloads):
         try:
             decode(payload, EstimateMsg)
         except DecodeError as exc:
-            counter.add(exc)
-    assert counter.as_dict() == {"msgpack": 2, "value": 1, "version": 1}
+            counter.add(exc, f"key/{i % 2}")
+    # b"\xc1" is a truncated fast record (wire/fast.py), b"" not msgpack
+    assert counter.as_dict() == {"size": 1, "msgpack": 1, "value": 1, "version": 1}
     assert counter.total == 4
+    assert counter.by_key() == {"key/0": 2, "key/1": 2}
+
+
+def test_reject_counter_tells_a_bounded_number_of_keys_apart() -> None:
+    counter = RejectCounter()
+    for i in range(MAX_REJECT_KEYS + 10):
+        counter.add(DecodeError("x"), f"k{i}")
+    by_key = counter.by_key()
+    assert len(by_key) == MAX_REJECT_KEYS + 1 and by_key["other"] == 10
 
 
 @settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property

@@ -1,7 +1,8 @@
 """Sampled-data implementation: exact ZOH matrices and the per-vehicle step (docs/algorithm.md §6).
 
-This is the one implementation of the vehicle's arithmetic: the reference simulator calls
-it on arrays of all N vehicles, a vehicle process calls it on its own scalars.
+The reference simulator calls this on arrays of all N vehicles; a vehicle process runs the
+same matrices in plain floats (:class:`rallypoint.model.vehicle_kernel.VehicleKernel`,
+built from this law's Φ, Γ_u, Γ_ε, K_cd), so the two are one law.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from rallypoint.model.design import Controller, Gains
+from rallypoint.model.design import Gains
+from rallypoint.model.vehicle_kernel import relative_sums
 
 FloatArray = NDArray[np.float64]
 
@@ -135,19 +137,9 @@ def relative_terms(
     Returns ``(sx, sv, ŷ_r)`` with sx = Σa(x̂_i − x̂_j) [+ b(x̂_i − x_0)], sv = Σa(v̂_i − v̂_j)
     [+ b v̂_i] (leader terms for leader-follower only, docs/algorithm.md §4) and
     ŷ_r = Σa(ŷ_i − ŷ_j) + b(ŷ_i − y_0) (§3 (5); y_0 = g1 x_0 for leader-follower, 0 for
-    leaderless; b = 0 for the conventional baseline, §5).
+    leaderless; b = 0 for the conventional baseline, §5). The scalar arithmetic is
+    :func:`rallypoint.model.vehicle_kernel.relative_sums`, the one the vehicles run.
     """
-    g1, g2 = design.g1, design.g2
-    y_hat = g1 * x_hat + g2 * v_hat
-    sx = sv = sy = 0.0
-    for w, xj, vj in neighbours:
-        sx += w * (x_hat - xj)
-        sv += w * (v_hat - vj)
-        sy += w * (y_hat - (g1 * xj + g2 * vj))
-    if design.controller is Controller.LEADER_FOLLOWER:
-        sx += b * (x_hat - x0)
-        sv += b * v_hat
-        sy += b * (y_hat - g1 * x0)
-    elif design.controller is Controller.LEADERLESS:
-        sy += b * y_hat
-    return sx, sv, sy
+    return relative_sums(
+        design.controller.value, design.g1, design.g2, x_hat, v_hat, neighbours, b, x0
+    )

@@ -14,15 +14,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from rallypoint.model.design import Controller, Gains
-from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.profile import RallyProfile
-from rallypoint.model.sampled import Cancellation, SampledLaw
+from rallypoint.model.vehicle_kernel import VehicleKernel
 from rallypoint.runtime.session import ZenohSettings
 
-if TYPE_CHECKING:  # vehicle processes import this module; keep scipy out of them
+if TYPE_CHECKING:  # vehicle processes import this module; keep numpy and scipy out of them
+    from rallypoint.model.sampled import SampledLaw
     from rallypoint.model.topology import Topology
 
 
@@ -122,8 +119,36 @@ class GainsSpec:
             K_cd_sampled=law.K_cd.tolist(),
         )
 
+    def _check_period(self, sample_period: float) -> None:
+        if sample_period != self.sample_period:
+            raise ValueError(f"brief was built for T_s = {self.sample_period}, not {sample_period}")
+
+    def kernel(self, sample_period: float) -> VehicleKernel:
+        """The launcher's sampled law as a plain-float per-vehicle kernel (no numpy): what a
+        vehicle process runs; the same numbers as :meth:`law` (docs/algorithm.md §6)."""
+        self._check_period(sample_period)
+        return VehicleKernel.build(
+            controller=self.controller,
+            g1=self.g1,
+            g2=self.g2,
+            alpha_v=self.alpha_v,
+            k_cx=self.k_cx,
+            k_cv=self.k_cv,
+            K_cd=self.K_cd_sampled,
+            Phi=self.Phi,
+            Gamma_u=self.Gamma_u,
+            Gamma_eps=self.Gamma_eps,
+            sample_period=self.sample_period,
+        )
+
     def law(self, sample_period: float) -> SampledLaw:
         """The sampled law with the launcher's matrices (same arithmetic as the reference)."""
+        import numpy as np  # here: a vehicle process builds its kernel, never a numpy law
+
+        from rallypoint.model.design import Controller, Gains
+        from rallypoint.model.disturbance import DisturbanceShape
+        from rallypoint.model.sampled import Cancellation, SampledLaw
+
         shape = DisturbanceShape(self.shape, np.array(self.S_d), np.array(self.C_d))
         gains = Gains(
             Controller(self.controller),
@@ -136,8 +161,7 @@ class GainsSpec:
             np.array(self.K_cd),
             np.array(self.K_o),
         )
-        if sample_period != self.sample_period:
-            raise ValueError(f"brief was built for T_s = {self.sample_period}, not {sample_period}")
+        self._check_period(sample_period)
         return SampledLaw(
             design=gains,
             sample_period=self.sample_period,

@@ -15,8 +15,6 @@ import random
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from rallypoint.model.link_faults import FAULT_FIELDS, LinkFaults
 
 #: Stream ids for seeding: the same link carries independent faults per stream.
@@ -71,9 +69,63 @@ class FaultCounters:
 
 
 def link_seed(run_seed: int, stream: str, src: int, dst: int) -> int:
-    """A seed for one link's stream, independent across links and streams."""
-    ss = np.random.SeedSequence([run_seed, STREAMS[stream], src, dst])
-    return int(ss.generate_state(1, dtype=np.uint64)[0])
+    """A seed for one link's stream, independent across links and streams.
+
+    ``numpy.random.SeedSequence([run_seed, stream, src, dst]).generate_state(1, uint64)``,
+    computed in plain Python (:func:`seed_sequence_state`) so a vehicle never imports numpy;
+    tests/test_impairment.py checks it equals numpy's for random entropy.
+    """
+    return seed_sequence_state([run_seed, STREAMS[stream], src, dst])
+
+
+_M32 = 0xFFFFFFFF
+_INIT_A, _MULT_A = 0x43B0D7E5, 0x931E8875
+_INIT_B, _MULT_B = 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_POOL = 4
+
+
+def seed_sequence_state(entropy: list[int]) -> int:
+    """The first uint64 word of numpy's ``SeedSequence(entropy).generate_state(1, uint64)``
+    (numpy's algorithm: O'Neill's seed_seq hash mixing, pool of 4 words, no spawn key),
+    for non-negative int entropy."""
+    words: list[int] = []
+    for n in entropy:
+        if n < 0:
+            raise ValueError(f"entropy must be >= 0, got {n}")
+        words.append(n & _M32)
+        n >>= 32
+        while n:
+            words.append(n & _M32)
+            n >>= 32
+    mult = [_INIT_A]
+
+    def hashmix(value: int) -> int:
+        value ^= mult[0]
+        mult[0] = (mult[0] * _MULT_A) & _M32
+        value = (value * mult[0]) & _M32
+        return value ^ (value >> 16)
+
+    def mix(x: int, y: int) -> int:
+        r = (_MIX_L * x - _MIX_R * y) & _M32
+        return r ^ (r >> 16)
+
+    pool = [hashmix(words[i] if i < len(words) else 0) for i in range(_POOL)]
+    for i_src in range(_POOL):
+        for i_dst in range(_POOL):
+            if i_src != i_dst:
+                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
+    for i_src in range(_POOL, len(words)):
+        for i_dst in range(_POOL):
+            pool[i_dst] = mix(pool[i_dst], hashmix(words[i_src]))
+    h = _INIT_B
+    out = []
+    for i in range(2):  # two uint32 words, little-endian, make the uint64
+        v = pool[i % _POOL] ^ h
+        h = (h * _MULT_B) & _M32
+        v = (v * h) & _M32
+        out.append(v ^ (v >> 16))
+    return out[0] | (out[1] << 32)
 
 
 class FaultInjector:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from rallypoint.runtime.briefs import LeaderBrief
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript
-from rallypoint.runtime.participant import Participant, lockstep_linger
+from rallypoint.runtime.participant import Participant, fast_encode, lockstep_linger
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import CommandMsg, ReferenceMsg, TruthMsg
 
@@ -61,7 +61,8 @@ class LeaderNode:
             part.on(keys.command, CommandMsg, self._on_command)
             if run.clock == "lockstep":
                 part.on(keys.truth, TruthMsg, self._on_truth)
-            put = part.publisher(keys.reference, remember=2 if run.clock == "lockstep" else 0)
+            remember = 2 if run.clock == "lockstep" else 0
+            put = part.publisher(keys.reference, remember=remember, encoder=fast_encode)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", i) for i in self.spec.absolute
             ]

@@ -25,9 +25,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from numpy.typing import NDArray
-
 from rallypoint.runtime.mailbox import Stamped
+from rallypoint.wire.fast import EstimateFields
 from rallypoint.wire.messages import EstimateMsg
 
 #: Periods kept beyond the configured delay and jitter: an unimpaired network's own latency,
@@ -47,7 +46,7 @@ class OwnHistory:
         self._v = [0.0] * self.size
         self.fallbacks = 0
 
-    def record(self, k: int, est: Sequence[float] | NDArray[Any]) -> None:
+    def record(self, k: int, est: Sequence[float]) -> None:
         """The estimate (x̂, v̂, …) the vehicle holds at the start of step k (what it publishes
         as stamp k, or carries through a skipped step); k < 0 (a warm-up call) is ignored."""
         if k >= 0:
@@ -60,7 +59,7 @@ class OwnHistory:
     ) -> None:
         """Add neighbour estimate ``item`` (the newest at or before k − L, else the newest)
         with weight a_ij to the consensus terms' inputs; None: nothing heard, left out."""
-        if item is not None and isinstance(item.value, EstimateMsg):
+        if item is not None and isinstance(item.value, EstimateFields | EstimateMsg):
             stamped.append((w, item.value.x, item.value.v, item.k))
 
     def consensus_terms(

@@ -32,6 +32,7 @@ from rallypoint.runtime.liveliness import AliveSet
 from rallypoint.runtime.session import ZenohNode
 from rallypoint.runtime.transport import KeyPublisher, Transport
 from rallypoint.wire.codec import RejectCounter, decode, encode
+from rallypoint.wire.fast import encode_fast
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
 
@@ -41,6 +42,13 @@ ERROR_PREFIX = "error: "
 LAUNCHER_LOST = "launcher lost"
 #: the exit code of a process that lost its launcher: not a failure of its own (EX_TEMPFAIL)
 EXIT_LAUNCHER_LOST = 75
+
+
+def fast_encode(msg: Message) -> bytes:
+    """A message's fast record (:mod:`rallypoint.wire.fast`) if it has one, else its general
+    codec payload: the encoder of the per-step publishers."""
+    payload = encode_fast(msg)
+    return payload if payload is not None else encode(msg)
 
 
 def exit_code_for(reason: str | None) -> int:
@@ -125,7 +133,7 @@ class Participant:
                 handler(msg, key, now)
             except DecodeError as err:  # bad payload, or a handler's own consistency check
                 with self.lock:
-                    self.rejects.add(err)
+                    self.rejects.add(err, key)
             except Exception as exc:
                 self._handler_failed(key, exc)
 
@@ -146,11 +154,35 @@ class Participant:
                 handler(msg, key, now)
             except DecodeError as err:
                 with self.lock:
-                    self.rejects.add(err)
+                    self.rejects.add(err, key)
             except Exception as exc:
                 self._handler_failed(key, exc)
 
         self.node.subscribe_direct(key_expr, deliver)
+
+    def on_direct_raw(self, key_expr: str, handler: Callable[[bytes, str, int], None]) -> None:
+        """Like :meth:`on_direct`, but ``handler`` gets the payload and decodes it itself
+        (the hot path's one decode, :mod:`rallypoint.wire.fast`); a DecodeError it raises is
+        counted as a reject on the key, any other exception stops the process."""
+
+        def deliver(key: str, payload: bytes, now: int) -> None:
+            try:
+                handler(payload, key, now)
+            except DecodeError as err:
+                with self.lock:
+                    self.rejects.add(err, key)
+            except Exception as exc:
+                self._handler_failed(key, exc)
+
+        self.node.subscribe_direct(key_expr, deliver)
+
+    def rejects_by_key(self) -> dict[str, int]:
+        """Rejects per key, keys relative to the fleet (``vehicle/3/estimate``), lock held."""
+        prefix = self.keys.prefix + "/"
+        return {
+            (k[len(prefix) :] if k.startswith(prefix) else k): n
+            for k, n in self.rejects.by_key().items()
+        }
 
     def _handler_failed(self, key: str, exc: Exception) -> None:
         """A handler raised (any thread): print the first traceback, count, stop the process.
@@ -175,32 +207,44 @@ class Participant:
         if self.on_stop is not None:
             self.on_stop(reason)
 
-    def publisher(
+    def raw_publisher(
         self, key: str, *, express: bool = True, remember: int = 0
+    ) -> Callable[[bytes], None]:
+        """Like :meth:`publisher`, for payloads already encoded (fast records)."""
+        pub: KeyPublisher = self.node.publisher(key, reliable=True, express=express)
+        if not remember:
+            return pub.put
+        recent: deque[bytes] = deque(maxlen=remember)
+        self._recent.append((pub, recent))
+
+        def put_remembered(payload: bytes) -> None:
+            recent.append(payload)
+            pub.put(payload)
+
+        return put_remembered
+
+    def publisher(
+        self,
+        key: str,
+        *,
+        express: bool = True,
+        remember: int = 0,
+        encoder: Callable[[Message], bytes] = encode,
     ) -> Callable[[Message], None]:
         """A reliable (congestion BLOCK) publisher; returns ``put(msg)``.
 
         ``express`` (default) sends each message at once instead of batching: the control
         loop is latency-bound, and with BLOCK nothing is dropped (only express + DROP lost
         messages in our measurements). ``remember`` keeps the last that many payloads for
-        :meth:`resend_recent`.
+        :meth:`resend_recent`. ``encoder`` turns a message into its payload (the general
+        codec; :func:`fast_encode` for the per-step messages).
         """
-        pub: KeyPublisher = self.node.publisher(key, reliable=True, express=express)
-        if not remember:
+        put_raw = self.raw_publisher(key, express=express, remember=remember)
 
-            def put(msg: Message) -> None:
-                pub.put(encode(msg))
+        def put(msg: Message) -> None:
+            put_raw(encoder(msg))
 
-            return put
-        recent: deque[bytes] = deque(maxlen=remember)
-        self._recent.append((pub, recent))
-
-        def put_remembered(msg: Message) -> None:
-            payload = encode(msg)
-            recent.append(payload)
-            pub.put(payload)
-
-        return put_remembered
+        return put
 
     def resend_recent(self) -> int:
         """Re-publish every remembered payload (lockstep, after no progress); returns how many.

@@ -29,7 +29,12 @@ from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
-from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
+from rallypoint.runtime.participant import (
+    Participant,
+    fast_encode,
+    lockstep_linger,
+    lockstep_watch,
+)
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.wire.messages import (
@@ -315,7 +320,8 @@ class PhysicsNode:
             keys = part.keys
             remember = 2 if run.clock == "lockstep" else 0  # re-sent when the fleet is quiet
             self._put_sensor = [
-                part.publisher(keys.sensor(i + 1), remember=remember) for i in range(self.n)
+                part.publisher(keys.sensor(i + 1), remember=remember, encoder=fast_encode)
+                for i in range(self.n)
             ]
             self._put_truth = part.publisher(keys.truth, remember=remember)
             put_health = part.publisher(keys.physics_health, express=False)

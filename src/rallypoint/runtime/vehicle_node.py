@@ -2,8 +2,10 @@
 
 Step k (docs/algorithm.md §6): take sensor[k] and every neighbour's estimate stamped k (and the
 leader's reference for step k if b_i = 1 in leader-follower), compute the innovation and
-u_i[k] with :class:`rallypoint.model.sampled.SampledLaw` (the same arithmetic the reference
-simulator runs), publish control[k], propagate the observer, publish estimate[k+1].
+u_i[k] with :class:`rallypoint.model.vehicle_kernel.VehicleKernel` (the reference simulator's
+``SampledLaw`` matrices in plain floats: one law), publish control[k], propagate the
+observer, publish estimate[k+1]. The per-step messages travel as fast records, decoded once
+(:mod:`rallypoint.wire.fast`); a vehicle process never imports numpy.
 
 The step runs on the zenoh thread that delivers its last missing input (under a lock): no
 asyncio hand-over sits on the control loop's critical path. Realtime: sensor[k] leaves the
@@ -19,14 +21,13 @@ Lockstep: the step waits for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
+import sys
 import time
 from collections import deque
 from collections.abc import Callable
+from functools import partial
 
-import numpy as np
-
-from rallypoint.model.design import Controller
-from rallypoint.model.sampled import relative_terms
+from rallypoint.model.vehicle_kernel import Est
 from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import (
     LoopStats,
@@ -44,16 +45,15 @@ from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
-from rallypoint.wire.messages import (
-    ControlMsg,
-    DecodeError,
-    EstimateMsg,
-    HealthMsg,
-    LinkHealth,
-    Message,
-    ReferenceMsg,
-    SensorMsg,
+from rallypoint.wire.fast import (
+    EstimateFields,
+    estimate_fields,
+    pack_control,
+    pack_estimate,
+    reference_fields,
+    sensor_fields,
 )
+from rallypoint.wire.messages import MAX_EXTRA_KEY, HealthMsg, LinkHealth, Message
 
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
@@ -61,6 +61,7 @@ HEALTH_EVERY_S = 0.5
 HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
 
 Put = Callable[[Message], None]
+PutRaw = Callable[[bytes], None]
 
 
 def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
@@ -82,11 +83,11 @@ class VehicleNode:
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
-        self.law = spec.gains.law(spec.run.sample_period)
+        self.kernel = spec.gains.kernel(spec.run.sample_period)
         self.neighbours = spec.neighbours
-        self.uses_leader = self.law.design.controller is Controller.LEADER_FOLLOWER and spec.b > 0
+        self.uses_leader = self.kernel.leader_follower and spec.b > 0
         depth = max(8, spec.aligned_lag + 2)  # aligned reads k − L: keep the newer stamps too
-        self.box: NewestMailbox[float | EstimateMsg] = NewestMailbox(depth=depth)
+        self.box: NewestMailbox[float | EstimateFields] = NewestMailbox(depth=depth)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
         self.sources = (
@@ -111,44 +112,42 @@ class VehicleNode:
             self.imp[src] = FaultInjector(params_from_dict(prm), seed, reorder_extra=ts)
         # Lockstep: every input goes through a link that admits stamps in order and applies
         # its faults per stamp, so the run is the same whatever order the transport kept.
-        self.links: dict[int, LockstepLink[float | EstimateMsg]] = (
+        self.links: dict[int, LockstepLink[float | EstimateFields]] = (
             {s: LockstepLink(ts, self.imp.get(s)) for s in self.sources} if self.lockstep else {}
         )
-        self.est = np.array(spec.observer0, dtype=np.float64)
+        self.est: Est = tuple(float(a) for a in spec.observer0)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
         self._armed_k = -1  # realtime: newest step with a deadline timer armed
         self.stats: LoopStats | None = None
         self.clock: RealtimeClock | None = None
-        self._put_control: Put | None = None
+        self._put_control: PutRaw | None = None
         self._put_health: Put | None = None
-        self._put_estimate: Put | None = None
+        self._put_estimate: PutRaw | None = None
         self._part: Participant | None = None
         self._finished: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
 
     # --- inputs (zenoh threads) ---------------------------------------------------------
 
-    def _on_sensor(self, msg: SensorMsg, _key: str, now: int) -> None:
-        check_stamp("SensorMsg", msg.k, self._step_now())
-        check_values("SensorMsg.yr", (msg.yr,), self.run.value_bound)
-        self._input(SENSOR, msg.k, msg.yr, now)
+    def _on_sensor(self, payload: bytes, _key: str, now: int) -> None:
+        k, _t, yr = sensor_fields(payload)
+        check_stamp("SensorMsg", k, self._step_now())
+        check_values("SensorMsg.yr", (yr,), self.run.value_bound)
+        self._input(SENSOR, k, yr, now)
 
-    def _on_estimate(self, msg: EstimateMsg, key: str, now: int) -> None:
-        part = key.rsplit("/", 2)[-2]
-        j = int(part) if part.isdigit() else -1
-        if msg.vehicle != j:
-            raise DecodeError(
-                f"EstimateMsg.vehicle: expected {j} (the key's id), got {msg.vehicle}", "key"
-            )
+    def _on_estimate(self, j: int, payload: bytes, _key: str, now: int) -> None:
+        """Neighbour j's estimate: j is bound at subscription, the record must name it."""
+        msg = estimate_fields(payload, j)
         check_stamp("EstimateMsg", msg.k, self._step_now())
         check_values("EstimateMsg", (msg.x, msg.v, msg.u, *msg.z), self.run.value_bound)
         self._input(j, msg.k, msg, now)
 
-    def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
-        check_stamp("ReferenceMsg", msg.k, self._step_now())
-        check_values("ReferenceMsg.x0", (msg.x0,), self.run.value_bound)
-        self._input(LEADER, msg.k, msg.x0, now)
+    def _on_reference(self, payload: bytes, _key: str, now: int) -> None:
+        k, _t, x0 = reference_fields(payload)
+        check_stamp("ReferenceMsg", k, self._step_now())
+        check_values("ReferenceMsg.x0", (x0,), self.run.value_bound)
+        self._input(LEADER, k, x0, now)
 
     def _step_now(self) -> int:
         """The step an honest sender's stamps are measured against (runtime/trust.py)."""
@@ -156,7 +155,7 @@ class VehicleNode:
         clock = self.clock
         return k if self.lockstep or clock is None else max(k, clock.step_at())
 
-    def _input(self, source: int, k: int, value: float | EstimateMsg, now: int) -> None:
+    def _input(self, source: int, k: int, value: float | EstimateFields, now: int) -> None:
         assert self._part is not None
         if k >= self.run.steps:
             return  # the run's last stamps feed no step: ignore them (and count nothing)
@@ -185,7 +184,7 @@ class VehicleNode:
             self._arm(nk)
 
     def _impaired(
-        self, imp: FaultInjector, source: int, k: int, value: float | EstimateMsg, now: int
+        self, imp: FaultInjector, source: int, k: int, value: float | EstimateFields, now: int
     ) -> None:
         """Realtime, lock held: apply the link's faults, delays by timers (lockstep has its
         :class:`LockstepLink` per input)."""
@@ -198,7 +197,7 @@ class VehicleNode:
                     self._loop.call_later, wall, self._deliver_late, source, k, value
                 )
 
-    def _deliver_late(self, source: int, k: int, value: float | EstimateMsg) -> None:
+    def _deliver_late(self, source: int, k: int, value: float | EstimateFields) -> None:
         assert self._part is not None
         with self._part.lock:
             self.box.put(source, k, value, time.monotonic_ns())
@@ -243,10 +242,10 @@ class VehicleNode:
         assert self._put_estimate is not None
         for s in range(self.next_k, now_k):
             self.own.record(s, self.est)  # aligned: the skipped stamps' estimates too
-            self.est = self.law.observer_step(self.est, self.u_last, 0.0)
+            self.est = self.kernel.observer_step(self.est, self.u_last, 0.0)
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
-        self._put_estimate(self._estimate_msg(now_k, self.est, self.u_last))
+        self._put_estimate(self._estimate_payload(now_k, self.est, self.u_last))
 
     def _run_step(self, k: int) -> None:
         """Compute and publish step k (lock held)."""
@@ -261,8 +260,8 @@ class VehicleNode:
         if stale:
             self.stale_steps += 1
         ts = self.run.sample_period
-        self._put_control(ControlMsg(vehicle=self.spec.id, k=k, t=k * ts, u=u))
-        self._put_estimate(self._estimate_msg(k + 1, self.est, u))
+        self._put_control(pack_control(self.spec.id, k, k * ts, u))
+        self._put_estimate(self._estimate_payload(k + 1, self.est, u))
         self.stats.record(k, t0, time.monotonic_ns())
         self.next_k = k + 1
         if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
@@ -345,15 +344,15 @@ class VehicleNode:
             keys = part.keys
             # Lockstep remembers what it sent, to re-send it when the fleet goes quiet.
             remember = 2 if self.lockstep else 0
-            self._put_control = part.publisher(keys.control(spec.id), remember=remember)
-            self._put_estimate = part.publisher(keys.estimate(spec.id), remember=remember)
+            self._put_control = part.raw_publisher(keys.control(spec.id), remember=remember)
+            self._put_estimate = part.raw_publisher(keys.estimate(spec.id), remember=remember)
             put_health = part.publisher(keys.health(spec.id), express=False)
             self._put_health = put_health
-            part.on_direct(keys.sensor(spec.id), SensorMsg, self._on_sensor)
-            for j, _ in self.neighbours:
-                part.on_direct(keys.estimate(j), EstimateMsg, self._on_estimate)
+            part.on_direct_raw(keys.sensor(spec.id), self._on_sensor)
+            for j, _ in self.neighbours:  # j bound here: a record must name it
+                part.on_direct_raw(keys.estimate(j), partial(self._on_estimate, j))
             if self.uses_leader:
-                part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
+                part.on_direct_raw(keys.reference, self._on_reference)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", j) for j, _ in self.neighbours
             ]
@@ -363,12 +362,12 @@ class VehicleNode:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
             with part.lock:
-                self._step(-1, self.est.copy())  # warm the code paths before the clock starts
+                self._step(-1, self.est)  # warm the code paths before the clock starts
             start = await part.wait_start(timeout=120.0)
             self.clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
             with part.lock:
                 self.stats = LoopStats(self.clock if run.clock == "realtime" else None)
-                self._put_estimate(self._estimate_msg(0, self.est, 0.0))
+                self._put_estimate(self._estimate_payload(0, self.est, 0.0))
                 self.next_k = 0
                 self._advance()
             ok = True
@@ -397,7 +396,7 @@ class VehicleNode:
             await asyncio.sleep(0.2)
         return 0 if ok else 1
 
-    def _step(self, k: int, est: np.ndarray) -> tuple[float, np.ndarray, bool]:
+    def _step(self, k: int, est: Est) -> tuple[float, Est, bool]:
         """One sampled step from the mailbox's inputs (hold-last where stamp k is missing)."""
         now = time.monotonic_ns()
         stale = False
@@ -423,7 +422,7 @@ class VehicleNode:
             stale |= got.k != k
             self.ages[j].append((k - got.k) * ts)
             msg = got.value
-            assert isinstance(msg, EstimateMsg)
+            assert isinstance(msg, EstimateFields)
             if got.k < k and self.spec.staleness == "predict":
                 nbrs.append((w, *self._predict(msg, k - got.k)))
             else:
@@ -434,35 +433,26 @@ class VehicleNode:
         if self.uses_leader:
             ref = self.box.take(LEADER, k, now)
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
-        sx, sv, sy = relative_terms(self.law.design, est[0], est[1], nbrs, self.spec.b, x0)
+        kern = self.kernel  # docs/algorithm.md §3 (4)–(5), §6 steps 2–3, in plain floats
+        sx, sv, sy = kern.relative_terms(est[0], est[1], nbrs, self.spec.b, x0)
         if self.aligned:  # consensus terms only; the innovation keeps sy
-            sx, sv = self.own.consensus_terms(stamped, float(est[0]), float(est[1]))
-        u = float(self.law.control(est[1], est[2:], sx, sv))
+            sx, sv = self.own.consensus_terms(stamped, est[0], est[1])
+        u = kern.control(est[1], est[2:], sx, sv)
         # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
-        eps = sy - float(sensor.value) if sensor is not None else 0.0  # type: ignore[arg-type]
-        nxt = self.law.observer_step(est, u, eps)
-        return u, nxt, stale
+        eps = sy - sensor.value if sensor is not None else 0.0  # type: ignore[operator]
+        return u, kern.observer_step(est, u, eps), stale
 
-    def _predict(self, msg: EstimateMsg, steps: int) -> tuple[float, float]:
-        """The "predict" staleness policy: carry a neighbour's stamped estimate forward to
-        now through the vehicle model, with its last published control held and its
-        innovation unknown (taken as zero)."""
+    def _predict(self, msg: EstimateFields, steps: int) -> tuple[float, float]:
+        """The "predict" staleness policy (docs/algorithm.md §6): a neighbour's stamped
+        estimate carried forward to now (:meth:`VehicleKernel.predict`)."""
         self.predicted_uses += 1
-        e = np.array([msg.x, msg.v, *msg.z], dtype=np.float64)
-        for _ in range(steps):
-            e = self.law.Phi @ e + self.law.Gamma_u * msg.u
-        return float(e[0]), float(e[1])
+        e = self.kernel.predict((msg.x, msg.v, *msg.z), msg.u, steps)
+        return e[0], e[1]
 
-    def _estimate_msg(self, k: int, est: np.ndarray, u: float) -> EstimateMsg:
-        return EstimateMsg(
-            vehicle=self.spec.id,
-            k=k,
-            t=k * self.run.sample_period,
-            x=float(est[0]),
-            v=float(est[1]),
-            z=tuple(float(a) for a in est[2:]),
-            u=u,
-        )
+    def _estimate_payload(self, k: int, est: Est, u: float) -> bytes:
+        """Our estimate stamped k as a fast record (DecodeError if not finite)."""
+        t = k * self.run.sample_period
+        return pack_estimate(self.spec.id, k, t, est[0], est[1], est[2:], u)
 
     def _health(self, *, final: bool) -> HealthMsg:
         """Loop timing and per-link counters (lock held)."""
@@ -506,8 +496,12 @@ class VehicleNode:
             + sum(link.conflicts for link in self.links.values()),
             "aligned_fallbacks": self.own.fallbacks,
             "skipped_steps": self.skipped_steps,
+            "numpy_loaded": int("numpy" in sys.modules),  # issue 14: a vehicle never loads it
             **process_usage(memory=final),
         }
+        for key, n in (self._part.rejects_by_key() if self._part is not None else {}).items():
+            name = f"rejected:{key}"[:MAX_EXTRA_KEY]
+            extra[name] = int(extra.get(name, 0)) + n
         for src, imp in self.imp.items():
             name = "sensor" if src == SENSOR else f"{src}->{self.spec.id}"
             for key, val in imp.counters.as_dict().items():

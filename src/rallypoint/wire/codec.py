@@ -14,8 +14,8 @@ from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 import msgpack
-import numpy as np
 
+from rallypoint.wire import fast
 from rallypoint.wire.keys import KeyKind
 from rallypoint.wire.messages import (
     MAX_SMALL_ARRAY,
@@ -54,20 +54,22 @@ _UNPACK_LIMITS: dict[str, Any] = {
     "max_ext_len": 0,  # no message uses ext types
 }
 
-_LE_F64 = np.dtype("<f8")
-
 ToWire = Callable[[Any], Any] | None
 FromWire = Callable[[Any, str], Any] | None
 
 
 def _vector_to_wire(value: tuple[float, ...]) -> bytes:
-    return np.asarray(value, dtype=_LE_F64).tobytes()
+    import numpy as np  # TruthMsg only (physics, dashboard): never in a vehicle
+
+    return np.asarray(value, dtype="<f8").tobytes()
 
 
 def _vector_from_wire(raw: Any, where: str) -> Any:
     if type(raw) is not bytes or len(raw) % 8:
         raise DecodeError(f"{where}: expected bin of little-endian float64, got {describe(raw)}")
-    return np.frombuffer(raw, dtype=_LE_F64)
+    import numpy as np
+
+    return np.frombuffer(raw, dtype="<f8")
 
 
 def _links_to_wire(value: tuple[LinkHealth, ...]) -> list[dict[str, Any]]:
@@ -143,8 +145,12 @@ def encode(msg: Message) -> bytes:
 def decode(payload: bytes, expect: type[M]) -> M:
     """Decode and validate a payload that must hold an ``expect`` message.
 
-    Raises :class:`DecodeError` (and nothing else) for any invalid payload.
+    Raises :class:`DecodeError` (and nothing else) for any invalid payload. A fast record
+    (:mod:`rallypoint.wire.fast`: byte 0 is 0xC1, which no msgpack payload starts with) of
+    a sensor, estimate, control or reference is decoded by its fixed layout.
     """
+    if isinstance(payload, bytes | bytearray | memoryview) and payload[:1] == b"\xc1":
+        return _fast(payload, expect.TYPE)  # type: ignore[return-value]
     obj = _unpack(payload)
     try:
         tag = _envelope(obj)
@@ -160,8 +166,11 @@ def decode(payload: bytes, expect: type[M]) -> M:
 def decode_any(payload: bytes) -> Message:
     """Decode and validate a payload holding any message, dispatching on ``"type"``.
 
-    Raises :class:`DecodeError` (and nothing else) for any invalid payload.
+    Raises :class:`DecodeError` (and nothing else) for any invalid payload; fast records
+    (:mod:`rallypoint.wire.fast`) included.
     """
+    if isinstance(payload, bytes | bytearray | memoryview) and payload[:1] == b"\xc1":
+        return _fast(payload, None)
     obj = _unpack(payload)
     try:
         tag = _envelope(obj)
@@ -173,6 +182,21 @@ def decode_any(payload: bytes) -> Message:
         raise
     except Exception as exc:
         raise _unexpected("payload", exc) from None
+
+
+def _fast(payload: Any, tag: str | None) -> Message:
+    """A fast record's message, of type ``tag`` (None: any); DecodeError only."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise DecodeError(f"payload: expected bytes, got {type(payload).__name__}", "envelope")
+    try:
+        msg = fast.message(payload)
+    except DecodeError:
+        raise
+    except Exception as exc:
+        raise _unexpected("payload", exc) from None
+    if tag is not None and tag != msg.TYPE:
+        raise DecodeError(f"type: expected {tag!r}, got {msg.TYPE!r}", "type")
+    return msg
 
 
 def _unexpected(where: str, exc: Exception) -> DecodeError:
@@ -227,17 +251,32 @@ def _build(obj: Any, cls: type[T], where: str, envelope: int) -> T:
     return cls(**kwargs)
 
 
-class RejectCounter:
-    """Counts rejected payloads by :attr:`DecodeError.reason`."""
+#: distinct keys :class:`RejectCounter` counts separately (the rest go under "other")
+MAX_REJECT_KEYS = 64
 
-    __slots__ = ("_counts",)
+
+class RejectCounter:
+    """Counts rejected payloads by :attr:`DecodeError.reason`, and by key."""
+
+    __slots__ = ("_by_key", "_counts")
 
     def __init__(self) -> None:
         self._counts: dict[str, int] = {}
+        self._by_key: dict[str, int] = {}
 
-    def add(self, error: DecodeError) -> None:
-        """Count one reject."""
+    def add(self, error: DecodeError, key: str | None = None) -> None:
+        """Count one reject (on ``key``, if given: at most :data:`MAX_REJECT_KEYS` keys are
+        told apart, since a wildcard subscription hears keys a sender chooses)."""
         self._counts[error.reason] = self._counts.get(error.reason, 0) + 1
+        if key is not None:
+            by_key = self._by_key
+            if key not in by_key and len(by_key) >= MAX_REJECT_KEYS:
+                key = "other"
+            by_key[key] = by_key.get(key, 0) + 1
+
+    def by_key(self) -> dict[str, int]:
+        """Rejects per key (the keys given to :meth:`add`)."""
+        return dict(self._by_key)
 
     @property
     def total(self) -> int:

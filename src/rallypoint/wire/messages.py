@@ -10,12 +10,14 @@ The wire format itself lives in :mod:`rallypoint.wire.codec`.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
+if TYPE_CHECKING:  # numpy is optional here: a vehicle process never loads it
+    import numpy as np
+    from numpy.typing import ArrayLike, NDArray
 
 SCHEMA_VERSION = 1
 """The value of every payload's ``"v"`` field; any change to a schema bumps it."""
@@ -62,6 +64,13 @@ def describe(value: object) -> str:
     return type(value).__name__
 
 
+def _is_np(value: object, kind: str) -> bool:
+    """Whether ``value`` is a numpy ``kind`` (``"integer"``, ``"floating"``, ``"ndarray"``,
+    ``"bool_"``). numpy is never imported for this: if no one loaded it, nothing is one."""
+    np_mod = sys.modules.get("numpy")
+    return np_mod is not None and isinstance(value, getattr(np_mod, kind))
+
+
 # --- field checkers: (value, where) -> normalised value, or raise DecodeError -------------
 
 Checker = Callable[[Any, str], Any]
@@ -76,7 +85,7 @@ def _integer(value: Any, where: str, low: int, expected: str) -> int:
         if low <= value <= _INT64_MAX:
             return value
         raise _bad(where, expected, value)
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+    if isinstance(value, bool) or not (isinstance(value, int) or _is_np(value, "integer")):
         raise _bad(where, expected, value)
     return _integer(int(value), where, low, expected)
 
@@ -94,7 +103,9 @@ def _finite(value: Any, where: str) -> float:
         if value - value == 0.0:  # false for nan and +-inf, cheaper than math.isfinite
             return value
         raise _bad(where, "a finite float", value)
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+    if isinstance(value, bool) or not (
+        isinstance(value, int | float) or _is_np(value, "integer") or _is_np(value, "floating")
+    ):
         raise _bad(where, "a finite float", value)
     try:
         return _finite(float(value), where)
@@ -123,7 +134,8 @@ def _text(value: Any, where: str) -> str:
 
 
 def _small_floats(value: Any, where: str) -> tuple[float, ...]:
-    if not isinstance(value, list | tuple | np.ndarray) or len(value) > MAX_SMALL_ARRAY:
+    listy = isinstance(value, list | tuple) or _is_np(value, "ndarray")
+    if not listy or len(value) > MAX_SMALL_ARRAY:
         raise _bad(where, f"an array of at most {MAX_SMALL_ARRAY} finite floats", value)
     if type(value) is tuple and all(type(x) is float and x - x == 0.0 for x in value):
         return value
@@ -131,6 +143,8 @@ def _small_floats(value: Any, where: str) -> tuple[float, ...]:
 
 
 def _vector(value: Any, where: str) -> tuple[float, ...]:
+    import numpy as np  # TruthMsg only (physics, dashboard): never in a vehicle
+
     expected = f"a 1-D array of at most {MAX_VECTOR} finite floats"
     try:
         arr = np.asarray(value)
@@ -161,7 +175,7 @@ def _extra(value: Any, where: str) -> dict[str, float | int]:
         if not isinstance(key, str) or not 0 < len(key) <= MAX_EXTRA_KEY:
             raise _bad(f"{where} key", f"a str of 1-{MAX_EXTRA_KEY} characters", key)
         at = f"{where}[{key!r}]"
-        if isinstance(item, int | np.integer) and not isinstance(item, bool):
+        if (isinstance(item, int) or _is_np(item, "integer")) and not isinstance(item, bool):
             out[str(key)] = _integer(item, at, _INT64_MIN, "an int64 or a finite float")
         else:
             out[str(key)] = _finite(item, at)
@@ -172,18 +186,19 @@ def _json_like(value: Any, where: str, depth: int) -> Any:
     """Normalise and check one node of a design map (JSON-like, finite, bounded depth)."""
     if value is None or isinstance(value, bool):
         return value
-    if isinstance(value, int | np.integer):
+    if isinstance(value, int) or _is_np(value, "integer"):
         return _integer(value, where, _INT64_MIN, "an int64")
-    if isinstance(value, float | np.floating):
+    if isinstance(value, float) or _is_np(value, "floating"):
         return _finite(value, where)
     if isinstance(value, str):
         return _text(value, where)
-    if isinstance(value, np.bool_):
+    if _is_np(value, "bool_"):
         return bool(value)
-    if isinstance(value, list | tuple | np.ndarray | Mapping):
+    array = _is_np(value, "ndarray")
+    if isinstance(value, list | tuple | Mapping) or array:
         if depth >= MAX_DESIGN_DEPTH:
             raise DecodeError(f"{where}: nesting deeper than {MAX_DESIGN_DEPTH}")
-        if isinstance(value, np.ndarray):
+        if array:
             value = value.tolist()
         if not isinstance(value, Mapping):
             return [_json_like(x, f"{where}[{j}]", depth + 1) for j, x in enumerate(value)]
@@ -344,6 +359,8 @@ class TruthMsg(Message):
 
     def as_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(x, v, d)`` as float64 numpy arrays of shape (N,)."""
+        import numpy as np
+
         return (
             np.asarray(self.x, dtype=np.float64),
             np.asarray(self.v, dtype=np.float64),
