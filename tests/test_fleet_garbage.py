@@ -77,4 +77,9 @@ def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
     assert s["rejects_total"] > 100
     for vid, v in s["processes"]["vehicles"].items():
         assert v["rejects"] > 0, f"vehicle {vid} saw no garbage"
+        # counted per key: its sensor and each neighbour's estimate key (fleet-relative)
+        by_key = v["rejected_by_key"]
+        assert by_key.get(f"vehicle/{vid}/sensor", 0) > 0, by_key
+        assert any(k.endswith("/estimate") and n > 0 for k, n in by_key.items()), by_key
+        assert sum(by_key.values()) == v["rejects"]
     assert_no_children_left(s)

@@ -56,6 +56,9 @@ def test_lockstep_fleet_equals_reference_at_every_step(
         assert slope == pytest.approx(np.mean([2.0, 5.0, 3.0, 9.0, 4.0]), rel=1e-6)
     for v in s["processes"]["vehicles"].values():
         assert v["final"] and v["steps_with_stale_inputs"] == 0
+        # issue 14: a running vehicle process never loads numpy (its own sys.modules, in
+        # its final health report)
+        assert v["numpy_loaded"] == 0
     assert s["rejects_total"] == 0
     assert set(s["exit_codes"].values()) == {0}  # a clean finish: every child exits by itself
     assert_no_children_left(s)

@@ -25,7 +25,7 @@ SRC = Path(rallypoint.__file__).resolve().parent
 PACKAGES = ("model", "wire", "scenario", "runtime", "report", "dashboard", "fleet", "sweep", "cli")
 # A vehicle started from its brief never needs them (docs/runtime.md: the brief carries the
 # sampled matrices), and each costs resident memory in every one of N vehicle processes.
-HEAVY = ("scipy", "matplotlib", "rerun")
+HEAVY = ("numpy", "scipy", "matplotlib", "rerun")
 
 
 def _module_name(path: Path) -> str:

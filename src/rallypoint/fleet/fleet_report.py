@@ -185,6 +185,12 @@ class FleetReport:
                 "maxrss_mb": e.get("maxrss_mb"),
                 "rss_mb": e.get("rss_mb"),
                 "pss_mb": e.get("pss_mb"),
+                "numpy_loaded": e.get("numpy_loaded"),
+                "rejected_by_key": {
+                    key.removeprefix("rejected:"): n
+                    for key, n in e.items()
+                    if key.startswith("rejected:")
+                },
             }
             periods.append(h.period_p99 * 1e3)
             # A step skipped because its period was over (an overloaded host) missed its

@@ -21,7 +21,6 @@ Lockstep: the step waits for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
-import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -32,10 +31,6 @@ from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import (
     LoopStats,
     RealtimeClock,
-    finite_or_zero,
-    percentile,
-    process_usage,
-    sorted_tail,
 )
 from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
@@ -45,6 +40,7 @@ from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
+from rallypoint.runtime.vehicle_health import vehicle_health
 from rallypoint.wire.fast import (
     EstimateFields,
     estimate_fields,
@@ -53,20 +49,14 @@ from rallypoint.wire.fast import (
     reference_fields,
     sensor_fields,
 )
-from rallypoint.wire.messages import MAX_EXTRA_KEY, HealthMsg, LinkHealth, Message
+from rallypoint.wire.messages import HealthMsg, Message
 
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
 HEALTH_EVERY_S = 0.5
-HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
 
 Put = Callable[[Message], None]
 PutRaw = Callable[[bytes], None]
-
-
-def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
-    """Percentile q (0–100) of the last ``recent`` values (all if None); 0 if none."""
-    return percentile(sorted_tail(values, recent), q / 100.0) if values else 0.0
 
 
 class VehicleNode:
@@ -455,70 +445,8 @@ class VehicleNode:
         return pack_estimate(self.spec.id, k, t, est[0], est[1], est[2:], u)
 
     def _health(self, *, final: bool) -> HealthMsg:
-        """Loop timing and per-link counters (lock held)."""
-        stats = self.stats or LoopStats(None)
-        k = self.next_k or 0
-        # Periodic reports cover the recent past; the final one the whole run.
-        recent = None if final else HEALTH_WINDOW
-        s = stats.summary(recent)
-        links = []
-        for j, _ in self.neighbours:
-            c = self.box.counters(j)
-            links.append(
-                LinkHealth(
-                    peer=j,
-                    received=c.arrived,
-                    lost=c.lost,
-                    late=c.late,
-                    age_p50=_pct(self.ages[j], 50, recent),
-                    age_p99=_pct(self.ages[j], 99, recent),
-                )
-            )
-        sc = self.box.counters(SENSOR)
-        rejects = self._part.rejects.total if self._part is not None else 0
-        extra: dict[str, float | int] = {
-            "final": int(final),
-            "deadline_misses": stats.deadline_misses,
-            "stale_steps": self.stale_steps,
-            "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
-            "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
-            "work_max_ms": finite_or_zero(s["work"]["max_ms"]),
-            "lateness_p50_ms": finite_or_zero(s["lateness"]["p50_ms"]),
-            "lateness_p99_ms": finite_or_zero(s["lateness"]["p99_ms"]),
-            "lateness_max_ms": finite_or_zero(s["lateness"]["max_ms"]),
-            "sensor_received": sc.received,
-            "sensor_missing": sc.missing,
-            "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
-            "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
-            "predicted_uses": self.predicted_uses,
-            "resent": self._part.resent if self._part is not None else 0,
-            "conflicts": sum(self.box.counters(s).conflicts for s in self.sources)
-            + sum(link.conflicts for link in self.links.values()),
-            "aligned_fallbacks": self.own.fallbacks,
-            "skipped_steps": self.skipped_steps,
-            "numpy_loaded": int("numpy" in sys.modules),  # issue 14: a vehicle never loads it
-            **process_usage(memory=final),
-        }
-        for key, n in (self._part.rejects_by_key() if self._part is not None else {}).items():
-            name = f"rejected:{key}"[:MAX_EXTRA_KEY]
-            extra[name] = int(extra.get(name, 0)) + n
-        for src, imp in self.imp.items():
-            name = "sensor" if src == SENSOR else f"{src}->{self.spec.id}"
-            for key, val in imp.counters.as_dict().items():
-                extra[f"imp:{name}:{key}"] = val
-        return HealthMsg(
-            vehicle=self.spec.id,
-            t=k * self.run.sample_period,
-            k=k,
-            period_p50=finite_or_zero(s["period"]["p50_ms"]) / 1e3,
-            period_p99=finite_or_zero(s["period"]["p99_ms"]) / 1e3,
-            period_max=finite_or_zero(s["period"]["max_ms"]) / 1e3,
-            late_steps=stats.deadline_misses,
-            missed_inputs=self.missed_inputs,
-            links=tuple(links),
-            rejects=rejects,
-            extra=extra,
-        )
+        """Loop timing and per-link counters (lock held): runtime/vehicle_health.py."""
+        return vehicle_health(self, final=final)
 
 
 async def _first_of(*aws: object) -> bool:

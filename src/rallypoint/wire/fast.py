@@ -183,6 +183,9 @@ def _bad_value(name: str, values: tuple[object, ...]) -> DecodeError:
     return DecodeError(f"{name}: expected k >= 0, vehicle >= 1, finite floats: {values!r}"[:200])
 
 
+_new = tuple.__new__
+
+
 def _stamped(payload: Buffer, want: int) -> tuple[int, float, float]:
     try:
         tag, ver, typ, k, t, a = _SENSOR.unpack(payload)
@@ -217,26 +220,27 @@ def _fast_control(payload: Buffer) -> tuple[int, int, float, float]:
     return vehicle, k, t, u
 
 
+_EST_NZ_AT = _EST_HEAD.size - 1
+
+
 def _fast_estimate(payload: Buffer) -> EstimateFields:
-    view = memoryview(payload).cast("B")
-    size = view.nbytes
-    head = _EST_HEAD.size
-    nz = view[head - 1] if size >= head else 0
+    nz = payload[_EST_NZ_AT] if len(payload) > _EST_NZ_AT else 0
     try:
         vals = _EST_BY_NZ[nz].unpack(payload)
     except struct.error:
-        _head(payload, ESTIMATE, head + 8 * nz)
+        _head(payload, ESTIMATE, _EST_HEAD.size + 8 * int(nz))
         raise
-    tag, ver, typ, vehicle, k, t, x, v, u = vals[:9]
-    if tag != FAST_TAG or ver != FAST_VERSION or typ != ESTIMATE:
+    if vals[0] != FAST_TAG or vals[1] != FAST_VERSION or vals[2] != ESTIMATE:
         _head(payload, ESTIMATE, -1)
+    t, x, v, u = vals[5], vals[6], vals[7], vals[8]
     z = vals[10:]
     acc = (t - t) + (x - x) + (v - v) + (u - u)
     for a in z:
         acc += a - a
-    if vehicle < 1 or k < 0 or acc != 0.0:
+    if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
         raise _bad_value("EstimateMsg", vals[3:])
-    return EstimateFields(vehicle, k, t, x, v, z, u)
+    fields: EstimateFields = _new(EstimateFields, (vals[3], vals[4], t, x, v, z, u))
+    return fields
 
 
 def message(payload: Buffer) -> Message:
@@ -274,7 +278,16 @@ def _general(payload: bytes, expect: type[Message]) -> Message:
 def sensor_fields(payload: bytes) -> tuple[int, float, float]:
     """(k, t, yr) of a sensor payload, fast record or general codec."""
     if payload[:1] == b"\xc1":
-        return _fast_sensor(payload)
+        try:  # _stamped inlined: this runs once per step on every vehicle
+            _tag, ver, typ, k, t, yr = _SENSOR.unpack(payload)
+        except struct.error:
+            _head(payload, SENSOR, _SENSOR.size)
+            raise
+        if ver != FAST_VERSION or typ != SENSOR:
+            _head(payload, SENSOR, -1)
+        if k < 0 or (t - t) + (yr - yr) != 0.0:
+            raise _bad_value("SensorMsg", (k, t, yr))
+        return k, t, yr
     m = _general(payload, SensorMsg)
     assert isinstance(m, SensorMsg)
     return m.k, m.t, m.yr
