@@ -84,6 +84,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
             "test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice",
             "test_continue_stops_the_run_where_the_n_minus_1_table_says_the_rest_is_split",
             "test_a_vehicle_killed_in_realtime_under_continue_leaves_a_fleet_that_converges",
+            "test_a_hung_vehicle_under_continue_is_killed_by_pid_and_left_behind",
         }
     ),
     "test_staleness_aligned.py": frozenset(

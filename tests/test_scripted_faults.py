@@ -196,3 +196,23 @@ def test_a_vehicle_killed_in_realtime_under_continue_leaves_a_fleet_that_converg
     skip_if_host_overloaded(s)
     assert run.code == 0 and s["verdict"] == "converged", s["verdict_reason"]
     assert abs(s["reached_agreement"] - s["predicted_agreement_after_loss"]) < 0.5
+
+
+@pytest.mark.slow
+def test_a_hung_vehicle_under_continue_is_killed_by_pid_and_left_behind(tmp_path: Path) -> None:
+    """Realtime: vehicle 3 stops itself (SIGSTOP) for 20 s; the launcher sees its token go
+    after the lease, kills it by pid and the fleet goes on without it."""
+    scn = scenario_with(
+        tmp_path,
+        "paper-leaderless",
+        _fault("vehicle-3", "hang", 4.0, 20.0) + '[supervision]\nvehicle = "continue"\n',
+    )
+    run = up(tmp_path, scn, "--time-scale", "3", "--no-dashboard")
+    s = run.summary
+    (event,) = s["faults"]
+    assert event["process"] == "vehicle-3" and event["detected_by"] == "liveliness"
+    assert event["what"].startswith("hung") and event["action"] == "go on without it (continue)"
+    assert s["exit_codes"]["vehicle-3"] == -9  # killed, not resumed
+    assert list(s["lost_vehicles"]) == ["3"] and s["died"] == []
+    skip_if_host_overloaded(s)
+    assert run.code == 0 and s["verdict"] == "converged", s["verdict_reason"]
