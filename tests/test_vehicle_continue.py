@@ -31,7 +31,10 @@ def _resolved(name: str, duration: float) -> Resolved:
     return resolve(load_scenario(config(name), values))
 
 
-@pytest.mark.parametrize(("name", "duration"), [("paper-leaderless", 8.0), ("ring-20", 8.0)])
+@pytest.mark.parametrize(
+    ("name", "duration"),
+    [("paper-leaderless", 8.0), ("ring-20", 8.0), ("paper-leader-follower", 12.0)],
+)
 def test_fleet_going_on_without_a_killed_vehicle_equals_the_reference_with_that_loss(
     name: str, duration: float
 ) -> None:
@@ -52,6 +55,7 @@ def test_fleet_going_on_without_a_killed_vehicle_equals_the_reference_with_that_
         res.topology,
         res.initial,
         duration,
+        profile=res.profile,
         record_every=1,
         losses={2: KILL_AT + 1},
     )
@@ -59,7 +63,9 @@ def test_fleet_going_on_without_a_killed_vehicle_equals_the_reference_with_that_
     np.testing.assert_allclose(run.x, sim.trajectory.x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(run.v, sim.trajectory.v, rtol=0, atol=1e-9)
     # The loss changed the run: without it the fleet would be elsewhere.
-    plain = simulate_sampled(res.law, res.topology, res.initial, duration, record_every=1)
+    plain = simulate_sampled(
+        res.law, res.topology, res.initial, duration, profile=res.profile, record_every=1
+    )
     assert np.abs(plain.trajectory.x[-1] - sim.trajectory.x[-1]).max() > 1e-3
 
 
