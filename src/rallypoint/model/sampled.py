@@ -132,14 +132,9 @@ def relative_terms(
     b: float,
     x0: float = 0.0,
 ) -> tuple[float, float, float]:
-    """One vehicle's relative sums from its neighbours' (a_ij, x̂_j, v̂_j).
-
-    Returns ``(sx, sv, ŷ_r)`` with sx = Σa(x̂_i − x̂_j) [+ b(x̂_i − x_0)], sv = Σa(v̂_i − v̂_j)
-    [+ b v̂_i] (leader terms for leader-follower only, docs/algorithm.md §4) and
-    ŷ_r = Σa(ŷ_i − ŷ_j) + b(ŷ_i − y_0) (§3 (5); y_0 = g1 x_0 for leader-follower, 0 for
-    leaderless; b = 0 for the conventional baseline, §5). The scalar arithmetic is
-    :func:`rallypoint.model.vehicle_kernel.relative_sums`, the one the vehicles run.
-    """
+    """One vehicle's relative sums ``(sx, sv, ŷ_r)`` from its neighbours' (a_ij, x̂_j, v̂_j),
+    for a design: :func:`rallypoint.model.vehicle_kernel.relative_sums` (the equations,
+    docs/algorithm.md §3–§5, and the scalar arithmetic the vehicles run)."""
     return relative_sums(
         design.controller.value, design.g1, design.g2, x_hat, v_hat, neighbours, b, x0
     )

@@ -148,17 +148,10 @@ class Participant:
         be thread-safe; rejects are counted under the participant's lock.
         """
 
-        def deliver(key: str, payload: bytes, now: int) -> None:
-            try:
-                msg = decode(payload, expect)
-                handler(msg, key, now)
-            except DecodeError as err:
-                with self.lock:
-                    self.rejects.add(err, key)
-            except Exception as exc:
-                self._handler_failed(key, exc)
+        def decoded(payload: bytes, key: str, now: int) -> None:
+            handler(decode(payload, expect), key, now)
 
-        self.node.subscribe_direct(key_expr, deliver)
+        self.on_direct_raw(key_expr, decoded)
 
     def on_direct_raw(self, key_expr: str, handler: Callable[[bytes, str, int], None]) -> None:
         """Like :meth:`on_direct`, but ``handler`` gets the payload and decodes it itself
