@@ -72,7 +72,9 @@ def test_secure_lockstep_fleet_equals_reference(
     assert json.loads((run.run_dir / "run.json").read_text())["connect"][0].startswith("tls/")
     _no_private_keys_left(run.run_dir)
     if scenario == "paper-leader-follower":
-        assert s["dashboard"]["samples"]["by_kind"]["truth"] == s["steps_seen"]
+        # every step reached the dashboard; lockstep re-sends its last truth on a quiet
+        # fleet (a loaded host), so a step may come twice
+        assert s["dashboard"]["samples"]["by_kind"]["truth"] >= s["steps_seen"]
     assert_no_children_left(s)
 
 

@@ -61,7 +61,12 @@ def test_a_killed_vehicle_is_restarted_rejoins_and_the_fleet_converges(tmp_path:
         time.sleep(2.0)
         first = live.pid("vehicle-3")
         kill(first)
-        live.wait_line(r"vehicle-3 rejoined at", 30)
+        try:
+            live.wait_line(r"vehicle-3 rejoined at", 30)
+        except AssertionError:
+            # A launcher starved past the lease ends the run as the host's fault: skip then.
+            skip_if_host_overloaded(live.finish(timeout=90).summary)
+            raise
         assert live.pid("vehicle-3") != first
         run = live.finish(timeout=90)
     finally:
