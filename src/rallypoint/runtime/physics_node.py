@@ -9,6 +9,10 @@ k+1), then steps by T_s — the sampled reference, bit for bit. Realtime: at eve
 instant it advances each vehicle through the period with the control that was in force,
 switching at the moment a new control arrived (quantised to T_s/64), so a late actuation
 is applied late rather than lost.
+
+Controls (and the leader's reference) are decoded once, by :mod:`rallypoint.wire.fast`
+(fast record or the general codec), the vehicle id bound to each control key when the
+node is built; the trust rules (runtime/trust.py) then apply as to any input.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
-from rallypoint.runtime.clock import LoopStats, RealtimeClock, finite_or_zero, process_usage
+from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
@@ -35,16 +39,16 @@ from rallypoint.runtime.participant import (
     lockstep_linger,
     lockstep_watch,
 )
+from rallypoint.runtime.physics_health import physics_health
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
+from rallypoint.wire.fast import control_fields, reference_fields
+from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import (
-    ControlMsg,
     DecodeError,
-    HealthMsg,
     LostMsg,
     MembersMsg,
     Message,
-    ReferenceMsg,
     SensorMsg,
     TruthMsg,
 )
@@ -91,6 +95,9 @@ class PhysicsNode:
         self._switch_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._period_k = 0  # realtime: the open period [t_k, t_k+1) controls now land in
         self._vehicle_ids = list(range(1, self.n + 1))
+        keys = Keys(self.run.fleet)
+        #: control key -> its vehicle id, bound once: a control names the vehicle of its key
+        self._control_ids = {keys.control(i): i for i in self._vehicle_ids}
         self.script = FaultScript(spec.run.faults, "physics")
         # Receiver-side impairment of the control links (network.impair_control).
         self.imp: dict[int, FaultInjector] = {}
@@ -157,39 +164,43 @@ class PhysicsNode:
     def _active(self) -> list[int]:
         return [i for i in self._vehicle_ids if i not in self.lost]
 
-    def _on_control(self, msg: ControlMsg, key: str, now: int) -> None:
-        part = key.rsplit("/", 2)[-2]
-        i = int(part) if part.isdigit() else -1
-        if msg.vehicle != i or not 1 <= i <= self.n:
+    def _on_control(self, payload: bytes, key: str, now: int) -> None:
+        """Vehicle i's control, decoded once (a fast record, or the general codec's).
+
+        i is the id of the key it came on, bound when the fleet's keys were made (a key of no
+        vehicle of this fleet binds none); the record must name it."""
+        i = self._control_ids.get(key, 0)
+        vehicle, k, _t, u = control_fields(payload)
+        if vehicle != i:
             raise DecodeError(
-                f"ControlMsg.vehicle: expected {i} (the key's id), got {msg.vehicle}", "key"
+                f"ControlMsg.vehicle: expected {i or 'a vehicle of this fleet'} (the key's id), "
+                f"got {vehicle}",
+                "key",
             )
-        check_stamp("ControlMsg", msg.k, self._step_now())
-        check_values("ControlMsg.u", (msg.u,), self.run.value_bound)
+        check_stamp("ControlMsg", k, self._step_now())
+        check_values("ControlMsg.u", (u,), self.run.value_bound)
         if i in self.lost:
             self.controls_from_lost += 1  # a dropped vehicle that woke up: not obeyed
             return
-        sent = self._sensor_sent_ns.get(msg.k)
+        sent = self._sensor_sent_ns.get(k)
         # 0: a control computed before its sensor left (a realtime hold-last step) — no loop.
         if sent is not None and 0 < sent[i - 1] <= now and len(self.loop_latency_ns) < 1_000_000:
             self.loop_latency_ns.append(now - sent[i - 1])
         if self._clock is None:
-            self._lockstep_input(i, msg.k, msg.u, now)
+            self._lockstep_input(i, k, u, now)
             return
         imp = self.imp.get(i)
         if imp is None:
-            self._apply_realtime(i, msg.k, msg.u, now)
+            self._apply_realtime(i, k, u, now)
             return
         assert self._part is not None and self._loop is not None
         with self._part.lock:
-            copies = imp.decide(msg.k * self.run.sample_period)
+            copies = imp.decide(k * self.run.sample_period)
         for d in copies:
             if d <= 0.0:
-                self._apply_realtime(i, msg.k, msg.u, now)
+                self._apply_realtime(i, k, u, now)
             else:
-                self._loop.call_soon_threadsafe(
-                    self._later, d / self.run.time_scale, i, msg.k, msg.u
-                )
+                self._loop.call_soon_threadsafe(self._later, d / self.run.time_scale, i, k, u)
 
     def _later(self, wall_s: float, i: int, k: int, u: float) -> None:
         """On the loop: apply a delayed control when its (injected) delay has passed."""
@@ -217,16 +228,17 @@ class PhysicsNode:
         """The step an honest sender's stamps are measured against (runtime/trust.py)."""
         return max(self.published, 0) if self._clock is None else self._period_k
 
-    def _on_reference(self, msg: ReferenceMsg, _key: str, now: int) -> None:
+    def _on_reference(self, payload: bytes, _key: str, now: int) -> None:
+        k, _t, x0 = reference_fields(payload)
         # The leader publishes reference k+1 on truth k: one step more than a vehicle.
-        check_stamp("ReferenceMsg", msg.k, self._step_now() + 1)
-        check_values("ReferenceMsg.x0", (msg.x0,), self.run.value_bound)
+        check_stamp("ReferenceMsg", k, self._step_now() + 1)
+        check_values("ReferenceMsg.x0", (x0,), self.run.value_bound)
         if self._clock is None:
-            self._lockstep_input(LEADER, msg.k, msg.x0, now)
+            self._lockstep_input(LEADER, k, x0, now)
         else:
             assert self._part is not None
             with self._part.lock:
-                self.box.put(LEADER, msg.k, msg.x0, now)
+                self.box.put(LEADER, k, x0, now)
 
     def _zoh(self, quanta: int) -> tuple[np.ndarray, np.ndarray]:
         if quanta not in self._zoh_cache:
@@ -381,10 +393,10 @@ class PhysicsNode:
             self._put_truth = part.publisher(keys.truth, remember=remember)
             put_health = part.publisher(keys.physics_health, express=False)
             self._put_members = part.publisher(keys.members, remember=remember)
-            part.on_direct(keys.all_controls, ControlMsg, self._on_control)
+            part.on_direct_raw(keys.all_controls, self._on_control)
             part.on_direct(keys.lost, LostMsg, self._on_lost)
             if run.has_leader:
-                part.on_direct(keys.reference, ReferenceMsg, self._on_reference)
+                part.on_direct_raw(keys.reference, self._on_reference)
             peers = [part.peer_alive("vehicle", i + 1) for i in range(self.n)]
             if run.has_leader:
                 peers.append(part.peer_alive("leader"))
@@ -422,42 +434,7 @@ class PhysicsNode:
                 stats = LoopStats(clock)
                 self._tables()
                 await self._run_realtime(clock, stats, part)
-            s = stats.summary()
-            put_health(
-                HealthMsg(
-                    vehicle=0,
-                    t=run.steps * ts,
-                    k=run.steps,
-                    period_p50=0.0,
-                    period_p99=0.0,
-                    period_max=0.0,
-                    late_steps=stats.deadline_misses,
-                    missed_inputs=0,
-                    links=(),
-                    rejects=part.rejects.total,
-                    extra={
-                        "final": 1,
-                        "late_controls": self.late_controls,
-                        "vehicles_lost": len(self.lost),
-                        "controls_from_lost": self.controls_from_lost,
-                        **{f"lost_since:{i}": k for i, k in self.lost.items()},
-                        "resent": part.resent,
-                        "conflicts": sum(link.conflicts for link in self.links.values()),
-                        "work_p50_ms": finite_or_zero(s["work"]["p50_ms"]),
-                        "work_p99_ms": finite_or_zero(s["work"]["p99_ms"]),
-                        "work_max_ms": finite_or_zero(s["work"]["max_ms"]),
-                        "lateness_p50_ms": finite_or_zero(s["lateness"]["p50_ms"]),
-                        "lateness_p99_ms": finite_or_zero(s["lateness"]["p99_ms"]),
-                        **self._latency_stats(),
-                        **{
-                            f"imp:{i}->0:{key}": val
-                            for i, imp in self.imp.items()
-                            for key, val in imp.counters.as_dict().items()
-                        },
-                        **process_usage(),
-                    },
-                )
-            )
+            put_health(physics_health(self, stats, part))
             if run.clock == "lockstep" and ok:
                 await lockstep_linger(
                     part,
@@ -511,15 +488,3 @@ class PhysicsNode:
                 sensors, truth = self._messages(k)
             self._send(k, sensors, truth)
             stats.record(k, t0, time.monotonic_ns())
-
-    def _latency_stats(self) -> dict[str, float]:
-        """p50/p99/max of sensor-out to control-in, µs (the control-loop latency)."""
-        if not self.loop_latency_ns:
-            return {}
-        a = np.asarray(self.loop_latency_ns, dtype=np.float64) / 1e3
-        return {
-            "loop_latency_p50_us": float(np.percentile(a, 50)),
-            "loop_latency_p99_us": float(np.percentile(a, 99)),
-            "loop_latency_max_us": float(a.max()),
-            "loop_latency_count": int(a.size),
-        }
