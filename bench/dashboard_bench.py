@@ -1,6 +1,7 @@
 """Dashboard throughput: scalars per second it logs while keeping up, and its CPU share.
 
     .venv/bin/python bench/dashboard_bench.py [--vehicles 10,50,100] [--duration 20] [--rate 50]
+        [--wire fast|general] [--base-src DIR|main]
 
 For each fleet size N the bench spawns the real dashboard process (``agents/dashboard.py``,
 sink ``save``) and, from this process over real Zenoh on loopback, publishes what a fleet
@@ -12,6 +13,13 @@ publisher's own CPU is small. At the end the dashboard is stopped by SIGINT (as 
 launcher stops it) and its ``dashboard.json`` is read: samples received / logged /
 downsampled, the largest backlog and lag, the values (scalars and point coordinates) it
 sent to Rerun per second, and its CPU seconds per wall second (all its threads).
+
+``--wire`` is how sensors, estimates and controls are encoded: ``fast`` (default) the
+fixed-layout records the fleet's processes send (docs/wire.md, "Fast layout"), ``general``
+the msgpack maps of the general codec. ``--base-src`` runs, for every N, the dashboard of
+another tree first (its ``src``, or ``main`` for a ``git archive`` of main) and then this
+tree's, on the same traffic, and reports this one's CPU share over the base's: a ratio
+measured side by side, which on a shared host means more than either number.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import asyncio
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +45,7 @@ from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 from rallypoint.wire.codec import encode
+from rallypoint.wire.fast import encode_fast
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import (
     ControlMsg,
@@ -48,6 +58,14 @@ from rallypoint.wire.messages import (
 )
 
 TS_HEALTH = 0.5
+REPO = Path(__file__).resolve().parent.parent
+
+
+def per_step_encoder(wire: str) -> Any:
+    """The encoder of the per-step messages: fast records, or the general codec."""
+    if wire == "general":
+        return encode
+    return lambda msg: encode_fast(msg) or encode(msg)
 
 
 def ring(n: int) -> list[tuple[int, int, float]]:
@@ -56,9 +74,10 @@ def ring(n: int) -> list[tuple[int, int, float]]:
 
 
 def traffic(
-    keys: Keys, n: int, steps: int, ts: float, sensors: bool = True
+    keys: Keys, n: int, steps: int, ts: float, sensors: bool = True, wire: str = "fast"
 ) -> list[list[tuple[str, bytes, bool]]]:
     """Pre-encoded payloads per step: (key, payload, reliable)."""
+    fast = per_step_encoder(wire)
     rng = np.random.default_rng(1)
     x = rng.normal(0, 20, n)
     out: list[list[tuple[str, bytes, bool]]] = []
@@ -77,11 +96,11 @@ def traffic(
         for i in range(1, n + 1):
             xi = float(xs[i - 1])
             if sensors:
-                step.append((keys.sensor(i), encode(SensorMsg(k=k, t=t, yr=xi)), True))
+                step.append((keys.sensor(i), fast(SensorMsg(k=k, t=t, yr=xi)), True))
             est = EstimateMsg(vehicle=i, k=k, t=t, x=xi + 0.01, v=0.0, z=(1.0,), u=0.1)
-            step.append((keys.estimate(i), encode(est), True))
+            step.append((keys.estimate(i), fast(est), True))
             if k < steps:
-                step.append((keys.control(i), encode(ControlMsg(vehicle=i, k=k, t=t, u=0.1)), True))
+                step.append((keys.control(i), fast(ControlMsg(vehicle=i, k=k, t=t, u=0.1)), True))
         if k % every == 0 or k == steps:
             for i in range(1, n + 1):
                 links = tuple(
@@ -107,9 +126,16 @@ def traffic(
 
 
 async def one(
-    n: int, duration: float, rate: float, work: Path, sensors: bool = True
+    n: int,
+    duration: float,
+    rate: float,
+    work: Path,
+    sensors: bool = True,
+    wire: str = "fast",
+    src: Path | None = None,
 ) -> dict[str, Any]:
-    """Run the dashboard against N synthetic vehicles; return its counters and ours."""
+    """Run the dashboard (of the tree ``src``, default this one) against N synthetic
+    vehicles; return its counters and ours."""
     ts = 1.0 / rate
     steps = round(duration / ts)
     fleet = f"bench-{uuid.uuid4().hex[:8]}"
@@ -131,7 +157,7 @@ async def one(
         has_leader=False,
         dashboard=True,
     )
-    out_dir = work / f"n{n}"
+    out_dir = work / f"n{n}" / (src.parent.name if src is not None else "this")
     out_dir.mkdir(parents=True, exist_ok=True)
     spec = DashboardBrief(
         run=run,
@@ -153,7 +179,7 @@ async def one(
     )
     brief = write_brief(out_dir / "dashboard.brief.json", spec)
     t0 = time.perf_counter()
-    plan = traffic(keys, n, steps, ts, sensors)
+    plan = traffic(keys, n, steps, ts, sensors, wire)
     encode_s = time.perf_counter() - t0
     settings = ZenohSettings(listen=(loopback_endpoint(port),), multicast_scouting=False)
     sent = 0
@@ -162,7 +188,8 @@ async def one(
         async with ZenohNode(settings) as node:
             ready = node.alive_watcher(keys.ready_all)
             node.token(keys.alive("launcher"))
-            kids.spawn(program_argv("dashboard", brief), out_dir / "dashboard.log")
+            env = {"PYTHONPATH": f"{src}{os.pathsep}{REPO}"} if src is not None else None
+            kids.spawn(program_argv("dashboard", brief), out_dir / "dashboard.log", env)
             if not await ready.wait_for([keys.ready("dashboard")], timeout=60.0):
                 raise SystemExit(f"N={n}: dashboard not ready; see {out_dir / 'dashboard.log'}")
             pubs: dict[str, Any] = {}
@@ -193,6 +220,8 @@ async def one(
     data_sent = sent - (n * (steps + 1) if sensors else 0)  # sensors are ignored by design
     return {
         "vehicles": n,
+        "src": str(src) if src is not None else "this tree",
+        "wire": wire,
         "sensors_published": sensors,
         "rate_hz": rate,
         "duration_s": duration,
@@ -215,6 +244,19 @@ async def one(
     }
 
 
+def base_src(arg: str, tmp: Path) -> Path:
+    """The ``src`` to compare with: a directory, or ``main`` (a ``git archive`` of it)."""
+    if arg != "main":
+        return Path(arg).resolve()
+    out = tmp / "base"
+    out.mkdir()
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", "main", "src"], capture_output=True, check=True
+    )
+    subprocess.run(["tar", "-x", "-C", str(out)], input=archive.stdout, check=True)
+    return out / "src"
+
+
 def main() -> int:
     """Parse, run every N, print a table and the JSON."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -226,28 +268,56 @@ def main() -> int:
     p.add_argument(
         "--no-sensors", action="store_true", help="do not publish sensor readings (the fleet does)"
     )
+    p.add_argument("--wire", choices=("fast", "general"), default="fast")
+    p.add_argument("--base-src", help="src/ of a tree to compare with first (or: main)")
     args = p.parse_args()
     sizes = [int(a) for a in args.vehicles.split(",")]
     results = []
+    ratios = []
+    load_start = list(os.getloadavg())
     with tempfile.TemporaryDirectory(prefix="rallypoint-dash-bench-") as tmp:
         work = args.out or Path(tmp)
+        trees: list[Path | None] = [None]
+        if args.base_src:
+            trees = [base_src(args.base_src, Path(tmp)), None]
         for n in sizes:
-            res = asyncio.run(one(n, args.duration, args.rate, work, not args.no_sensors))
-            results.append(res)
-            print(
-                f"N = {n:4d}: received {res['received']:7d}, logged {res['logged']:7d}, "
-                f"downsampled {res['downsampled']:6d}, backlog max {res['backlog_max']:6d}, "
-                f"lag max {res['lag_max_ms']:7.1f} ms, "
-                f"{res['values_per_s'] / 1e3:8.1f} k values/s, "
-                f"CPU {res['cpu_share'] * 100:5.1f} %",
-                flush=True,
-            )
+            pair = []
+            for src in trees:
+                res = asyncio.run(
+                    one(n, args.duration, args.rate, work, not args.no_sensors, args.wire, src)
+                )
+                results.append(res)
+                pair.append(res)
+                print(
+                    f"N = {n:4d} ({res['src']}): received {res['received']:7d}, "
+                    f"logged {res['logged']:7d}, downsampled {res['downsampled']:6d}, "
+                    f"backlog max {res['backlog_max']:6d}, lag max {res['lag_max_ms']:7.1f} ms, "
+                    f"{res['values_per_s'] / 1e3:8.1f} k values/s, "
+                    f"CPU {res['cpu_share'] * 100:5.1f} %",
+                    flush=True,
+                )
+            if len(pair) == 2:
+                ratios.append(
+                    {
+                        "vehicles": n,
+                        "cpu_share_this_over_base": pair[1]["cpu_share"] / pair[0]["cpu_share"],
+                        "lag_max_ms_base_this": [pair[0]["lag_max_ms"], pair[1]["lag_max_ms"]],
+                    }
+                )
     machine = {
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
     }
-    doc = {"machine": machine, "results": results}
+    doc = {
+        "machine": machine,
+        "command": " ".join(sys.argv),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        "load_avg_start": load_start,
+        "load_avg_end": list(os.getloadavg()),
+        "results": results,
+        "ratios": ratios,
+    }
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))
     print(json.dumps(doc, indent=1))

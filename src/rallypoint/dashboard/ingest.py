@@ -67,6 +67,9 @@ MAX_BATCH = 60_000
 MAX_BACKLOG = 2_000_000
 """Beyond this many waiting samples the oldest are dropped unseen (and counted)."""
 STEP_KINDS = frozenset({KeyKind.TRUTH, KeyKind.ESTIMATE, KeyKind.CONTROL, KeyKind.REFERENCE})
+#: step kinds whose stamp is peeked before decoding whatever their encoding
+_PEEK_FIRST = frozenset({KeyKind.TRUTH, KeyKind.REFERENCE})
+_FAST = b"\xc1"  # byte 0 of a fast record (wire.fast.FAST_TAG): its stamp is peeked cheaply
 
 
 def ordinal(n: int) -> str:
@@ -247,6 +250,17 @@ class DashboardIngest:
         kind = pk.kind
         c.by_kind[kind.value] = c.by_kind.get(kind.value, 0) + 1
         try:
+            if (
+                self.factor > 1
+                and kind in STEP_KINDS
+                and (payload[:1] == _FAST or kind in _PEEK_FIRST)
+            ):
+                # Behind: drop the steps not logged before decoding them. A msgpack estimate
+                # or control is decoded first instead (one unpack, not two) and dropped below.
+                k = peek_k(payload)
+                if k is not None and k % self.factor:
+                    c.downsampled += 1
+                    return
             if kind is KeyKind.ESTIMATE:
                 est = fast_estimate(payload)
                 if est is None:
@@ -267,11 +281,6 @@ class DashboardIngest:
                 else:
                     self._on_control(pk, *ctl, t_ns)
                 return
-            if self.factor > 1 and kind in STEP_KINDS:
-                k = peek_k(payload)
-                if k is not None and k % self.factor:
-                    c.downsampled += 1
-                    return
             self._dispatch(kind, decode(payload, MESSAGE_FOR_KIND[kind]))
         except DecodeError:
             c.rejected += 1

@@ -50,14 +50,17 @@ __all__ = [
     "MAX_FAST_Z",
     "EstimateFields",
     "control_fields",
+    "control_record",
     "encode_fast",
     "estimate_fields",
+    "estimate_record",
     "is_fast",
     "message",
     "pack_control",
     "pack_estimate",
     "pack_reference",
     "pack_sensor",
+    "record_k",
     "reference_fields",
     "sensor_fields",
 ]
@@ -241,6 +244,34 @@ def _fast_estimate(payload: Buffer) -> EstimateFields:
         raise _bad_value("EstimateMsg", vals[3:])
     fields: EstimateFields = _new(EstimateFields, (vals[3], vals[4], t, x, v, z, u))
     return fields
+
+
+def estimate_record(payload: Buffer) -> EstimateFields:
+    """The fields of a fast estimate record, validated (its id unchecked: the caller holds
+    the key); DecodeError for anything that is not one, a msgpack payload included."""
+    return _fast_estimate(payload)
+
+
+def control_record(payload: Buffer) -> tuple[int, int, float, float]:
+    """(vehicle, k, t, u) of a fast control record, validated (see :func:`estimate_record`)."""
+    return _fast_control(payload)
+
+
+_K = struct.Struct("<q")
+_K_AT = {SENSOR: 3, REFERENCE: 3, CONTROL: 7, ESTIMATE: 7}
+
+
+def record_k(payload: Buffer) -> int | None:
+    """The stamp of a fast record of this layout version, read without validating the rest
+    (for downsampling: whatever is kept is decoded in full later); None if not one."""
+    view = memoryview(payload).cast("B")
+    if view.nbytes < 3 or view[0] != FAST_TAG or view[1] != FAST_VERSION:
+        return None
+    at = _K_AT.get(view[2])
+    if at is None or view.nbytes < at + 8:
+        return None
+    k: int = _K.unpack_from(view, at)[0]
+    return k
 
 
 def message(payload: Buffer) -> Message:
