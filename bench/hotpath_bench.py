@@ -16,6 +16,8 @@ interpreter with that tree first on ``sys.path``:
   child's CPU time per step over the whole loop (decodes, mailbox, bus and bench included).
 - **decode**: µs per message for the general codec, the fast record's decoder
   (``wire/fast.py``, struct) and msgspec (msgpack array → typed Struct, validated in C).
+- **in-process fleet**: paper-leaderless, lockstep, 20 simulated s, every node in one
+  process on the in-memory bus (``run_in_process``, what the lockstep tests run): CPU s.
 - **memory**: RSS and PSS of a fresh interpreter after importing what a vehicle process
   imports (``rallypoint.fleet.programs`` and ``rallypoint.runtime.vehicle_node``).
 
@@ -25,6 +27,7 @@ Writes bench/results/hotpath_bench.json (``_quick`` with --quick) with nproc and
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import os
 import subprocess
@@ -213,6 +216,27 @@ def _msgspec_costs(msgspec: Any, n: int) -> dict[str, float]:
     }
 
 
+def _child_fleet(seconds: int) -> dict[str, Any]:
+    """paper-leaderless, lockstep, in process (``run_in_process``: every node on the memory
+    bus in one loop): wall and CPU per simulated second, the whole fleet's Python."""
+    from rallypoint.fleet.in_process import run_in_process
+    from rallypoint.scenario.load import load_scenario
+    from rallypoint.scenario.resolve import resolve
+
+    over = {"timing.duration": float(seconds), "timing.clock": "lockstep"}
+    res = resolve(load_scenario(REPO / "configs" / "paper-leaderless.toml", over))
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    run = asyncio.run(run_in_process(res, timeout_s=600))
+    cpu1, wall1 = time.process_time(), time.perf_counter()
+    assert set(run.exit_codes.values()) == {0}, run.exit_codes
+    return {
+        "simulated_s": seconds,
+        "wall_s": wall1 - wall0,
+        "cpu_s": cpu1 - cpu0,
+        "x_real_time": seconds / (wall1 - wall0),
+    }
+
+
 def _child_memory() -> dict[str, Any]:
     import rallypoint.fleet.programs
     import rallypoint.runtime.vehicle_node  # noqa: F401
@@ -284,12 +308,16 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
             runs = doc[name]["step_runs"]
             doc[name]["step"] = min(runs, key=lambda r: r["work_p50_us"])
             doc[name]["decode_us"] = _run_child(src, "decode", n_dec)
+        for name, src in trees.items():
+            doc[name]["in_process_fleet"] = _run_child(src, "fleet", 5 if args.quick else 20)
         b, a = doc["before"], doc["after"]
         doc["ratios"] = {
             "work_p50_after_over_before": a["step"]["work_p50_us"] / b["step"]["work_p50_us"],
             "cpu_per_step_after_over_before": a["step"]["cpu_per_step_us"]
             / b["step"]["cpu_per_step_us"],
             "rss_after_over_before": a["memory"]["rss_mb"] / b["memory"]["rss_mb"],
+            "in_process_fleet_cpu_after_over_before": a["in_process_fleet"]["cpu_s"]
+            / b["in_process_fleet"]["cpu_s"],
         }
         doc["load_avg_end"] = list(os.getloadavg())
     return doc
@@ -305,7 +333,7 @@ def main() -> None:
     args = p.parse_args()
     if args.child:
         what, arg = args.child[0], int(args.child[1])
-        fn = {"step": _child_step, "decode": _child_decode}.get(what)
+        fn = {"step": _child_step, "decode": _child_decode, "fleet": _child_fleet}.get(what)
         print(json.dumps(_child_memory() if what == "memory" else fn(arg)))  # type: ignore[misc]
         return
     doc = bench(args)

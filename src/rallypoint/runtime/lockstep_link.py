@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
-from collections.abc import Iterator
+from collections.abc import Sequence
 from typing import Generic, TypeVar
 
 from rallypoint.runtime.impairment import FaultInjector, periods
@@ -59,6 +59,13 @@ class LockstepLink(Generic[T]):
             if first != value:
                 self.conflicts += 1
             return False
+        if k == self.next and self.impairment is None and not self._early:
+            # The usual case, the next stamp on a clean link: admitted at once, available now.
+            self._recent[k] = value
+            self._recent.pop(k - _RECENT, None)
+            heapq.heappush(self._pending, (k, next(self._seq), k, value, received_ns))
+            self.next = k + 1
+            return True
         self._early[k] = (value, received_ns)
         while self.next in self._early:
             stamp = self.next
@@ -80,8 +87,13 @@ class LockstepLink(Generic[T]):
         """Whether every stamp ≤ ``k`` has been decided (delivered, delayed or lost)."""
         return self.next > k
 
-    def release(self, k: int) -> Iterator[tuple[int, T, int]]:
+    def release(self, k: int) -> Sequence[tuple[int, T, int]]:
         """Pop the copies available at step ``k``: ``(stamp, value, received_ns)``."""
-        while self._pending and self._pending[0][0] <= k:
-            _, _, stamp, item, when = heapq.heappop(self._pending)
-            yield stamp, item, when
+        pending = self._pending
+        if not pending or pending[0][0] > k:
+            return ()  # the usual case between stamps: nothing due, nothing allocated
+        out: list[tuple[int, T, int]] = []
+        while pending and pending[0][0] <= k:
+            _, _, stamp, item, when = heapq.heappop(pending)
+            out.append((stamp, item, when))
+        return out

@@ -17,7 +17,7 @@ import time
 from collections import deque
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 __all__ = ["MISSED_KEPT", "LinkCounters", "NewestMailbox", "Stamped", "link_loss"]
 
@@ -39,9 +39,11 @@ def link_loss(arrived: int, lost: int) -> float | None:
     return lost / needed if needed > 0 else None
 
 
-@dataclass(frozen=True)
-class Stamped(Generic[T]):
-    """One received value: its step stamp ``k``, the value, ``time.monotonic_ns()`` on arrival."""
+class Stamped(NamedTuple, Generic[T]):
+    """One received value: its step stamp ``k``, the value, ``time.monotonic_ns()`` on arrival.
+
+    A named tuple, not a frozen dataclass: one is made per message received, and a frozen
+    dataclass's ``__init__`` (``object.__setattr__`` per field) cost several times more."""
 
     k: int
     value: T
@@ -161,17 +163,18 @@ class NewestMailbox(Generic[T]):
         ring = self._rings.get(source)
         if ring is None:
             ring = self._rings[source] = deque(maxlen=self.depth)
-        for item in ring:
-            if item.k == k:
-                counters.duplicates += 1
-                if item.value != value:
-                    counters.conflicts += 1
-                return False
+        newest = self._newest_k.get(source)
+        if newest is not None and k <= newest:  # else newer than all held: no duplicate
+            for item in ring:
+                if item.k == k:
+                    counters.duplicates += 1
+                    if item.value != value:
+                        counters.conflicts += 1
+                    return False
         if k in counters._missed:
             counters.late += 1
             del counters._missed[k]
         item = Stamped(k, value, now)
-        newest = self._newest_k.get(source)
         if newest is not None and k < newest:
             counters.out_of_order += 1
             # Keep the ring sorted by stamp so the oldest stamp is the one evicted.
@@ -185,12 +188,36 @@ class NewestMailbox(Generic[T]):
             self._wake(source)
         return True
 
+    # Every ring is sorted by stamp (put keeps it so): the newest is last, and at a step
+    # whose input has come (the usual case) it is the one wanted, found without a scan.
+
     def get(self, source: Hashable, k: int) -> T | None:
         """The value from ``source`` stamped exactly ``k``, or ``None``."""
-        for item in self._rings.get(source, ()):
+        ring = self._rings.get(source)
+        if not ring:
+            return None
+        last = ring[-1]
+        if last.k <= k:
+            return last.value if last.k == k else None
+        for item in ring:
             if item.k == k:
                 return item.value
         return None
+
+    def _best(self, source: Hashable, k: int) -> Stamped[T] | None:
+        """The highest-stamped value held from ``source`` stamped ``k`` or older."""
+        ring = self._rings.get(source)
+        if not ring:
+            return None
+        last = ring[-1]
+        if last.k <= k:
+            return last
+        best: Stamped[T] | None = None
+        for item in ring:
+            if item.k > k:
+                break
+            best = item
+        return best
 
     def newest(self, source: Hashable) -> Stamped[T] | None:
         """The highest-stamped value held from ``source``, or ``None``."""
@@ -225,11 +252,7 @@ class NewestMailbox(Generic[T]):
 
     def peek(self, source: Hashable, k: int) -> Stamped[T] | None:
         """What :meth:`take` would return at step ``k``, without counting a use."""
-        best: Stamped[T] | None = None
-        for item in self._rings.get(source, ()):
-            if item.k <= k and (best is None or item.k > best.k):
-                best = item
-        return best
+        return self._best(source, k)
 
     def take(self, source: Hashable, k: int, now_ns: int | None = None) -> Stamped[T] | None:
         """The value to use at step ``k``: stamped exactly ``k``, else the newest older one.
@@ -237,10 +260,7 @@ class NewestMailbox(Generic[T]):
         Never returns a value stamped after ``k`` (hold-last, docs/algorithm.md §6). Updates the
         ``used`` / ``used_stale`` / age-of-information counters. ``None`` if nothing usable.
         """
-        best: Stamped[T] | None = None
-        for item in self._rings.get(source, ()):
-            if item.k <= k and (best is None or item.k > best.k):
-                best = item
+        best = self._best(source, k)
         if best is None:
             return None
         counters = self.counters(source)

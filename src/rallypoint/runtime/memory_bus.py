@@ -61,6 +61,7 @@ class _Subscription:
     key_expr: zenoh.KeyExpr
     on_sample: Callable[[str, bytes], None] | None = None
     on_direct: Callable[[str, bytes, int], None] | None = None
+    live: bool = True  # False once undeclared: copies still in flight are not delivered
 
 
 class _Publisher(_Declared):
@@ -87,7 +88,8 @@ class MemoryBus:
         self._subs: list[_Subscription] = []
         self._tokens: dict[str, int] = {}  # key -> number of live declarations
         self._watchers: list[tuple[zenoh.KeyExpr, AliveSet]] = []
-        self._match: dict[tuple[str, str], bool] = {}
+        #: key -> the subscriptions it reaches, in declaration order (cleared on any change)
+        self._routes: dict[str, list[_Subscription]] = {}
 
     def transport(self, name: str = "") -> MemoryTransport:
         """A new endpoint (one per simulated process); ``name`` is what ``fault`` sees."""
@@ -95,21 +97,22 @@ class MemoryBus:
 
     # --- matching -----------------------------------------------------------------------
 
-    def _matches(self, expr: zenoh.KeyExpr, key: str) -> bool:
-        cache_key = (str(expr), key)
-        hit = self._match.get(cache_key)
-        if hit is None:
-            hit = self._match[cache_key] = bool(expr.intersects(zenoh.KeyExpr(key)))
-        return hit
+    def _route(self, key: str) -> list[_Subscription]:
+        """The subscriptions ``key`` reaches: matched once per key while nobody subscribes
+        or leaves (matching every subscription per publication was most of an in-process
+        fleet's time, cProfile)."""
+        subs = self._routes.get(key)
+        if subs is None:
+            kx = zenoh.KeyExpr(key)
+            subs = self._routes[key] = [s for s in self._subs if s.key_expr.intersects(kx)]
+        return subs
 
     # --- data ---------------------------------------------------------------------------
 
     def publish(self, key: str, payload: bytes) -> None:
         """Queue ``payload`` for every subscriber whose key expression matches ``key``."""
         loop = asyncio.get_running_loop()
-        for sub in list(self._subs):
-            if not self._matches(sub.key_expr, key):
-                continue
+        for sub in self._route(key):
             delays: Sequence[float] = (0.0,)
             if self.fault is not None:
                 delays = self.fault(key, payload, sub.endpoint.name)
@@ -122,7 +125,7 @@ class MemoryBus:
                     loop.call_later(delay, self._deliver, sub, key, payload)
 
     def _deliver(self, sub: _Subscription, key: str, payload: bytes) -> None:
-        if sub not in self._subs:  # undeclared (or its endpoint closed) while in flight
+        if not sub.live:  # undeclared (or its endpoint closed) while in flight
             return
         self.delivered += 1
         if sub.on_direct is not None:
@@ -132,7 +135,13 @@ class MemoryBus:
 
     def _add(self, sub: _Subscription) -> _Declared:
         self._subs.append(sub)
-        return _Declared(lambda: self._subs.remove(sub))
+        self._routes = {}
+        return _Declared(lambda: self._remove(sub))
+
+    def _remove(self, sub: _Subscription) -> None:
+        sub.live = False
+        self._subs.remove(sub)
+        self._routes = {}
 
     # --- liveliness ---------------------------------------------------------------------
 
@@ -153,7 +162,7 @@ class MemoryBus:
     def _announce(self, key: str, *, alive: bool) -> None:
         loop = asyncio.get_running_loop()
         for expr, watcher in list(self._watchers):
-            if self._matches(expr, key):
+            if expr.intersects(zenoh.KeyExpr(key)):
                 loop.call_soon(watcher.apply, key, alive)
 
     def _watch(self, watcher: AliveSet) -> None:
@@ -162,7 +171,7 @@ class MemoryBus:
         self._watchers.append(entry)
         loop = asyncio.get_running_loop()
         for key in list(self._tokens):  # history: the tokens already alive
-            if self._matches(expr, key):
+            if expr.intersects(zenoh.KeyExpr(key)):
                 loop.call_soon(watcher.apply, key, True)
 
         def release() -> None:

@@ -110,6 +110,7 @@ class VehicleNode:
         self.links: dict[int, LockstepLink[float | EstimateFields]] = (
             {s: LockstepLink(ts, self.imp.get(s)) for s in self.sources} if self.lockstep else {}
         )
+        self._link_list = tuple(self.links.values())
         self.est: Est = tuple(float(a) for a in spec.observer0)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
@@ -236,6 +237,11 @@ class VehicleNode:
 
     def _ready(self, k: int) -> bool:
         if self.lockstep:
+            if not self.dropped:  # every link counts (LockstepLink.complete, inlined)
+                for link in self._link_list:  # noqa: SIM110 - a loop, no generator per input
+                    if link.next <= k:
+                        return False
+                return True
             return all(link.complete(k) for s, link in self.links.items() if self._active(s, k))
         # Realtime: the stamp itself, not a newer one — a stamp k+1 that overtook k must not
         # start step k on a held value while k may still come within the input wait.
