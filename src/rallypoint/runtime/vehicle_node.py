@@ -28,10 +28,7 @@ from functools import partial
 
 from rallypoint.model.vehicle_kernel import Est
 from rallypoint.runtime.briefs import VehicleBrief
-from rallypoint.runtime.clock import (
-    LoopStats,
-    RealtimeClock,
-)
+from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
