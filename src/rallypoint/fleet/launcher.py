@@ -14,6 +14,7 @@ import asyncio
 import json
 import os
 import secrets
+import shutil
 import subprocess
 import sys
 import time
@@ -126,10 +127,17 @@ class LaunchResult:
     exit_code: int
 
 
+#: util-linux's setpriv, to give a child its parent-death signal before its Python starts: a
+#: launcher SIGKILLed during start-up then takes every child with it at once (programs.py
+#: sets the same signal and checks its parent as its first act, with or without setpriv)
+SETPRIV = shutil.which("setpriv") if sys.platform.startswith("linux") else None
+
+
 def program_argv(role: str, brief: Path) -> list[str]:
     """How to start one process: the installed package's entry point, with the current
     interpreter (never a path into a source tree, so an installed rallypoint works too)."""
-    return [sys.executable, "-m", "rallypoint.fleet.programs", role, "--brief", str(brief)]
+    argv = [sys.executable, "-m", "rallypoint.fleet.programs", role, "--brief", str(brief)]
+    return [SETPRIV, "--pdeathsig", "TERM", "--", *argv] if SETPRIV else argv
 
 
 def _new_run_id(name: str) -> str:

@@ -14,17 +14,48 @@ could tell it.
 
 from __future__ import annotations
 
-import argparse
-import asyncio
 import os
 import signal
 import sys
-import time
-from collections.abc import Callable, Coroutine, Sequence
-from pathlib import Path
-from typing import Any
 
-from rallypoint.runtime.briefs import (
+#: set by the launcher in its children's environment: the pid they must not outlive
+LAUNCHER_PID_ENV = "RALLYPOINT_LAUNCHER_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_launcher() -> bool:
+    """Ask for SIGTERM when the launcher that spawned us dies; False if it already has.
+
+    Done here in the child rather than in a ``preexec_fn`` (not safe in a launcher that
+    runs Zenoh threads). The window between fork and this call is closed by checking the
+    parent afterwards: if the launcher died in between, our parent is no longer it.
+    """
+    raw = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not raw.isdigit() or not sys.platform.startswith("linux"):
+        return True  # started by hand: nobody to die with
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    return os.getppid() == int(raw)
+
+
+# A spawned process dies with its launcher from here on, before the imports below (asyncio,
+# numpy, zenoh, the nodes: seconds of start-up on a loaded host, during which a SIGKILLed
+# launcher's child would otherwise go on importing and only then find its launcher gone).
+# The launcher sets the same signal before Python even starts where it can (setpriv).
+if __name__ == "__main__" and not _die_with_launcher():
+    print("rallypoint: error: the launcher is gone; not starting", file=sys.stderr)
+    sys.exit(1)
+
+import argparse  # noqa: E402
+import asyncio  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Coroutine, Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from rallypoint.runtime.briefs import (  # noqa: E402
     Brief,
     BriefError,
     DashboardBrief,
@@ -34,20 +65,16 @@ from rallypoint.runtime.briefs import (
     VehicleBrief,
     read_brief,
 )
-from rallypoint.runtime.participant import exit_code_for
-from rallypoint.runtime.session import (
+from rallypoint.runtime.participant import exit_code_for  # noqa: E402
+from rallypoint.runtime.session import (  # noqa: E402
     SessionError,
     env_connect,
     env_mode,
     use_fleet_zenoh_runtime,
 )
-from rallypoint.runtime.tls import CredentialError, credentials_in, explain_failure
-from rallypoint.runtime.tls_args import add_credential_arguments, hand_credentials
-from rallypoint.wire.keys import ROLES
-
-#: set by the launcher in its children's environment: the pid they must not outlive
-LAUNCHER_PID_ENV = "RALLYPOINT_LAUNCHER_PID"
-_PR_SET_PDEATHSIG = 1
+from rallypoint.runtime.tls import CredentialError, credentials_in, explain_failure  # noqa: E402
+from rallypoint.runtime.tls_args import add_credential_arguments, hand_credentials  # noqa: E402
+from rallypoint.wire.keys import ROLES  # noqa: E402
 
 
 def add_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -257,23 +284,6 @@ def run_role(role: str, args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return code
-
-
-def _die_with_launcher() -> bool:
-    """Ask for SIGTERM when the launcher that spawned us dies; False if it already has.
-
-    Done here in the child rather than in a ``preexec_fn`` (not safe in a launcher that
-    runs Zenoh threads). The window between fork and this call is closed by checking the
-    parent afterwards: if the launcher died in between, our parent is no longer it.
-    """
-    raw = os.environ.get(LAUNCHER_PID_ENV, "")
-    if not raw.isdigit() or not sys.platform.startswith("linux"):
-        return True  # started by hand: nobody to die with
-    import ctypes
-
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    return os.getppid() == int(raw)
 
 
 if __name__ == "__main__":
