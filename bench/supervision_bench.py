@@ -455,8 +455,10 @@ def kill_launcher(tmp: Path, moment: str) -> dict[str, Any]:
         signal_pid(up.proc.pid, signal.SIGKILL)
         t_kill = time.monotonic()
         rec["exit_code"] = up.wait_exit(10)
-        # children forked but not yet listed at the kill are found by their environment too
-        left2 = left_after(sorted(set(children) | set(launcher_children(up.proc.pid))), 2.0)
+        # children forked but not yet listed at the kill are found by their environment too;
+        # the 2 s are counted from the kill
+        found = sorted(set(children) | set(launcher_children(up.proc.pid)))
+        left2 = left_after(found, max(t_kill + 2.0 - time.monotonic(), 0.0))
         rec["left_after_2s"] = left2
         rec["none_left_after_2s"] = left2 == []
         left = left_after(left2, 60.0)
