@@ -265,9 +265,9 @@ def zenoh_session(zenoh_settings: SettingsFactory) -> Iterator[SessionFactory]:
 
 
 @pytest.fixture(autouse=True)
-def _close_background_up_pipes() -> Iterator[None]:
-    """Pipes of background `up` runs (tests/fleet_run.start_up) closed after every test."""
+def _stop_background_ups() -> Iterator[None]:
+    """Background `up` runs (tests/live_up.py) a test left running: stopped by pid, reaped."""
     yield
-    from tests.fleet_run import close_pipes
+    from tests.live_up import close_all
 
-    close_pipes()
+    close_all()

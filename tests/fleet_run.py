@@ -102,31 +102,6 @@ def skip_if_host_overloaded(summary: dict[str, Any]) -> None:
         pytest.skip(str(summary.get("verdict_reason")))
 
 
-def start_up(tmp: Path, scenario: str, *args: str) -> tuple[subprocess.Popen[str], Path]:
-    """Start `up` in the background; returns the process and the runs folder.
-
-    Its pipes are closed at the test's end whatever the test did (``close_pipes``): one left
-    open would be a ResourceWarning — an error here — in whichever test runs next."""
-    runs = tmp / "runs"
-    cmd = up_argv(runs, scenario, *args)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp)
-    _started.append(proc)
-    return proc, runs
-
-
-_started: list[subprocess.Popen[str]] = []
-
-
-def close_pipes() -> None:
-    """Close the pipes of every `up` started with :func:`start_up` (a conftest fixture calls
-    it after each test)."""
-    while _started:
-        proc = _started.pop()
-        for pipe in (proc.stdout, proc.stderr):
-            if pipe is not None:
-                pipe.close()
-
-
 def wait_for_file(path_glob: Path, pattern: str, timeout: float) -> Path:
     """Wait until a file matching pattern exists under path_glob."""
     deadline = time.monotonic() + timeout

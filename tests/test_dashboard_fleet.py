@@ -26,10 +26,10 @@ from tests.fleet_run import (
     assert_no_children_left,
     interrupt,
     pid_alive,
-    start_up,
     up,
     wait_for_file,
 )
+from tests.live_up import LiveUp, start_up
 
 pytestmark = pytest.mark.slow
 
@@ -214,17 +214,18 @@ def _recorded_steps(path: Path) -> int:
     return 0 if rec is None else int(rec.scalars(layout.POS_TRUE)[0].size)
 
 
-def _finish(proc: subprocess.Popen[str], timeout: float = 120.0) -> None:
+def _finish(live: LiveUp, timeout: float = 120.0) -> None:
     try:
-        proc.communicate(timeout=timeout)
+        live.communicate(timeout=timeout)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if live.proc.poll() is None:
+            live.proc.kill()
+            live.proc.wait()
 
 
 def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
-    proc, runs = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    live = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    proc, runs = live.proc, live.runs
     try:
         log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
         _wait_for_text(log, "run started", timeout=90)
@@ -242,11 +243,11 @@ def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
         _wait_until(under_way_with_vehicle_3, 90, "vehicle 3 alive and 200 steps recorded")
         victim = _child_running(proc.pid, "vehicle-3.json")
         os.kill(victim, signal.SIGKILL)  # our grandchild, by pid
-        _finish(proc)
+        _finish(live)
     finally:
         if proc.poll() is None:
             interrupt(proc)
-            _finish(proc)
+            _finish(live)
     run_dir = log.parent.parent
     rec = Recording(run_dir / "recording.rrd")
     states = [st for _, st in rec.states(layout.process_path("vehicle", 3))]
@@ -262,14 +263,15 @@ def test_a_vehicle_that_dies_is_marked_lost(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_leaves_a_complete_recording(tmp_path: Path) -> None:
-    proc, runs = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    live = start_up(tmp_path, "paper-leaderless", "--duration", "60")
+    proc, runs = live.proc, live.runs
     try:
         log = wait_for_file(runs, "*/logs/dashboard.log", timeout=60)
         _wait_for_text(log, "run started", timeout=90)
         rrd = log.parent.parent / "recording.rrd"
         _wait_until(lambda: _recorded_steps(rrd) >= 300, 90, "300 steps recorded")
         interrupt(proc)
-        _finish(proc)
+        _finish(live)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -398,7 +400,7 @@ def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
     """Issue 15.6: a viewer that comes (or catches up) after the run still sees all of it;
     `up` then stops on SIGINT, the dashboard with it, and fills in summary.json."""
     web, grpc = free_tcp_port(), free_tcp_port()
-    proc, runs = start_up(
+    live = start_up(
         tmp_path,
         "paper-leaderless",
         "--clock",
@@ -414,6 +416,7 @@ def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
         "--serve-after",
         "300",
     )
+    proc, runs = live.proc, live.runs
     try:
         summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
         s = json.loads(summary_path.read_text())  # written at the run's end, before serving
@@ -439,11 +442,11 @@ def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
             assert _shows_the_dashboard(_picture_facts(shot.read_bytes())), shot
         assert proc.poll() is None and pid_alive(dash_pid)  # still serving
         interrupt(proc)
-        _, err = proc.communicate(timeout=60)
+        _, err = live.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             interrupt(proc)
-            _finish(proc)
+            _finish(live)
     assert "run over; still serving the recording at http://127.0.0.1:" in err, err
     assert "Ctrl-C" in err
     assert not pid_alive(dash_pid)
@@ -463,7 +466,7 @@ def test_serve_keeps_serving_after_the_run_until_ctrl_c(tmp_path: Path) -> None:
 
 def test_a_serving_dashboard_whose_up_is_killed_does_not_serve_on(tmp_path: Path) -> None:
     web, grpc = free_tcp_port(), free_tcp_port()
-    proc, runs = start_up(
+    live = start_up(
         tmp_path,
         "paper-leaderless",
         "--clock",
@@ -479,6 +482,7 @@ def test_a_serving_dashboard_whose_up_is_killed_does_not_serve_on(tmp_path: Path
         "--serve-after",
         "inf",
     )
+    proc, runs = live.proc, live.runs
     try:
         summary_path = wait_for_file(runs, "*/summary.json", timeout=120)
         dash_pid = int(json.loads(summary_path.read_text())["dashboard"]["pid"])
@@ -501,7 +505,7 @@ def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path
     if browser is None:
         pytest.skip("no headless Chromium (.ci/run installs chromium-headless-shell)")
     web, grpc = free_tcp_port(), free_tcp_port()
-    proc, runs = start_up(
+    live = start_up(
         tmp_path,
         "paper-leaderless",
         "--duration",
@@ -513,6 +517,7 @@ def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path
         "--grpc-port",
         str(grpc),
     )
+    proc, runs = live.proc, live.runs
     shot = tmp_path / "dashboard.png"
     try:
         log = wait_for_file(runs, "*/logs/dashboard.log", timeout=120)
@@ -537,11 +542,11 @@ def test_serve_renders_the_layout_with_data_in_a_headless_browser(tmp_path: Path
             timeout_s=150.0,
         )
         interrupt(proc)
-        _finish(proc)
+        _finish(live)
     finally:
         if proc.poll() is None:
             interrupt(proc)
-            _finish(proc)
+            _finish(live)
     facts = _picture_facts(shot.read_bytes())
     assert (facts["height"], facts["width"]) == (1000, 1600), shot
     assert facts["std"] > 15, f"{shot} is (nearly) uniform: {facts}"

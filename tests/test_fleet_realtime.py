@@ -19,10 +19,10 @@ from tests.fleet_run import (
     assert_no_children_left,
     interrupt,
     skip_if_host_overloaded,
-    start_up,
     up_on_a_host_that_keeps_up,
     wait_for_file,
 )
+from tests.live_up import start_up
 
 pytestmark = pytest.mark.slow
 
@@ -43,7 +43,7 @@ def test_realtime_paper_leaderless_stops_at_the_reference_point(tmp_path: Path) 
 
 def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
     fleet = f"cmd-{time.time_ns() % 10**9}"
-    proc, runs = start_up(
+    live = start_up(
         tmp_path,
         "paper-leader-follower",
         "--fleet",
@@ -55,6 +55,7 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
         "--time-scale",
         "2",
     )
+    proc, runs = live.proc, live.runs
     try:
         wait_for_file(runs, "*/run.json", 60)
         # Once the leader is up, move the rally point (the command waits for the leader).
@@ -79,10 +80,9 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
             cwd=tmp_path,
         )
         assert cmd.returncode == 0, cmd.stderr
-        _out, err = proc.communicate(timeout=180)
+        _out, err = live.communicate(timeout=180)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        live.close()
     run_dir = next(p.parent for p in runs.glob("*/summary.json"))
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["died"] == [], err
@@ -119,16 +119,16 @@ def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_stops_everything_and_still_writes_a_summary(tmp_path: Path) -> None:
-    proc, runs = start_up(tmp_path, "paper-leaderless")
+    live = start_up(tmp_path, "paper-leaderless")
+    proc, runs = live.proc, live.runs
     try:
         wait_for_file(runs, "*/run.json", 60)
         wait_for_file(runs, "*/logs/vehicle-5.log", 60)
         time.sleep(4.0)
         interrupt(proc)
-        _out, err = proc.communicate(timeout=60)
+        _out, err = live.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        live.close()
     assert proc.returncode == 1
     assert "Traceback" not in err
     run_dir = next(p.parent for p in runs.glob("*/run.json"))

@@ -34,7 +34,8 @@ from rallypoint.scenario.resolve import resolve
 from rallypoint.wire.codec import decode, encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import CommandMsg, ControlMsg, EstimateMsg, StopMsg, TruthMsg
-from tests.fleet_run import assert_no_children_left, config, scenario_with, start_up, up
+from tests.fleet_run import assert_no_children_left, config, scenario_with, up
+from tests.live_up import start_up
 
 pytestmark = pytest.mark.slow
 CLI = [sys.executable, "-m", "rallypoint.cli.main"]
@@ -128,9 +129,10 @@ def _attack(session: zenoh.Session, keys: Keys, k: int) -> None:
 
 def test_impostors_on_a_running_secure_fleet_get_nothing(tmp_path: Path) -> None:
     scenario, duration = "paper-leader-follower", 34.0
-    proc, runs = start_up(
+    live = start_up(
         tmp_path, scenario, "--clock", "lockstep", "--duration", str(duration), "--secure"
     )
+    proc, runs = live.proc, live.runs
     sessions: list[zenoh.Session] = []
     try:
         run_dir, info = _wait_run(runs)
@@ -159,7 +161,7 @@ def test_impostors_on_a_running_secure_fleet_get_nothing(tmp_path: Path) -> None
         for _ in range(5):
             _attack(thief, keys, progress.k)
             time.sleep(0.3)
-        _, err = proc.communicate(timeout=240)
+        _, err = live.communicate(timeout=240)
     finally:
         for s in sessions:
             s.close()  # type: ignore[no-untyped-call]
@@ -180,7 +182,7 @@ def test_without_security_a_forged_command_moves_the_fleet(tmp_path: Path) -> No
     # The control experiment: on an open fleet anyone may command the rally point (the
     # operator's job), and that forgery takes effect; a forged stop does not (only the
     # launcher, holding the run's token, may stop a run: runtime/trust.py).
-    proc, runs = start_up(
+    live = start_up(
         tmp_path,
         "paper-leader-follower",
         "--clock",
@@ -190,6 +192,7 @@ def test_without_security_a_forged_command_moves_the_fleet(tmp_path: Path) -> No
         "--insecure",
         "--no-dashboard",
     )
+    proc, runs = live.proc, live.runs
     try:
         run_dir, info = _wait_run(runs)
         keys = Keys(str(info["fleet"]))
@@ -204,7 +207,7 @@ def test_without_security_a_forged_command_moves_the_fleet(tmp_path: Path) -> No
             impostor.put(keys.stop, encode(StopMsg("forged")))
             time.sleep(0.2)
         impostor.close()  # type: ignore[no-untyped-call]
-        proc.communicate(timeout=240)
+        live.communicate(timeout=240)
     finally:
         if proc.poll() is None:
             proc.kill()
