@@ -91,6 +91,9 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
         {"test_up_with_aligned_leader_follower_is_a_one_line_exit_2"}
     ),
     "test_supervision.py": ALL,
+    "test_supervisor.py": frozenset(
+        {"test_a_process_found_stopped_when_its_token_goes_is_hung_at_once"}
+    ),
     "test_fleet_aligned.py": ALL,
     "test_fleet_secure.py": ALL,
     "test_fleet_netns.py": ALL,

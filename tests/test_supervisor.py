@@ -1,11 +1,14 @@
 """The supervisor's decisions, on fake processes (no fleet): policy, backoff, hangs, who may
-be respawned. The real-process behaviour is in tests/test_supervision.py."""
+be respawned (one test stops a real `sleep`). The fleets are in tests/test_supervision.py."""
 
 from __future__ import annotations
 
 import io
+import os
+import signal
 import subprocess
 import time
+from pathlib import Path
 from typing import cast
 
 from rallypoint.fleet.supervisor import HUNG_GRACE_S, Supervisor, describe_exit
@@ -269,3 +272,28 @@ def test_continue_checks_a_second_loss_against_the_graph_the_first_left() -> Non
         4: "after vehicle-3, its loss is disconnects",
         5: None,
     }
+
+
+def test_a_process_found_stopped_when_its_token_goes_is_hung_at_once() -> None:
+    """SIGSTOP: known the moment its token goes (the lease), not after the exit grace."""
+    proc = subprocess.Popen(["sleep", "30"])
+    try:
+        os.kill(proc.pid, signal.SIGSTOP)
+        deadline = time.monotonic() + 5
+        while not _is_stopped(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sup, out = _sup()
+        sup.add("vehicle-2", proc)
+        sup.epoch_mono = time.monotonic()
+        sup.on_alive(f"{PREFIX}/alive/vehicle/2")
+        sup.on_lost(f"{PREFIX}/alive/vehicle/2")  # no poll: decided in the callback
+        assert sup.failure == "vehicle-2 hung (stopped, liveliness lost) (detected by liveliness)"
+        assert "vehicle-2 hung (stopped, liveliness lost) at t=1.50 s" in out.getvalue()
+    finally:
+        proc.kill()  # by its pid
+        proc.wait()
+
+
+def _is_stopped(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return stat[stat.rfind(")") + 2 :].startswith("T")

@@ -40,7 +40,9 @@ from rallypoint.scenario.schema import ProcessFault, SupervisionSpec
 
 __all__ = ["CONTINUE_WITHOUT", "FaultEvent", "Member", "Supervisor", "describe_exit"]
 
-#: a spawned process whose token went is hung (not dead) if still running after this
+#: a spawned process whose token went is hung (not dead) if still running after this (a
+#: process exiting after an error closes its session first and may take this long to go);
+#: one found stopped (SIGSTOP) when its token goes is hung at once
 HUNG_GRACE_S = 0.3
 #: the action of the ``continue`` policy
 CONTINUE_WITHOUT = "go on without it (continue)"
@@ -191,6 +193,16 @@ class Supervisor:
         member.lost_at = time.monotonic()
         if member.proc is None:  # started by hand: liveliness is all we will ever know
             self._failed(member, "liveliness lost", "liveliness")
+        elif member.proc.poll() is None and _stopped(member.proc.pid):
+            # Stopped (SIGSTOP, a debugger): hung for sure, and known now — no need to wait
+            # out the grace that tells a process still exiting from one that hangs.
+            self._hung(member, "hung (stopped, liveliness lost)")
+
+    def _hung(self, member: Member, what: str) -> None:
+        if self.lockstep:
+            self._starved(member)
+        else:
+            self._failed(member, what, "liveliness")
 
     def hand_started_alive(self) -> list[str]:
         """Processes started by hand whose token is still there (the end of a run waits)."""
@@ -219,10 +231,7 @@ class Supervisor:
                         continue
                     self._failed(member, describe_exit(code), by)
                 elif member.lost_at is not None and now - member.lost_at >= HUNG_GRACE_S:
-                    if self.lockstep:
-                        self._starved(member)
-                    else:
-                        self._failed(member, "hung (liveliness lost, still running)", "liveliness")
+                    self._hung(member, "hung (liveliness lost, still running)")
             if member.restart_due is not None and now >= member.restart_due:
                 member.restart_due = None
                 due.append(member)
