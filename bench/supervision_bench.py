@@ -1,7 +1,8 @@
 """Supervision benchmarks (issue 11, "what it must show"), with real `rallypoint up` processes:
 
     PYTHONPATH=src .venv/bin/python bench/supervision_bench.py [--quick] [--runs N] [--out PATH]
-        [--sections detect,restart,hang,physics,launcher,lockstep] [--merge A.json B.json ...]
+        [--sections detect,restart,continue,hang,physics,launcher,lockstep]
+        [--merge A.json B.json ...]
 
 1. detection latency of a SIGKILLed vehicle (vehicle 3, ~10 simulated s in), realtime
    paper-leaderless and ring-10, ``fail`` policy: ``faults[0].detected_monotonic`` minus the
@@ -9,6 +10,9 @@
    pid in the summary is gone within 2 s of ``up`` exiting;
 2. restart: the same kill with ``--supervise restart``: kill → ``rejoined_at_s``, and whether the
    fleet converged by the end (``converged``, ``verdict``, ``verdict_reason``);
+2b. continue: the same kill with ``--supervise continue``: the step the physics dropped it
+   from, whether the four (nine) survivors converged, and their stop point against
+   ``predicted_agreement_after_loss`` (``--continue-runs``, section name ``continue``);
 3. SIGSTOP of a vehicle for 3 s (realtime, default 1 s lease): SIGSTOP → detection;
 4. SIGKILL of the physics: kill → ``up``'s exit;
 5. lockstep never stalls: paper-leaderless lockstep, 5 s, under a 2-process CPU hog, each run
@@ -290,6 +294,17 @@ def kill_vehicle(
                 problems.append(f"exit code {code}, expected 1")
             if not any(str(d).startswith("vehicle-3 ") for d in s.get("died") or []):
                 problems.append(f"died does not name vehicle-3: {s.get('died')}")
+            if rec.get("none_left_after_2s") is not True:
+                problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
+        elif policy == "continue":
+            rec["lost_vehicles"] = s.get("lost_vehicles")
+            rec["survivors"] = s.get("survivors")
+            rec["reached_agreement"] = s.get("reached_agreement")
+            rec["predicted_agreement_after_loss"] = s.get("predicted_agreement_after_loss")
+            if list(s.get("lost_vehicles") or {}) != ["3"]:
+                problems.append(f"vehicle 3 not dropped: {s.get('lost_vehicles')}")
+            if not s.get("converged"):
+                problems.append(f"not converged: {s.get('verdict')}: {s.get('verdict_reason')}")
             if rec.get("none_left_after_2s") is not True:
                 problems.append(f"left after 2 s: {rec.get('left_after_2s')}")
         else:
@@ -636,6 +651,28 @@ def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dic
                 "load_1min": loads_of(rs),
                 "runs": rs,
             }
+    for fleet, (duration, ts) in RESTART_PLAN.items():
+        rs = recs.get(f"continue/{fleet}", [])
+        if rs:
+            doc.setdefault("continue", {})[fleet] = {
+                "duration": duration,
+                "time_scale": ts,
+                "kill_at_sim_s": 10.0,
+                "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
+                "dropped_from_step": [(r.get("lost_vehicles") or {}).get("3") for r in rs],
+                "converged": sum(bool(r.get("converged")) for r in rs),
+                "stop_minus_prediction": [
+                    None
+                    if r.get("reached_agreement") is None
+                    or r.get("predicted_agreement_after_loss") is None
+                    else r["reached_agreement"] - r["predicted_agreement_after_loss"]
+                    for r in rs
+                ],
+                "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in rs],
+                "n": len(rs),
+                "load_1min": loads_of(rs),
+                "runs": rs,
+            }
     rs = recs.get("hang", [])
     if rs:
         doc["hang"] = {
@@ -718,10 +755,13 @@ def main() -> int:
     ap.add_argument("--restart-runs", type=int, default=3)
     ap.add_argument("--stop-runs", type=int, default=3)
     ap.add_argument("--physics-runs", type=int, default=3)
+    ap.add_argument("--continue-runs", type=int, default=3)
     ap.add_argument("--lockstep-runs", type=int, default=20)
     ap.add_argument("--launcher-runs", type=int, default=3, help="runs per launcher-kill moment")
     ap.add_argument(
-        "--sections", default="detect,restart,hang,physics,launcher,lockstep", help="comma list"
+        "--sections",
+        default="detect,restart,continue,hang,physics,launcher,lockstep",
+        help="comma list",
     )
     ap.add_argument("--time-scale", type=float, default=2.0, help="realtime detection runs")
     ap.add_argument(
@@ -804,7 +844,14 @@ def main() -> int:
     try:
         with tempfile.TemporaryDirectory(prefix="sup-bench-") as tmpd:
             tmp = Path(tmpd)
-            rounds = max(a.runs, a.restart_runs, a.stop_runs, a.physics_runs, a.launcher_runs)
+            rounds = max(
+                a.runs,
+                a.restart_runs,
+                a.continue_runs,
+                a.stop_runs,
+                a.physics_runs,
+                a.launcher_runs,
+            )
             det = ("detection_latency_s", "detected_by", "none_left_after_2s")
             for i in range(rounds):
                 for fleet in ["paper-leaderless"] if a.quick else list(FLEETS):
@@ -833,6 +880,13 @@ def main() -> int:
                         )
                         keys = ["kill_to_rejoin_s", "detect_to_rejoin_s", "converged", "verdict"]
                         add(f"restart/{fleet}", rec, keys)
+                    if "continue" in sections and i < a.continue_runs:
+                        rec = guarded(
+                            kill_vehicle,
+                            *(tmp / f"continue-{fleet}-{i}", fleet, "continue", duration, ts, 10.0),
+                        )
+                        keys = ["detection_latency_s", "lost_vehicles", "converged", "verdict"]
+                        add(f"continue/{fleet}", rec, keys)
                 if "hang" in sections and i < a.stop_runs:
                     rec = guarded(stop_vehicle, tmp / f"hang-{i}", a.time_scale, 4.0)
                     add(
@@ -872,7 +926,15 @@ def main() -> int:
     return 0
 
 
-SECTION_KEYS = ("detection", "restart", "hang", "physics_kill", "launcher_kill", "lockstep")
+SECTION_KEYS = (
+    "detection",
+    "restart",
+    "continue",
+    "hang",
+    "physics_kill",
+    "launcher_kill",
+    "lockstep",
+)
 
 
 def merge(paths: list[Path], out: Path) -> int:
