@@ -441,6 +441,18 @@ def test_record_from_summary_without_network() -> None:
     assert rec.measured_loss is None and rec.sent is None
     rel = record_from_outcome(spec, RunOutcome(0, summary, Path("/o/runs/x/run")), Path("/o"))
     assert rel.run_dir == "runs/x/run"
+    assert rec.process_faults is None and rec.vehicles_lost is None
+
+
+def test_a_record_counts_the_process_faults_and_the_vehicles_left_behind() -> None:
+    spec = expand_grid([0.0], [0.0], [1])[0]
+    summary = {
+        "converged": True,
+        "faults": [{"process": "vehicle-3", "what": "killed by SIGKILL"}],
+        "lost_vehicles": {"3": 501},
+    }
+    rec = record_from_outcome(spec, RunOutcome(0, summary, None))
+    assert (rec.process_faults, rec.vehicles_lost) == (1, 1)
 
 
 def test_failed_run_is_a_row_and_the_sweep_completes(tmp_path: Path) -> None:

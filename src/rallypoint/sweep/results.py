@@ -65,6 +65,10 @@ class RunRecord:
     wall_s: float
     run_dir: str | None
     error: str | None = None
+    #: process faults the launcher saw (``[[faults]]`` or otherwise), and vehicles the fleet
+    #: went on without (``continue``): from summary.json's ``faults`` and ``lost_vehicles``
+    process_faults: int | None = None
+    vehicles_lost: int | None = None
 
 
 CSV_COLUMNS = tuple(f.name for f in fields(RunRecord))
@@ -122,6 +126,8 @@ def record_from_outcome(
         wall_s=round(out.wall_s, 3),
         run_dir=run_dir,
         error=out.error,
+        process_faults=len(s["faults"]) if isinstance(s.get("faults"), list) else None,
+        vehicles_lost=len(s["lost_vehicles"]) if isinstance(s.get("lost_vehicles"), dict) else None,
     )
 
 
