@@ -29,7 +29,6 @@ import asyncio
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from base_tree import base_src
 from rallypoint.fleet.launch_options import program_argv
 from rallypoint.fleet.procs import ChildProcesses
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo, write_brief
@@ -242,19 +242,6 @@ async def one(
         "encode_s": encode_s,
         "rrd_mb": (out_dir / "recording.rrd").stat().st_size / 1e6,
     }
-
-
-def base_src(arg: str, tmp: Path) -> Path:
-    """The ``src`` to compare with: a directory, or ``main`` (a ``git archive`` of it)."""
-    if arg != "main":
-        return Path(arg).resolve()
-    out = tmp / "base"
-    out.mkdir()
-    archive = subprocess.run(
-        ["git", "-C", str(REPO), "archive", "main", "src"], capture_output=True, check=True
-    )
-    subprocess.run(["tar", "-x", "-C", str(out)], input=archive.stdout, check=True)
-    return out / "src"
 
 
 def main() -> int:

@@ -37,6 +37,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from base_tree import base_src
+
 REPO = Path(__file__).resolve().parents[1]
 
 # ----------------------------------------------------------------------------- children
@@ -274,23 +276,11 @@ def _run_child(src: Path, what: str, arg: int) -> dict[str, Any]:
     return result
 
 
-def _base_src(arg: str | None, tmp: Path) -> Path:
-    if arg:
-        return Path(arg).resolve()
-    out = tmp / "base"
-    out.mkdir()
-    archive = subprocess.run(
-        ["git", "-C", str(REPO), "archive", "main", "src"], capture_output=True, check=True
-    )
-    subprocess.run(["tar", "-x", "-C", str(out)], input=archive.stdout, check=True)
-    return out / "src"
-
-
 def bench(args: argparse.Namespace) -> dict[str, Any]:
     steps = 300 if args.quick else args.steps
     n_dec = 2000 if args.quick else 20000
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"before": _base_src(args.base_src, Path(tmp)), "after": REPO / "src"}
+        trees = {"before": base_src(args.base_src, Path(tmp)), "after": REPO / "src"}
         doc: dict[str, Any] = {
             "quick": bool(args.quick),
             "nproc": os.cpu_count(),
