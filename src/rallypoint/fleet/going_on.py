@@ -30,13 +30,7 @@ from rallypoint.fleet.supervisor import Supervisor
 from rallypoint.model.design import Controller
 from rallypoint.model.reference import SimResult, simulate_sampled
 from rallypoint.model.trajectory import Trajectory
-from rallypoint.model.vehicle_loss import (
-    Verdict,
-    stop_after_losses,
-    vehicle_loss,
-    without_vehicles,
-)
-from rallypoint.report.design_checks import continue_refusals
+from rallypoint.model.vehicle_loss import stop_after_losses, vehicle_loss, without_vehicles
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import ProcessFault
 from rallypoint.wire.codec import decode, encode
@@ -52,8 +46,6 @@ class GoingOn:
         self.res = res
         self.token = ""  # the run's token, once the run is prepared (attach)
         self.enabled = res.scenario.supervision.vehicle == "continue"
-        #: vehicle name -> why the fleet cannot go on without it (absent: it can)
-        self.refusals = continue_refusals(res)
         #: vehicles the launcher has given up on, not yet confirmed by the physics
         self.pending: set[int] = set()
         #: vehicle id -> the step K from which the fleet is without it (the physics' word)
@@ -64,10 +56,9 @@ class GoingOn:
     # --- before the run ------------------------------------------------------------------
 
     def why_not(self, name: str) -> str | None:
-        """Why the fleet cannot go on without ``name`` (None: it can): the N−1 table for a
-        first loss; after earlier losses, the same check on the graph they left."""
-        if not self.pending:
-            return self.refusals.get(name)
+        """Why the fleet cannot go on without ``name`` (None: it can): its row of the N−1
+        table (``design``'s, computed when the loss happens); after earlier losses, the
+        same check on the graph they left."""
         res, j = self.res, int(name.split("-")[1]) - 1
         reduced, keep = without_vehicles(res.topology, [g - 1 for g in self.pending])
         if j not in keep.tolist():
@@ -75,8 +66,8 @@ class GoingOn:
         if reduced.n < 3:
             return "a lone survivor has no graph"
         row = vehicle_loss(res.design, reduced, res.law, keep.tolist().index(j))
-        if row.verdict is Verdict.OK:
-            return None
+        if not self.pending or row.refusal is None:
+            return row.refusal
         lost = ", ".join(f"vehicle-{g}" for g in sorted(self.pending))
         return f"after {lost}, its loss is {row.verdict}"
 
@@ -204,7 +195,7 @@ def outages_of(
         back = health.extra.get("first_step") if health is not None else None
         if event.rejoined_at_s is None or event.sim_time_s is None or not back:
             continue
-        scripted = [f.at for f in faults if f.process == m.name]
+        scripted = [f.at for f in faults if f.process == m.name and f.action == "restart"]
         lost_at = scripted[0] if event.action.endswith("(scripted)") and scripted else None
         k = round((lost_at if lost_at is not None else event.sim_time_s) / sample_period)
         out[j] = (k, int(back))

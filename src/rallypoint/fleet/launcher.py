@@ -333,8 +333,9 @@ class Launcher:
 
     def _go_on_without(self, member: Member) -> None:
         """``continue``: tell the physics; a process still running (hung) is killed by pid."""
-        self.going_on.lose(int(member.name.split("-")[1]))
-        self.report.expect_without(int(member.name.split("-")[1]))
+        vehicle = int(member.name.split("-")[1])
+        self.going_on.lose(vehicle)
+        self.report.expect_without(vehicle)
         proc = member.proc
         if proc is not None and proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):

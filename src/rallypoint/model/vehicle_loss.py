@@ -90,6 +90,16 @@ class VehicleLoss:
             return Verdict.OK
         return Verdict.UNCERTIFIED
 
+    @property
+    def refusal(self) -> str | None:
+        """Why the survivors cannot go on without this vehicle (None: verdict ``ok``)."""
+        if self.verdict is Verdict.OK:
+            return None
+        if self.verdict is Verdict.DISCONNECTS:
+            cut = f" (cuts off {', '.join(map(str, self.cut_off))})" if self.cut_off else ""
+            return f"N−1 verdict {self.verdict}: the survivors are split{cut}"
+        return f"N−1 verdict {self.verdict}: the gains no longer certify the survivors"
+
 
 def without_vehicle(topology: Topology, j: int) -> tuple[Topology, IntArray]:
     """G − j (``j`` 0-based) renumbered 0..N−2, and the original 0-based ids it keeps."""

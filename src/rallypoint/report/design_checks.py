@@ -21,7 +21,6 @@ from rallypoint.model.margins import (
     max_stable_sample_period,
     sampled_stability,
 )
-from rallypoint.model.vehicle_loss import Verdict as LossVerdict
 from rallypoint.model.vehicle_loss import n_minus_1
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import STALENESS, LinkImpairment
@@ -309,18 +308,8 @@ def continue_refusals(res: Resolved) -> dict[str, str]:
         return {}
     if res.topology.n < 3:
         return {f"vehicle-{i + 1}": "a lone survivor has no graph" for i in range(res.topology.n)}
-    out = {}
-    for row in n_minus_1(res.design, res.topology, res.law):
-        if row.verdict is LossVerdict.OK:
-            continue
-        cut = f" (cuts off {', '.join(map(str, row.cut_off))})" if row.cut_off else ""
-        what = (
-            "the survivors are split" + cut
-            if row.verdict is LossVerdict.DISCONNECTS
-            else "the gains no longer certify the survivors"
-        )
-        out[f"vehicle-{row.vehicle}"] = f"N−1 verdict {row.verdict}: {what}"
-    return out
+    rows = n_minus_1(res.design, res.topology, res.law)
+    return {f"vehicle-{r.vehicle}": r.refusal for r in rows if r.refusal is not None}
 
 
 def continue_checks(res: Resolved) -> list[Check]:

@@ -280,18 +280,19 @@ class Participant:
         gc.freeze()
         return self.start_msg
 
-    def _check_token(self, what: str, token: str) -> None:
+    def check_token(self, what: str, token: str, sender: str = "launcher") -> None:
+        """Raise a counted DecodeError (reason ``token``) unless ``token`` is this run's."""
         if self.run.run_token and token != self.run.run_token:
-            raise DecodeError(f"{what}.token: not this run's launcher", "token")
+            raise DecodeError(f"{what}.token: not this run's {sender}", "token")
 
     def _on_start(self, msg: StartMsg, _key: str, _now: int) -> None:
-        self._check_token("StartMsg", msg.token)
+        self.check_token("StartMsg", msg.token)
         if self.start_msg is None:
             self.start_msg = msg
             self._started.set()
 
     def _on_stop(self, msg: StopMsg, _key: str, _now: int) -> None:
-        self._check_token("StopMsg", msg.token)  # only the launcher may stop the run
+        self.check_token("StopMsg", msg.token)  # only the launcher may stop the run
         self.stopped.set()
         if self.on_stop is not None:
             self.on_stop(msg.reason)

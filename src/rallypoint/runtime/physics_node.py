@@ -135,8 +135,7 @@ class PhysicsNode:
         and the sensors of step K leave without j's edges, so the choice is the same in
         every run of a scripted fault. Realtime, K is the next period."""
         assert self._part is not None
-        if self.run.run_token and msg.token != self.run.run_token:
-            raise DecodeError("LostMsg.token: not this run's launcher", "token")
+        self._part.check_token("LostMsg", msg.token)
         j = msg.vehicle
         if not 1 <= j <= self.n:
             raise DecodeError(f"LostMsg.vehicle: expected 1..{self.n}, got {j}", "value")

@@ -46,7 +46,7 @@ from rallypoint.wire.fast import (
     reference_fields,
     sensor_fields,
 )
-from rallypoint.wire.messages import DecodeError, HealthMsg, MembersMsg, Message
+from rallypoint.wire.messages import HealthMsg, MembersMsg, Message
 
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
@@ -145,8 +145,7 @@ class VehicleNode:
     def _on_members(self, msg: MembersMsg, _key: str, _now: int) -> None:
         """The physics says who has left the fleet and from which step (cumulative)."""
         assert self._part is not None
-        if self.run.run_token and msg.token != self.run.run_token:
-            raise DecodeError("MembersMsg.token: not this run's physics", "token")
+        self._part.check_token("MembersMsg", msg.token, "physics")
         for since in msg.since:
             check_stamp("MembersMsg.since", since, self._step_now())
         if self.spec.id in msg.lost:
