@@ -1,7 +1,7 @@
 """Floor benchmark: bare zenoh-python processes, rallypoint's message pattern, zero maths.
 
     .venv/bin/python bench/floor_bench.py [--quick] [--lockstep-steps 3000]
-        [--sizes 10,25,50,100] [--duration 20] [--mesh-max N] [--out PATH]
+        [--sizes 10,25,50,100] [--duration 20] [--mesh-max N] [--pattern two|one] [--out PATH]
 
 rallypoint's numbers (bench/fleet_bench.py) add up Zenoh plus the Python callbacks that move
 the messages, rallypoint's runtime, and the control maths. This keeps only the first: one
@@ -171,7 +171,9 @@ def run_physics(spec: dict[str, Any]) -> None:
                 pub.put(data)
 
         def on_control(sample: zenoh.Sample) -> None:
-            k = step_of(sample)
+            k = step_of(sample) - one  # one message: estimate k+1 carries control k
+            if k < 0:
+                return
             with lock:
                 if k <= evaluated[0]:
                     return  # realtime: too late, already counted as missed
@@ -185,7 +187,8 @@ def run_physics(spec: dict[str, Any]) -> None:
                 t_end[0] = time.monotonic()
                 done.set()
 
-        child.sub(f"{p}/vehicle/*/control", on_control)
+        one = int(spec.get("pattern") == "one")
+        child.sub(f"{p}/vehicle/*/{'estimate' if one else 'control'}", on_control)
         child.ready("physics", {f"vehicle/{i}" for i in range(1, n + 1)})
         ready = time.monotonic()
         epoch = ready + LEAD_S
@@ -230,6 +233,7 @@ class Vehicle:
         self.lock = threading.Lock()
         self.inputs: dict[int, int] = {}  # step -> sensor + neighbour estimates received
         self.next_k, self.steps, self.need, self.started = 0, steps, len(nbrs) + 1, False
+        self.one = child.spec.get("pattern") == "one"
         self.control = child.pub(f"{p}/vehicle/{vid}/control")
         self.estimate = child.pub(f"{p}/vehicle/{vid}/estimate")
         for key in [f"{p}/vehicle/{vid}/sensor", *(f"{p}/vehicle/{j}/estimate" for j in nbrs)]:
@@ -251,7 +255,8 @@ class Vehicle:
                 k += 1
             self.next_k = k
         for k in ran:  # the step itself: nothing to compute, just the two puts
-            self.control.put(payload(k, CONTROL_BYTES))
+            if not self.one:
+                self.control.put(payload(k, CONTROL_BYTES))
             self.estimate.put(payload(k + 1, ESTIMATE_BYTES))
 
 
@@ -312,13 +317,19 @@ def wait_event(
     raise RuntimeError(f"no '{event}' within {timeout_s:.0f} s:\n{report(tmp, procs)}")
 
 
-def run_fleet(graph: str, n: int, steps: int, realtime: bool, mesh_max: int) -> dict[str, Any]:
-    """Spawn physics + n vehicles (and a router above ``mesh_max``), run, measure, stop."""
+def run_fleet(
+    graph: str, n: int, steps: int, realtime: bool, mesh_max: int, pattern: str = "two"
+) -> dict[str, Any]:
+    """Spawn physics + n vehicles (and a router above ``mesh_max``), run, measure, stop.
+
+    ``pattern`` "two": a vehicle puts control[k] and estimate[k+1] (rallypoint's pattern);
+    "one": only estimate[k+1], which the physics takes as control[k] (issue 14 part 3)."""
     from rallypoint.fleet.launcher import CHILD_ENV
 
     nbrs = neighbours(graph, n)
     prefix = f"rallypoint/floor-{uuid.uuid4().hex[:8]}"
     common = dict(prefix=prefix, n=n, steps=steps, realtime=realtime, parent=os.getpid())
+    common["pattern"] = pattern
     seed = loopback_endpoint(free_tcp_port())
     routed = n > mesh_max
     env = {**os.environ, **CHILD_ENV}
@@ -403,6 +414,12 @@ def main() -> None:
     p.add_argument("--sizes", default="10,25,50,100")
     p.add_argument("--duration", type=float, default=20.0)
     p.add_argument("--mesh-max", type=int, help="largest meshed fleet (launcher's MESH_MAX)")
+    p.add_argument(
+        "--pattern",
+        choices=("two", "one"),
+        default="two",
+        help="messages a vehicle puts per step: control + estimate (two), estimate only (one)",
+    )
     p.add_argument("--out", type=Path, help="JSON path (default bench/results/floor_bench*.json)")
     p.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -431,7 +448,8 @@ def bench(args: argparse.Namespace) -> None:
         "command": " ".join(["bench/floor_bench.py", *sys.argv[1:]]),
         "mesh_max": mesh_max,
     }
-    out["lockstep"] = lock = run_fleet("paper", 5, steps, False, mesh_max)
+    out["pattern"] = args.pattern
+    out["lockstep"] = lock = run_fleet("paper", 5, steps, False, mesh_max, args.pattern)
     print(
         f"lockstep paper N=5, {steps} steps: {lock['steps_per_s']:.0f} steps/s = "
         f"{lock['x_real_time_at_10ms']:.1f}x real time at 10 ms, "
@@ -442,7 +460,7 @@ def bench(args: argparse.Namespace) -> None:
     print(f"realtime ring at 50 Hz, {duration:g} s:")
     print("    N  topology  miss rate  CPU/vehicle  physics  router  ready s", flush=True)
     for n in sizes:
-        row = run_fleet("ring", n, round(duration / PERIOD_S), True, mesh_max)
+        row = run_fleet("ring", n, round(duration / PERIOD_S), True, mesh_max, args.pattern)
         out["realtime"].append(row)
         router = "-" if row["cpu_router_pct"] is None else f"{row['cpu_router_pct']:.1f}%"
         print(

@@ -52,17 +52,22 @@ def test_model_bench_quick(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_floor_bench_quick_counts_every_step(tmp_path: Path) -> None:
+@pytest.mark.parametrize("pattern", ["two", "one"])
+def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str) -> None:
     out = tmp_path / "floor.json"
     subprocess.run(
         # --mesh-max 8: the 10-vehicle ring goes through a router, the 5-vehicle paper
-        # graph is meshed, so both of the launcher's topologies are exercised.
+        # graph is meshed, so both of the launcher's topologies are exercised. "one": the
+        # physics takes estimate[k+1] as control[k] (issue 14 part 3's pattern), so every
+        # step must still be counted exactly once.
         [
             sys.executable,
             str(REPO / "bench" / "floor_bench.py"),
             "--quick",
             "--mesh-max",
             "8",
+            "--pattern",
+            pattern,
             "--out",
             str(out),
         ],
@@ -71,6 +76,7 @@ def test_floor_bench_quick_counts_every_step(tmp_path: Path) -> None:
         timeout=300,
     )
     doc = json.loads(out.read_text())
+    assert doc["pattern"] == pattern
     lock = doc["lockstep"]
     assert lock["topology"] == "mesh" and lock["vehicles"] == 5 and lock["steps"] == 500
     assert lock["steps_per_s"] > 0 and lock["cpu_ms_per_step_total"] > 0

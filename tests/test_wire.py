@@ -538,3 +538,45 @@ def test_arbitrary_field_values_only_ever_raise_decode_error(
     except DecodeError:
         return
     assert isinstance(back, Message)
+
+
+# --- encode_truth: the physics's truth straight from its arrays ---------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**63 - 1),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.integers(min_value=0, max_value=40),
+    st.integers(min_value=0, max_value=2**32 - 1),
+)
+def test_encode_truth_gives_the_general_codecs_bytes(k: int, t: float, n: int, seed: int) -> None:
+    from rallypoint.wire.codec import encode_truth
+
+    rng = np.random.default_rng(seed)
+    state = rng.normal(scale=1e3, size=(n, 4))  # x, v as the physics holds them: views
+    x, v, d = state[:, 0], state[:, 1], state[:, 2:] @ np.array([1.0, -0.5])
+    assert encode_truth(k, t, x, v, d) == encode(TruthMsg.from_arrays(k, t, x, v, d))
+    assert decode(encode_truth(k, t, x, v, d), TruthMsg) == TruthMsg.from_arrays(k, t, x, v, d)
+
+
+@pytest.mark.parametrize(
+    ("x", "v", "d", "error"),
+    [
+        ([0.0, math.nan], [0.0, 0.0], [0.0, 0.0], r"^TruthMsg.x\[1\]: expected a finite float"),
+        ([0.0, 0.0], [0.0, math.inf], [0.0, 0.0], r"^TruthMsg.v\[1\]: expected a finite float"),
+        ([0.0, 0.0], [0.0, 0.0], [0.0], r"^TruthMsg: x, v, d must have equal lengths"),
+        ([[0.0]], [0.0], [0.0], r"^TruthMsg.x: expected a 1-D array"),
+        ([True, False], [0.0, 0.0], [0.0, 0.0], r"^TruthMsg.x: expected a 1-D array"),
+    ],
+)
+def test_encode_truth_refuses_what_the_message_refuses(
+    x: list[float], v: list[float], d: list[float], error: str
+) -> None:
+    from rallypoint.wire.codec import encode_truth
+
+    arrays = [np.asarray(a) for a in (x, v, d)]
+    with pytest.raises(DecodeError, match=error):
+        TruthMsg.from_arrays(1, 0.1, *arrays)
+    with pytest.raises(DecodeError, match=error):
+        encode_truth(1, 0.1, *arrays)

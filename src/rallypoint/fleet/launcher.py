@@ -35,7 +35,7 @@ from rallypoint.fleet.launch_options import (
 from rallypoint.fleet.procs import ChildProcesses, first_of, wait_exited
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_summary import summary_body
-from rallypoint.fleet.run_watch import RunWatch
+from rallypoint.fleet.run_watch import Batched, RunWatch
 from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.secure_launch import (
     SecureFleet,
@@ -404,10 +404,13 @@ class Launcher:
         async with ZenohNode(mine) as node:
             heard = self.watch
             assert heard is not None
-            node.subscribe(self.keys.truth, heard.on_truth)
+            # Truth and references in one batched stream: a reference is checked against the
+            # newest truth, so the two must keep their arrival order.
+            truth = Batched(asyncio.get_running_loop(), heard.on_stamped)
+            node.subscribe_direct(self.keys.truth, truth.on_sample)
+            node.subscribe_direct(self.keys.reference, truth.on_sample)
             node.subscribe(self.keys.all_health, heard.on_health)
             node.subscribe(self.keys.physics_health, heard.on_health)
-            node.subscribe(self.keys.reference, heard.on_reference)
             node.subscribe(self.keys.members, self.going_on.on_members)
             put_lost = node.publisher(self.keys.lost)
             self.going_on.attach(put_lost.put, self.run_info.run_token)
@@ -508,6 +511,7 @@ class Launcher:
                 if failed:
                     children.grace_s = FAILED_GRACE_S
                 children.stop_all()
+            truth.drain()  # what came in the last DRAIN_S: the summary's last steps
             wall = time.monotonic() - t_start
         if self.going_on.since:  # judged against the reference with the same losses
             reference = self.going_on.reference(max(1, self.run_info.steps // 2000))

@@ -9,22 +9,61 @@ predecessor is in (at most one step early, and then contradicted by the genuine 
 counted conflict that fails the verdict). The accepted messages go to the
 :class:`FleetReport` the summary is built from; the truth also drives the progress line and
 tells when the run is done.
+
+The truth comes every step (800+ a second in a fast lockstep run): it is gathered on the
+receive thread and handled on the loop in batches (:class:`Batched`), one loop wake-up per
+``DRAIN_S`` instead of one per step, which cost the launcher ~130 µs of CPU per step on this
+2-core VM, CPU the fleet's own processes needed (docs/benchmarks.md, "Hot path").
 """
 
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
+from collections.abc import Callable
 from typing import TextIO
 
 import numpy as np
 
 from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.runtime.bridge import call_in_loop
 from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.wire.codec import decode
 from rallypoint.wire.messages import DecodeError, HealthMsg, ReferenceMsg, TruthMsg
 
-__all__ = ["RunWatch"]
+__all__ = ["DRAIN_S", "Batched", "RunWatch"]
+
+#: how long a sample waits on the receive thread before its batch is handled on the loop
+DRAIN_S = 0.05
+
+
+class Batched:
+    """A subscription handler, ``handle(key, payload)`` on the loop, fed from the receive
+    thread in batches: samples wait at most :data:`DRAIN_S`, in arrival order."""
+
+    def __init__(
+        self, loop: asyncio.AbstractEventLoop, handle: Callable[[str, bytes], None]
+    ) -> None:
+        self._loop = loop
+        self._handle = handle
+        self._lock = threading.Lock()
+        self._pending: list[tuple[str, bytes]] = []
+
+    def on_sample(self, key: str, payload: bytes, _now: int) -> None:
+        """On the receive thread: keep the sample; the first of a batch arms the drain."""
+        with self._lock:
+            self._pending.append((key, payload))
+            if len(self._pending) > 1:
+                return
+        call_in_loop(self._loop, self._loop.call_later, DRAIN_S, self.drain)
+
+    def drain(self) -> None:
+        """On the loop: handle every sample kept so far."""
+        with self._lock:
+            batch, self._pending = self._pending, []
+        for key, payload in batch:
+            self._handle(key, payload)
 
 
 class RunWatch:
@@ -74,6 +113,13 @@ class RunWatch:
         if msg.k >= self.steps and (self.steps - 1) in self.report.truth:
             self.done.set()
         self._progress(msg)
+
+    def on_stamped(self, key: str, payload: bytes) -> None:
+        """A truth or a reference (one stream, in arrival order: see :class:`Batched`)."""
+        if key.endswith("/leader/reference"):
+            self.on_reference(key, payload)
+        else:
+            self.on_truth(key, payload)
 
     def on_health(self, key: str, payload: bytes) -> None:
         """A process's health (the final one of each goes into the summary)."""

@@ -206,7 +206,7 @@ class Participant:
             self.on_stop(reason)
 
     def raw_publisher(
-        self, key: str, *, express: bool = True, remember: int = 0
+        self, key: str, *, express: bool = False, remember: int = 0
     ) -> Callable[[bytes], None]:
         """Like :meth:`publisher`, for payloads already encoded (fast records)."""
         pub: KeyPublisher = self.node.publisher(key, reliable=True, express=express)
@@ -225,17 +225,20 @@ class Participant:
         self,
         key: str,
         *,
-        express: bool = True,
+        express: bool = False,
         remember: int = 0,
         encoder: Callable[[Message], bytes] = encode,
     ) -> Callable[[Message], None]:
         """A reliable (congestion BLOCK) publisher; returns ``put(msg)``.
 
-        ``express`` (default) sends each message at once instead of batching: the control
-        loop is latency-bound, and with BLOCK nothing is dropped (only express + DROP lost
-        messages in our measurements). ``remember`` keeps the last that many payloads for
-        :meth:`resend_recent`. ``encoder`` turns a message into its payload (the general
-        codec; :func:`fast_encode` for the per-step messages).
+        Not ``express`` by default: Zenoh's batching sends a message at once when its link
+        is idle (no added latency measured: loop latency of the pair p50 519–560 µs either
+        way), and when several are queued it sends them together, one write for many.
+        Express (one packet per message) cost the fleet ~25 % of a vehicle's CPU and over
+        half the physics' and the router's at N = 20 (docs/benchmarks.md, "Hot path,
+        third pass"). With BLOCK nothing is dropped. ``remember`` keeps the last that many
+        payloads for :meth:`resend_recent`. ``encoder`` turns a message into its payload
+        (the general codec; :func:`fast_encode` for the per-step messages).
         """
         put_raw = self.raw_publisher(key, express=express, remember=remember)
 

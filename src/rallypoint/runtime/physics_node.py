@@ -35,22 +35,20 @@ from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.participant import (
     Participant,
-    fast_encode,
     lockstep_linger,
     lockstep_watch,
 )
 from rallypoint.runtime.physics_health import physics_health
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
-from rallypoint.wire.fast import control_fields, reference_fields
+from rallypoint.wire.codec import encode_truth
+from rallypoint.wire.fast import control_fields, pack_sensor, reference_fields
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import (
     DecodeError,
     LostMsg,
     MembersMsg,
     Message,
-    SensorMsg,
-    TruthMsg,
 )
 
 QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
@@ -111,18 +109,21 @@ class PhysicsNode:
         self.links: dict[int, LockstepLink[float]] = {
             s: LockstepLink(ts, self.imp.get(s)) for s in sources
         }
+        self._active_ids: tuple[int, ...] = ()
+        self._active_links: tuple[LockstepLink[float], ...] = ()
         self._part: Participant | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._finished: asyncio.Event | None = None
         self._started = False
         self.published = -1  # last step whose sensors went out (lockstep)
         self._stats = LoopStats(None)
-        self._put_sensor: list[Callable[[Message], None]] = []
-        self._put_truth: Callable[[Message], None] = lambda _m: None
+        self._put_sensor: list[Callable[[bytes], None]] = []
+        self._put_truth: Callable[[bytes], None] = lambda _p: None
         self._put_members: Callable[[Message], None] = lambda _m: None
         #: vehicles dropped from the fleet (``continue``): id -> the step K from which the
         #: graph is without them (docs/runtime.md "Vehicle loss")
         self.lost: dict[int, int] = {}
+        self._index_active()
         self._members_due = 0
         self.controls_from_lost = 0
 
@@ -151,6 +152,7 @@ class PhysicsNode:
                 self.law.design, self.topology.without_edges_of(i - 1 for i in self.lost)
             )
             self._members_due = MEMBERS_REPEAT
+            self._index_active()
             self._put_members(self._members_msg())
             print(f"physics: going on without vehicle {j} from step {self.lost[j]}", flush=True)
             if self._clock is None:
@@ -162,6 +164,12 @@ class PhysicsNode:
 
     def _active(self) -> list[int]:
         return [i for i in self._vehicle_ids if i not in self.lost]
+
+    def _index_active(self) -> None:
+        """Cache the vehicles still in the fleet and their control links (on a loss): the
+        lockstep readiness check runs on every control's arrival."""
+        self._active_ids = tuple(self._active())
+        self._active_links = tuple(self.links[i] for i in self._active_ids)
 
     def _on_control(self, payload: bytes, key: str, now: int) -> None:
         """Vehicle i's control, decoded once (a fast record, or the general codec's).
@@ -300,24 +308,25 @@ class PhysicsNode:
             self.state[i] = s
             sw.clear()
 
-    def _messages(self, k: int) -> tuple[list[SensorMsg], TruthMsg]:
-        """Step k's sensor readings and truth, from the state at t_k (lock held)."""
+    def _messages(self, k: int) -> tuple[list[bytes], bytes]:
+        """Step k's sensor records and truth payload, from the state at t_k (lock held):
+        packed straight from the arrays, no message objects on the way (docs/wire.md)."""
         t = k * self.run.sample_period
         x, v = self.state[:, 0], self.state[:, 1]
         yr = self.fleet.sensor_readings(x, v, self.x0)
-        sensors = [SensorMsg(k=k, t=t, yr=float(y)) for y in yr.tolist()]
+        sensors = [pack_sensor(k, t, y) for y in yr.tolist()]
         d = self.state[:, 2:] @ self.law.design.shape.C_d
-        return sensors, TruthMsg.from_arrays(k, t, x, v, d)
+        return sensors, encode_truth(k, t, x, v, d)
 
-    def _send(self, k: int, sensors: list[SensorMsg], truth: TruthMsg) -> None:
+    def _send(self, k: int, sensors: list[bytes], truth: bytes) -> None:
         """Publish step k: every sensor first (the control loops wait on them), then truth.
 
         Needs no lock: realtime, the controls that arrive meanwhile are applied at once."""
         sent = self._sensor_sent_ns[k] = [0] * self.n
         self._sensor_sent_ns.pop(k - 8, None)
-        for i, msg in enumerate(sensors):
+        for i, payload in enumerate(sensors):
             sent[i] = time.monotonic_ns()
-            self._put_sensor[i](msg)
+            self._put_sensor[i](payload)
         self._put_truth(truth)
         if self._members_due > 0:
             self._members_due -= 1
@@ -354,13 +363,14 @@ class PhysicsNode:
             if self.script:
                 self.script.check(k + 1)
             if k >= 0:
-                if not all(self._have(i, k) for i in self._active()):
-                    return
+                for link in self._active_links:  # a loop, no generator per control
+                    if link.next <= k:  # LockstepLink.complete, inlined
+                        return
                 if run.has_leader and not self._have(LEADER, k + 1):
                     return
                 t0 = time.monotonic_ns()
                 self._release(k)
-                for i in self._active():
+                for i in self._active_ids:
                     got = self.box.take(i, k)  # newest delivered by now (hold-last)
                     self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
                 self.state = self.law.plant_step(self.state, self.u)
@@ -386,11 +396,10 @@ class PhysicsNode:
             keys = part.keys
             remember = 2 if run.clock == "lockstep" else 0  # re-sent when the fleet is quiet
             self._put_sensor = [
-                part.publisher(keys.sensor(i + 1), remember=remember, encoder=fast_encode)
-                for i in range(self.n)
+                part.raw_publisher(keys.sensor(i + 1), remember=remember) for i in range(self.n)
             ]
-            self._put_truth = part.publisher(keys.truth, remember=remember)
-            put_health = part.publisher(keys.physics_health, express=False)
+            self._put_truth = part.raw_publisher(keys.truth, remember=remember)
+            put_health = part.publisher(keys.physics_health)
             self._put_members = part.publisher(keys.members, remember=remember)
             part.on_direct_raw(keys.all_controls, self._on_control)
             part.on_direct(keys.lost, LostMsg, self._on_lost)
@@ -404,7 +413,7 @@ class PhysicsNode:
             await part.ready(peers, timeout=60.0)
             # Warm the numeric paths so step 0 is not late.
             self.fleet.sensor_readings(self.state[:, 0], self.state[:, 1], 0.0)
-            TruthMsg.from_arrays(0, 0.0, self.state[:, 0], self.state[:, 1], self.state[:, 0])
+            encode_truth(0, 0.0, self.state[:, 0], self.state[:, 1], self.state[:, 0])
             self.law.plant_step(self.state[:1], self.u[:1])
             start = await part.wait_start(timeout=120.0)
             ts = run.sample_period

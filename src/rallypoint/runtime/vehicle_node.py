@@ -370,7 +370,7 @@ class VehicleNode:
             remember = 2 if self.lockstep else 0
             self._put_control = part.raw_publisher(keys.control(spec.id), remember=remember)
             self._put_estimate = part.raw_publisher(keys.estimate(spec.id), remember=remember)
-            put_health = part.publisher(keys.health(spec.id), express=False)
+            put_health = part.publisher(keys.health(spec.id))
             self._put_health = put_health
             part.on_direct_raw(keys.sensor(spec.id), self._on_sensor)
             for j, _ in self.neighbours:  # j bound here: a record must name it

@@ -146,6 +146,43 @@ def encode(msg: Message) -> bytes:
     return payload
 
 
+def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
+    """The payload of ``TruthMsg.from_arrays(k, t, x, v, d)``, byte for byte, straight from
+    the physics's arrays (docs/wire.md, "Truth").
+
+    The physics sends one truth per step; building the message first (a tuple of floats per
+    vector, each checked) cost ~33 µs of its ~40 µs per step. Here the arrays are checked
+    whole (1-D, equal lengths, at most MAX_VECTOR, finite) and packed as the general codec
+    packs them. Anything this check does not pass goes the general way, which raises the
+    same precise DecodeError as ever.
+    """
+    import numpy as np  # TruthMsg only (physics, dashboard): never in a vehicle
+
+    floats = all(isinstance(a, np.ndarray) and a.dtype.kind == "f" for a in (x, v, d))
+    xs, vs, ds = (np.asarray(a, dtype="<f8") for a in (x, v, d))
+    n = xs.shape[0] if xs.ndim == 1 else -1
+    plain = type(k) is int and 0 <= k < 2**63 and type(t) is float and t - t == 0.0
+    if (
+        not (plain and floats)
+        or n > MAX_VECTOR
+        or vs.shape != (n,)
+        or ds.shape != (n,)
+        or not (np.isfinite(xs).all() and np.isfinite(vs).all() and np.isfinite(ds).all())
+    ):
+        return encode(TruthMsg.from_arrays(k, t, x, v, d))
+    out = {
+        "v": SCHEMA_VERSION,
+        "type": TruthMsg.TYPE,
+        "k": k,
+        "t": t,
+        "x": xs.tobytes(),
+        "vel": vs.tobytes(),
+        "d": ds.tobytes(),
+    }
+    payload: bytes = msgpack.packb(out, use_bin_type=True)
+    return payload
+
+
 def decode(payload: bytes, expect: type[M]) -> M:
     """Decode and validate a payload that must hold an ``expect`` message.
 
