@@ -1,12 +1,19 @@
 """The launcher's batched truth subscription (fleet/run_watch.py ``Batched``): every sample
-from the receive thread reaches the loop, in order, in few loop wake-ups."""
+from the receive thread reaches the loop, in order, in few loop wake-ups; a handler's error
+loses its own sample only; the run's end is timed by the last truth's receipt."""
 
 from __future__ import annotations
 
 import asyncio
 import threading
+import time
 
-from rallypoint.fleet.run_watch import DRAIN_S, Batched
+import numpy as np
+
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.run_watch import DRAIN_S, Batched, RunWatch
+from rallypoint.wire.codec import encode
+from rallypoint.wire.messages import TruthMsg
 
 
 async def test_samples_from_another_thread_arrive_in_order_in_batches() -> None:
@@ -14,7 +21,7 @@ async def test_samples_from_another_thread_arrive_in_order_in_batches() -> None:
     got: list[tuple[str, bytes]] = []
     on_loop: list[bool] = []
 
-    def handle(key: str, payload: bytes) -> None:
+    def handle(key: str, payload: bytes, _now: int) -> None:
         on_loop.append(threading.current_thread() is threading.main_thread())
         got.append((key, payload))
 
@@ -45,7 +52,7 @@ async def test_samples_from_another_thread_arrive_in_order_in_batches() -> None:
 
 async def test_a_sample_after_a_drain_starts_a_new_batch() -> None:
     got: list[bytes] = []
-    batched = Batched(asyncio.get_running_loop(), lambda _k, p: got.append(p))
+    batched = Batched(asyncio.get_running_loop(), lambda _k, p, _n: got.append(p))
     batched.on_sample("a", b"1", 0)
     await asyncio.sleep(2 * DRAIN_S)
     assert got == [b"1"]
@@ -56,3 +63,48 @@ async def test_a_sample_after_a_drain_starts_a_new_batch() -> None:
     assert got == [b"1", b"2", b"3"]
     batched.drain()  # an explicit drain with nothing kept is harmless
     assert got == [b"1", b"2", b"3"]
+
+
+async def test_a_raising_handler_loses_only_its_own_sample() -> None:
+    got: list[bytes] = []
+
+    def handle(_key: str, payload: bytes, _now: int) -> None:
+        if payload == b"bad":
+            raise ValueError("a bug in a handler")
+        got.append(payload)
+
+    batched = Batched(asyncio.get_running_loop(), handle)
+    for payload in (b"1", b"bad", b"2", b"3"):
+        batched.on_sample("k", payload, 0)
+    batched.drain()  # as the launcher's final drain calls it: must not raise
+    assert got == [b"1", b"2", b"3"] and batched.errors == 1
+
+
+def _truth(k: int, n: int) -> bytes:
+    x = np.arange(float(n))
+    return encode(TruthMsg.from_arrays(k, k * 0.1, x, 0 * x, 0 * x))
+
+
+def _watch(n: int, steps: int) -> RunWatch:
+    return RunWatch(
+        FleetReport(n),
+        steps=steps,
+        sample_period=0.1,
+        value_bound=1e6,
+        physics_health_key="p/physics/health",
+        out=None,
+    )
+
+
+async def test_a_truth_of_the_wrong_fleet_size_is_a_reject_and_ends_nothing() -> None:
+    watch = _watch(3, steps=2)
+    for k in range(2):
+        watch.on_stamped("p/physics/truth", _truth(k, 3), 0)
+    # stamped as the last step, in the window, but of 0 vehicles (it broke the progress
+    # line, and with it a whole batch) or of 2: counted, and the run goes on
+    for n in (0, 2):
+        watch.on_stamped("p/physics/truth", _truth(2, n), 0)
+    assert watch.report.rejects == 2 and not watch.done.is_set()
+    received = time.monotonic_ns() - 5_000_000_000  # its batch handled 5 s after receipt
+    watch.on_stamped("p/physics/truth", _truth(2, 3), received)
+    assert watch.done.is_set() and watch.done_at_s == received / 1e9

@@ -568,6 +568,8 @@ def test_encode_truth_gives_the_general_codecs_bytes(k: int, t: float, n: int, s
         ([0.0, 0.0], [0.0, 0.0], [0.0], r"^TruthMsg: x, v, d must have equal lengths"),
         ([[0.0]], [0.0], [0.0], r"^TruthMsg.x: expected a 1-D array"),
         ([True, False], [0.0, 0.0], [0.0, 0.0], r"^TruthMsg.x: expected a 1-D array"),
+        (["a", "b"], [0.0, 0.0], [0.0, 0.0], r"^TruthMsg.x: expected a 1-D array"),
+        ([1 + 1j, 2.0], [0.0, 0.0], [0.0, 0.0], r"^TruthMsg.x: expected a 1-D array"),
     ],
 )
 def test_encode_truth_refuses_what_the_message_refuses(
@@ -580,3 +582,17 @@ def test_encode_truth_refuses_what_the_message_refuses(
         TruthMsg.from_arrays(1, 0.1, *arrays)
     with pytest.raises(DecodeError, match=error):
         encode_truth(1, 0.1, *arrays)
+
+
+def test_encode_truth_keeps_the_payload_limit_and_non_array_errors() -> None:
+    from rallypoint.wire.codec import encode_truth
+
+    n = 700_000  # 3 x 8 x n bytes: just over MAX_PAYLOAD
+    big = np.zeros(n)
+    with pytest.raises(ValueError, match=r"^encode: TruthMsg payload of \d+ bytes exceeds"):
+        encode(TruthMsg.from_arrays(1, 0.1, big, big, big))
+    with pytest.raises(ValueError, match=r"^encode: TruthMsg payload of \d+ bytes exceeds"):
+        encode_truth(1, 0.1, big, big, big)
+    for bad in ({"a": 1}, [[1.0], [1.0, 2.0]]):  # not arrays at all: the message's error
+        with pytest.raises(DecodeError, match=r"^TruthMsg.x: expected a 1-D array"):
+            encode_truth(1, 0.1, bad, np.zeros(2), np.zeros(2))

@@ -477,7 +477,9 @@ class Launcher:
                     started = True
                     t_run = time.monotonic()
                     await first_of(self.done.wait(), self.interrupted)
-                    self.run_phase_s = time.monotonic() - t_run
+                    # The end is when the last truth came, not when its batch was handled.
+                    end = heard.done_at_s if heard.done_at_s is not None else time.monotonic()
+                    self.run_phase_s = end - t_run
                 elif ok is False:
                     missing = sorted(set(expected) - ready.alive)
                     names = ", ".join("/".join(m.rsplit("/", 2)[-2:]) for m in missing[:10])

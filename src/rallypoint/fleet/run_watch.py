@@ -12,15 +12,19 @@ tells when the run is done.
 
 The truth comes every step (800+ a second in a fast lockstep run): it is gathered on the
 receive thread and handled on the loop in batches (:class:`Batched`), one loop wake-up per
-``DRAIN_S`` instead of one per step, which cost the launcher ~130 µs of CPU per step on this
-2-core VM, CPU the fleet's own processes needed (docs/benchmarks.md, "Hot path").
+``DRAIN_S`` instead of one per step. The launcher's main thread went from 11 % to 4.3 % of a
+core in a lockstep paper-leaderless run, CPU the fleet's own processes need on 2 cores
+(docs/benchmarks.md, "Issue 14, third pass"). The run's end is timed by when its last truth
+was received, not when its batch was handled.
 """
 
 from __future__ import annotations
 
 import asyncio
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from typing import TextIO
 
@@ -39,21 +43,28 @@ DRAIN_S = 0.05
 
 
 class Batched:
-    """A subscription handler, ``handle(key, payload)`` on the loop, fed from the receive
-    thread in batches: samples wait at most :data:`DRAIN_S`, in arrival order."""
+    """A subscription handler, ``handle(key, payload, received_ns)`` on the loop, fed from
+    the receive thread in batches, in arrival order: the first sample of a batch arms a
+    drain :data:`DRAIN_S` later, and the samples that come meanwhile join it.
+
+    A handler that raises loses its own sample only: the error is printed with its
+    traceback and counted in ``errors``, and the rest of the batch is handled.
+    """
 
     def __init__(
-        self, loop: asyncio.AbstractEventLoop, handle: Callable[[str, bytes], None]
+        self, loop: asyncio.AbstractEventLoop, handle: Callable[[str, bytes, int], None]
     ) -> None:
         self._loop = loop
         self._handle = handle
         self._lock = threading.Lock()
-        self._pending: list[tuple[str, bytes]] = []
+        self._pending: list[tuple[str, bytes, int]] = []
+        #: samples whose handler raised
+        self.errors = 0
 
-    def on_sample(self, key: str, payload: bytes, _now: int) -> None:
+    def on_sample(self, key: str, payload: bytes, now: int) -> None:
         """On the receive thread: keep the sample; the first of a batch arms the drain."""
         with self._lock:
-            self._pending.append((key, payload))
+            self._pending.append((key, payload, now))
             if len(self._pending) > 1:
                 return
         call_in_loop(self._loop, self._loop.call_later, DRAIN_S, self.drain)
@@ -62,8 +73,13 @@ class Batched:
         """On the loop: handle every sample kept so far."""
         with self._lock:
             batch, self._pending = self._pending, []
-        for key, payload in batch:
-            self._handle(key, payload)
+        for key, payload, now in batch:
+            try:
+                self._handle(key, payload, now)
+            except Exception:  # a bug, not the wire (decode errors are counted as rejects)
+                self.errors += 1
+                print(f"rallypoint: handler for {key} raised:", file=sys.stderr)
+                traceback.print_exc(file=sys.stderr)
 
 
 class RunWatch:
@@ -87,6 +103,8 @@ class RunWatch:
         self.out = out
         #: set when the last step's truth is in
         self.done = asyncio.Event()
+        #: when (time.monotonic, s) the truth that ended the run was received
+        self.done_at_s: float | None = None
         self.newest_k = -1
         self.sim_time: float | None = None
         self._last_progress = 0.0
@@ -94,12 +112,15 @@ class RunWatch:
     def _reject(self) -> None:
         self.report.rejects += 1
 
-    def on_truth(self, _key: str, payload: bytes) -> None:
-        """truth[k]: record it; the last step's ends the run."""
+    def on_truth(self, _key: str, payload: bytes, received_ns: int = 0) -> None:
+        """truth[k]: record it; the last step's ends the run (``received_ns``: when it was
+        received, time.monotonic_ns; 0 for now)."""
         try:
             msg = decode(payload, TruthMsg)
             check_stamp("TruthMsg", msg.k, self.newest_k)
             check_values("TruthMsg", (*msg.x, *msg.v), self.value_bound)
+            if len(msg.x) != self.report.n:
+                raise DecodeError(f"TruthMsg: expected {self.report.n} vehicles, got {len(msg.x)}")
         except DecodeError:
             self._reject()
             return
@@ -110,16 +131,17 @@ class RunWatch:
         # "last" truth inside the stamp window could otherwise cut the run short. (The
         # physics re-sends its last two truths while it waits for the stop, so a lost
         # genuine one still arrives.)
-        if msg.k >= self.steps and (self.steps - 1) in self.report.truth:
+        if msg.k >= self.steps and (self.steps - 1) in self.report.truth and not self.done.is_set():
+            self.done_at_s = received_ns / 1e9 if received_ns else time.monotonic()
             self.done.set()
         self._progress(msg)
 
-    def on_stamped(self, key: str, payload: bytes) -> None:
+    def on_stamped(self, key: str, payload: bytes, received_ns: int) -> None:
         """A truth or a reference (one stream, in arrival order: see :class:`Batched`)."""
         if key.endswith("/leader/reference"):
             self.on_reference(key, payload)
         else:
-            self.on_truth(key, payload)
+            self.on_truth(key, payload, received_ns)
 
     def on_health(self, key: str, payload: bytes) -> None:
         """A process's health (the final one of each goes into the summary)."""

@@ -234,8 +234,8 @@ class Participant:
         Not ``express`` by default: Zenoh's batching sends a message at once when its link
         is idle (no added latency measured: loop latency of the pair p50 519–560 µs either
         way), and when several are queued it sends them together, one write for many.
-        Express (one packet per message) cost the fleet ~25 % of a vehicle's CPU and over
-        half the physics' and the router's at N = 20 (docs/benchmarks.md, "Hot path,
+        With this and the physics' direct packing, the physics' CPU went ×0.6 and the
+        router's ×0.75 at ring-20 (a vehicle's unchanged; docs/benchmarks.md, "Issue 14,
         third pass"). With BLOCK nothing is dropped. ``remember`` keeps the last that many
         payloads for :meth:`resend_recent`. ``encoder`` turns a message into its payload
         (the general codec; :func:`fast_encode` for the per-step messages).

@@ -152,19 +152,20 @@ def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
 
     The physics sends one truth per step; building the message first (a tuple of floats per
     vector, each checked) cost ~33 µs of its ~40 µs per step. Here the arrays are checked
-    whole (1-D, equal lengths, at most MAX_VECTOR, finite) and packed as the general codec
-    packs them. Anything this check does not pass goes the general way, which raises the
-    same precise DecodeError as ever.
+    whole (float arrays, 1-D, equal lengths, at most MAX_VECTOR, finite; the payload within
+    MAX_PAYLOAD) and packed as the general codec packs them. Anything this check does not
+    pass goes the general way, which raises the same error as ever.
     """
     import numpy as np  # TruthMsg only (physics, dashboard): never in a vehicle
 
     floats = all(isinstance(a, np.ndarray) and a.dtype.kind == "f" for a in (x, v, d))
+    plain = type(k) is int and 0 <= k < 2**63 and type(t) is float and t - t == 0.0
+    if not (plain and floats):  # before any conversion: the general path's errors
+        return encode(TruthMsg.from_arrays(k, t, x, v, d))
     xs, vs, ds = (np.asarray(a, dtype="<f8") for a in (x, v, d))
     n = xs.shape[0] if xs.ndim == 1 else -1
-    plain = type(k) is int and 0 <= k < 2**63 and type(t) is float and t - t == 0.0
     if (
-        not (plain and floats)
-        or n > MAX_VECTOR
+        n > MAX_VECTOR
         or vs.shape != (n,)
         or ds.shape != (n,)
         or not (np.isfinite(xs).all() and np.isfinite(vs).all() and np.isfinite(ds).all())
@@ -180,6 +181,8 @@ def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
         "d": ds.tobytes(),
     }
     payload: bytes = msgpack.packb(out, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD:  # encode's refusal, in encode's words
+        return encode(TruthMsg.from_arrays(k, t, x, v, d))
     return payload
 
 
