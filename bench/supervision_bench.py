@@ -604,6 +604,21 @@ def brief(rec: dict[str, Any], keys: list[str]) -> str:
     return " ".join(parts) + (f" PROBLEMS {rec['problems']}" if rec.get("problems") else "")
 
 
+def _kill_section(rs: list[dict[str, Any]], duration: float, ts: float) -> dict[str, Any]:
+    """What the restart and continue sections share: vehicle 3 killed at 10 s, its runs."""
+    return {
+        "duration": duration,
+        "time_scale": ts,
+        "kill_at_sim_s": 10.0,
+        "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
+        "converged": sum(bool(r.get("converged")) for r in rs),
+        "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in rs],
+        "n": len(rs),
+        "load_1min": loads_of(rs),
+        "runs": rs,
+    }
+
+
 def loads_of(recs: list[dict[str, Any]]) -> list[float]:
     """The 1-minute load averages seen before and after each run: [min, max]."""
     xs = [r[k][0] for r in recs for k in ("load_before", "load_after") if r.get(k)]
@@ -638,29 +653,16 @@ def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dic
         rs = recs.get(f"restart/{fleet}", [])
         if rs:
             doc.setdefault("restart", {})[fleet] = {
-                "duration": duration,
-                "time_scale": ts,
-                "kill_at_sim_s": 10.0,
+                **_kill_section(rs, duration, ts),
                 "kill_to_rejoin_s": stats([r.get("kill_to_rejoin_s") for r in rs]),
                 "detect_to_rejoin_s": stats([r.get("detect_to_rejoin_s") for r in rs]),
-                "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
                 "rejoined": sum(r.get("rejoined_at_s") is not None for r in rs),
-                "converged": sum(bool(r.get("converged")) for r in rs),
-                "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in rs],
-                "n": len(rs),
-                "load_1min": loads_of(rs),
-                "runs": rs,
             }
-    for fleet, (duration, ts) in RESTART_PLAN.items():
         rs = recs.get(f"continue/{fleet}", [])
         if rs:
             doc.setdefault("continue", {})[fleet] = {
-                "duration": duration,
-                "time_scale": ts,
-                "kill_at_sim_s": 10.0,
-                "detection_latency_s": stats([r.get("detection_latency_s") for r in rs]),
+                **_kill_section(rs, duration, ts),
                 "dropped_from_step": [(r.get("lost_vehicles") or {}).get("3") for r in rs],
-                "converged": sum(bool(r.get("converged")) for r in rs),
                 "stop_minus_prediction": [
                     None
                     if r.get("reached_agreement") is None
@@ -668,10 +670,6 @@ def summarize(recs: dict[str, list[dict[str, Any]]], cfg: dict[str, Any]) -> dic
                     else r["reached_agreement"] - r["predicted_agreement_after_loss"]
                     for r in rs
                 ],
-                "verdicts": [[r.get("verdict"), r.get("verdict_reason")] for r in rs],
-                "n": len(rs),
-                "load_1min": loads_of(rs),
-                "runs": rs,
             }
     rs = recs.get("hang", [])
     if rs:

@@ -109,8 +109,6 @@ class PhysicsNode:
         self.links: dict[int, LockstepLink[float]] = {
             s: LockstepLink(ts, self.imp.get(s)) for s in sources
         }
-        self._active_ids: tuple[int, ...] = ()
-        self._active_links: tuple[LockstepLink[float], ...] = ()
         self._part: Participant | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._finished: asyncio.Event | None = None
@@ -162,13 +160,10 @@ class PhysicsNode:
         ids = sorted(self.lost)
         return MembersMsg(tuple(ids), tuple(self.lost[i] for i in ids), self.run.run_token)
 
-    def _active(self) -> list[int]:
-        return [i for i in self._vehicle_ids if i not in self.lost]
-
     def _index_active(self) -> None:
         """Cache the vehicles still in the fleet and their control links (on a loss): the
         lockstep readiness check runs on every control's arrival."""
-        self._active_ids = tuple(self._active())
+        self._active_ids = tuple(i for i in self._vehicle_ids if i not in self.lost)
         self._active_links = tuple(self.links[i] for i in self._active_ids)
 
     def _on_control(self, payload: bytes, key: str, now: int) -> None:

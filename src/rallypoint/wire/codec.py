@@ -158,10 +158,13 @@ def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
     """
     import numpy as np  # TruthMsg only (physics, dashboard): never in a vehicle
 
+    def general() -> bytes:
+        return encode(TruthMsg.from_arrays(k, t, x, v, d))
+
     floats = all(isinstance(a, np.ndarray) and a.dtype.kind == "f" for a in (x, v, d))
     plain = type(k) is int and 0 <= k < 2**63 and type(t) is float and t - t == 0.0
     if not (plain and floats):  # before any conversion: the general path's errors
-        return encode(TruthMsg.from_arrays(k, t, x, v, d))
+        return general()
     xs, vs, ds = (np.asarray(a, dtype="<f8") for a in (x, v, d))
     n = xs.shape[0] if xs.ndim == 1 else -1
     if (
@@ -170,7 +173,7 @@ def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
         or ds.shape != (n,)
         or not (np.isfinite(xs).all() and np.isfinite(vs).all() and np.isfinite(ds).all())
     ):
-        return encode(TruthMsg.from_arrays(k, t, x, v, d))
+        return general()
     out = {
         "v": SCHEMA_VERSION,
         "type": TruthMsg.TYPE,
@@ -181,9 +184,7 @@ def encode_truth(k: int, t: float, x: Any, v: Any, d: Any) -> bytes:
         "d": ds.tobytes(),
     }
     payload: bytes = msgpack.packb(out, use_bin_type=True)
-    if len(payload) > MAX_PAYLOAD:  # encode's refusal, in encode's words
-        return encode(TruthMsg.from_arrays(k, t, x, v, d))
-    return payload
+    return general() if len(payload) > MAX_PAYLOAD else payload  # encode's refusal
 
 
 def decode(payload: bytes, expect: type[M]) -> M:
