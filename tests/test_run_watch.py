@@ -108,3 +108,17 @@ async def test_a_truth_of_the_wrong_fleet_size_is_a_reject_and_ends_nothing() ->
     received = time.monotonic_ns() - 5_000_000_000  # its batch handled 5 s after receipt
     watch.on_stamped("p/physics/truth", _truth(2, 3), received)
     assert watch.done.is_set() and watch.done_at_s == received / 1e9
+
+
+async def test_the_newest_sim_time_counts_truth_received_but_not_yet_handled() -> None:
+    # A fault is stamped with newest_sim_time(): before this, a scripted kill at step 100 of
+    # a lockstep run was stamped with truth 91's time, the rest still waiting for its batch.
+    watch = _watch(3, steps=200)
+    stamped = watch.batched(asyncio.get_running_loop())
+    for k in range(101):
+        stamped.on_sample("p/physics/truth", _truth(k, 3), 0)
+    assert watch.sim_time is None  # nothing handled yet: the batch waits DRAIN_S
+    assert watch.newest_sim_time() == 10.0  # truth 100, k * 0.1
+    assert watch.newest_k == 100 and len(watch.report.truth) == 101
+    await asyncio.sleep(2 * DRAIN_S)  # the armed drain then finds nothing more to do
+    assert len(watch.report.truth) == 101 and watch.report.rejects == 0

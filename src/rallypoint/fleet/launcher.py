@@ -35,7 +35,7 @@ from rallypoint.fleet.launch_options import (
 from rallypoint.fleet.procs import ChildProcesses, first_of, wait_exited
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_summary import summary_body
-from rallypoint.fleet.run_watch import Batched, RunWatch
+from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.secure_launch import (
     SecureFleet,
@@ -120,7 +120,7 @@ class Launcher:
             survivable=self.going_on.why_not,
             on_continue=self._go_on_without,
             out=opts.out if opts.progress else None,
-            sim_time=lambda: self.watch.sim_time if self.watch is not None else None,
+            sim_time=lambda: self.watch.newest_sim_time() if self.watch is not None else None,
             faults=self.scn.faults,
             lease_s=self.scn.zenoh.lease
             if self.scn.timing.clock == "realtime"
@@ -406,7 +406,7 @@ class Launcher:
             assert heard is not None
             # Truth and references in one batched stream: a reference is checked against the
             # newest truth, so the two must keep their arrival order.
-            truth = Batched(asyncio.get_running_loop(), heard.on_stamped)
+            truth = heard.batched(asyncio.get_running_loop())
             node.subscribe_direct(self.keys.truth, truth.on_sample)
             node.subscribe_direct(self.keys.reference, truth.on_sample)
             node.subscribe(self.keys.all_health, heard.on_health)

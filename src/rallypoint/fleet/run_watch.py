@@ -108,6 +108,20 @@ class RunWatch:
         self.newest_k = -1
         self.sim_time: float | None = None
         self._last_progress = 0.0
+        self._stamped: Batched | None = None
+
+    def batched(self, loop: asyncio.AbstractEventLoop) -> Batched:
+        """The batched handler of the truth and reference subscriptions (:meth:`on_stamped`)."""
+        self._stamped = Batched(loop, self.on_stamped)
+        return self._stamped
+
+    def newest_sim_time(self) -> float | None:
+        """The newest truth's simulated time, counting the truth received but not yet
+        handled: a fault is stamped with the newest step heard when it was noticed, not with
+        one up to :data:`DRAIN_S` older (a scripted kill at 1.0 s was once stamped 0.91)."""
+        if self._stamped is not None:
+            self._stamped.drain()
+        return self.sim_time
 
     def _reject(self) -> None:
         self.report.rejects += 1
