@@ -14,6 +14,8 @@ and for the floor (bench/floor_bench.py's ring), interleaved when ``--repeats`` 
 the launcher or the floor's parent, which routes above MESH_MAX) it reports % of a core per
 process and per zenoh thread name (rx-0 runs the vehicles' callbacks and their steps).
 
+Per role it also gives the median RSS and PSS per process (smaps_rollup) at the window's end.
+
 Writes bench/results/steady_cpu.json with the load average before each run.
 """
 
@@ -69,6 +71,20 @@ def _threads(pid: int) -> dict[str, tuple[str, int]]:
     return res
 
 
+def _memory_mb(pid: int) -> tuple[float, float] | None:
+    """(RSS, PSS) of ``pid`` in MB, from /proc/<pid>/smaps_rollup; None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return None
+    kb = {
+        line.split(":")[0]: int(line.split()[1])
+        for line in text.splitlines()[1:]
+        if line.split(":")[0] in ("Rss", "Pss")
+    }
+    return kb["Rss"] / 1024, kb["Pss"] / 1024
+
+
 def _role(args: str) -> str:
     for role in ("physics", "vehicle", "dashboard", "leader"):
         if role in args:
@@ -86,12 +102,16 @@ def measure(cmd: list[str], env: dict[str, str], warm: float, window: float) -> 
         before = {pid: _threads(pid) for pid, _ in procs}
         time.sleep(window)
         after = {pid: _threads(pid) for pid, _ in procs}
+        memory = {pid: _memory_mb(pid) for pid, _ in procs}
         proc.wait(timeout=600)
     by_role: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
     count: collections.Counter[str] = collections.Counter()
+    mem: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)
     for pid, args in procs:
         role = "parent" if pid == proc.pid else _role(args)
         count[role] += 1
+        if memory[pid] is not None:
+            mem[role].append(memory[pid])  # type: ignore[arg-type]
         for tid, (name, ticks) in after[pid].items():
             if tid in before[pid]:
                 by_role[role][name] += ticks - before[pid][tid][1]
@@ -103,6 +123,9 @@ def measure(cmd: list[str], env: dict[str, str], warm: float, window: float) -> 
             "pct_core_each": round(sum(threads.values()) * scale, 3),
             "by_thread": {k: round(v * scale, 3) for k, v in threads.most_common(6)},
         }
+        if mem[role]:  # median per process, at the window's end
+            out[role]["rss_mb"] = round(statistics.median(r for r, _ in mem[role]), 1)
+            out[role]["pss_mb"] = round(statistics.median(p for _, p in mem[role]), 1)
     return out
 
 
@@ -141,6 +164,9 @@ def main() -> None:
     vehicle = {
         k: statistics.median(r["vehicle"]["pct_core_each"] for r in v) for k, v in runs.items()
     }
+    rss = {
+        k: statistics.median(r["vehicle"].get("rss_mb", 0.0) for r in v) for k, v in runs.items()
+    }
     doc = {
         "command": " ".join(["bench/steady_cpu.py", *sys.argv[1:]]),
         "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
@@ -149,10 +175,12 @@ def main() -> None:
         "runs": runs,
         "vehicle_pct_core_median": vehicle,
         "vehicle_ratio_to_floor": vehicle["rallypoint"] / vehicle["floor"],
+        "vehicle_rss_mb_median": rss,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
-    print(json.dumps({"vehicle_pct_core_median": vehicle, "ratio": doc["vehicle_ratio_to_floor"]}))
+    ratio = doc["vehicle_ratio_to_floor"]
+    print(json.dumps({"vehicle_pct_core_median": vehicle, "ratio": ratio, "rss_mb": rss}))
     print(f"wrote {args.out}")
 
 

@@ -117,3 +117,23 @@ def test_supervision_bench_quick_measures_a_detection(tmp_path: Path) -> None:
     assert run["exit_code"] == 1 and run["died"][0].startswith("vehicle-3 ")
     assert run["none_left_after_2s"] is True
     assert len(doc["load_start"]) == 3 and len(run["load_after"]) == 3
+
+
+@pytest.mark.slow
+def test_vehicle_cold_bench_quick_runs_every_side_to_the_last_step(tmp_path: Path) -> None:
+    # Each child asserts its vehicle ran every step (rallypoint: none stale, no reject): a
+    # side that stopped early, or a node whose path changed shape, fails the bench here.
+    out = tmp_path / "cold.json"
+    bench = str(REPO / "bench" / "vehicle_cold_bench.py")
+    subprocess.run(
+        [sys.executable, bench, "--quick", "--out", str(out)],
+        check=True,
+        cwd=REPO,
+        timeout=600,
+    )
+    doc = json.loads(out.read_text())
+    sides = {"rallypoint_lockstep", "rallypoint_realtime", "floor", "bound"}
+    assert set(doc["runs"]) == sides and doc["steps"] == 1200
+    for runs in doc["runs"].values():
+        (run,) = runs
+        assert 0 < run["cold_p25_us"] <= run["cold_p50_us"] and run["warm_us"] > 0

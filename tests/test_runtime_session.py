@@ -15,7 +15,12 @@ import pytest
 import zenoh
 
 from rallypoint.fleet.procs import ChildProcesses
-from rallypoint.runtime.bridge import call_in_loop, declare_publisher, subscribe
+from rallypoint.runtime.bridge import (
+    call_in_loop,
+    declare_publisher,
+    subscribe,
+    subscribe_direct,
+)
 from rallypoint.runtime.liveliness import AliveWatcher, declare_token
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
@@ -226,6 +231,36 @@ async def test_bridge_delivers_1000_messages_in_order(
     sub.undeclare()
 
 
+async def test_a_direct_subscriber_hands_over_each_sample_s_own_key(
+    zenoh_session: Any, fleet_prefix: str
+) -> None:
+    # One key: the subscription's string, made once; a wildcard: the sample's, per sample.
+    listener, port = zenoh_session()
+    connector, _ = zenoh_session(connect_ports=[port])
+    one: list[tuple[str, bytes]] = []
+    many: list[tuple[str, bytes]] = []
+    warm: list[str] = []
+
+    def on_many(key: str, payload: bytes, _now: int) -> None:
+        (warm if key.endswith("/warm") else many).append((key, payload))
+
+    key = f"{fleet_prefix}/vehicle/1/estimate"
+    subs = [
+        subscribe_direct(listener, key, lambda k, p, _n: one.append((k, p))),
+        subscribe_direct(listener, f"{fleet_prefix}/**", on_many),
+    ]
+    await _warm_up(connector, fleet_prefix, warm)
+    pubs = [declare_publisher(connector, f"{fleet_prefix}/vehicle/{i}/estimate") for i in (1, 2)]
+    for i, pub in enumerate(pubs):
+        pub.put(bytes([i]))
+    assert await wait_until(lambda: len(many) >= 2 and len(one) >= 1, timeout=5.0)
+    await asyncio.sleep(0.05)
+    assert one == [(key, b"\x00")]
+    assert sorted(many) == [(key, b"\x00"), (f"{fleet_prefix}/vehicle/2/estimate", b"\x01")]
+    for handle in (*pubs, *subs):
+        handle.undeclare()
+
+
 async def test_bridge_one_way_latency_in_process(zenoh_session: Any, fleet_prefix: str) -> None:
     loop = asyncio.get_running_loop()
     listener, port = zenoh_session()
@@ -425,6 +460,28 @@ def test_mailbox_take_is_hold_last_and_measures_age() -> None:
     c = box.counters("n")
     assert (c.used, c.used_stale) == (2, 1)
     assert (c.age_last_ns, c.age_max_ns, c.age_mean_ns) == (3_000, 3_000, 1_750.0)
+
+
+def test_mailbox_use_is_need_then_take() -> None:
+    # A step's one call per input (vehicle_node._step) against the two it replaced, on twin
+    # mailboxes fed the same random arrivals: the same values and every counter the same.
+    import random
+
+    rng = random.Random(7)
+    one: NewestMailbox[float] = NewestMailbox(depth=4)
+    two: NewestMailbox[float] = NewestMailbox(depth=4)
+    for k in range(400):
+        for _ in range(rng.choice((0, 1, 1, 2))):  # lost, on time, duplicated
+            s = k - rng.choice((0, 0, 0, 1, 3))  # and sometimes late
+            for box in (one, two):
+                box.put("n", s, float(s), received_ns=10 * k)
+        now = 10 * k + 5
+        used = one.use("n", k, now)
+        two.need("n", k)
+        taken = two.take("n", k, now)
+        assert used == taken
+    assert one.counters("n") == two.counters("n")
+    assert one.counters("n").missing > 0 and one.counters("n").used_stale > 0
 
 
 def test_mailbox_counts_duplicates_and_out_of_order() -> None:

@@ -6,7 +6,9 @@ scripted fault is reproducible: the same summary twice for the same seed.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,11 +24,21 @@ DETERMINISTIC = (
     "final_x",
     "final_v",
     "verdict",
-    "verdict_reason",
-    "died",
     "exit_codes",
     "scripted_faults",
 )
+#: Which of the launcher's two detectors saw a death first ("(detected by liveliness)" or
+#: "(detected by exit code)") is a wall-clock race: the exit-code poll runs every 0.1 s, the
+#: token vanishes ~2 ms after the death. The rest of these texts must match.
+WITHOUT_DETECTOR = ("verdict_reason", "died")
+_DETECTOR = re.compile(r" \(detected by (liveliness|exit code)\)")
+
+
+def _same_but_the_detector(a: dict[str, Any], b: dict[str, Any]) -> None:
+    for key in DETERMINISTIC:
+        assert a[key] == b[key], key
+    for key in WITHOUT_DETECTOR:
+        assert _DETECTOR.sub("", str(a[key])) == _DETECTOR.sub("", str(b[key])), key
 
 
 def _fault(process: str, action: str, at: float, hold: float | None = None) -> str:
@@ -39,8 +51,8 @@ def test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice(tmp_path: Path
     scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-3", "kill", 1.0))
     args = ("--clock", "lockstep", "--duration", "3", "--no-dashboard")
     a, b = up(tmp_path / "a", scn, *args), up(tmp_path / "b", scn, *args)
-    for key in DETERMINISTIC:
-        assert a.summary[key] == b.summary[key], key
+    _same_but_the_detector(a.summary, b.summary)
+    assert _DETECTOR.search(a.summary["verdict_reason"]) is not None
     assert a.code == b.code == 1
     assert a.summary["steps_seen"] == 101  # truth 0..100: the kill came at step 100
     (event,) = a.summary["faults"]
@@ -134,7 +146,8 @@ def test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice(
     )
     args = ("--clock", "lockstep", "--no-dashboard")
     a, b = up(tmp_path / "a", scn, *args), up(tmp_path / "b", scn, *args)
-    for key in (*DETERMINISTIC, "lost_vehicles", "reached_agreement"):
+    _same_but_the_detector(a.summary, b.summary)
+    for key in ("lost_vehicles", "reached_agreement", "verdict_reason", "died"):
         assert a.summary[key] == b.summary[key], key
     s = a.summary
     assert s["lost_vehicles"] == {"3": 501}  # killed at the start of step 500

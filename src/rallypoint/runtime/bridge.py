@@ -77,10 +77,15 @@ def zenoh_callback(fn: Callable[[zenoh.Sample], None]) -> Any:
         keep_thread_state()
         fn(sample)
 
+    return _direct(on_sample)
+
+
+def _direct(fn: Callable[[zenoh.Sample], None]) -> Any:
+    """``fn`` as a handler Zenoh calls from its receive thread (``indirect=False``)."""
     try:
-        return zenoh.handlers.Callback(on_sample, indirect=False)
+        return zenoh.handlers.Callback(fn, indirect=False)
     except TypeError:  # older zenoh-python without the keyword
-        return on_sample
+        return fn
 
 
 def call_in_loop(loop: asyncio.AbstractEventLoop, fn: Callable[..., Any], *args: Any) -> bool:
@@ -217,13 +222,20 @@ class DirectSubscriber:
         self.key_expr = key_expr
         self.received = 0
         self._on_sample = on_sample
-        self._sub: Any = session.declare_subscriber(key_expr, zenoh_callback(self._on_zenoh_thread))
+        # A subscription to one key hands over that key (the string made once): it is the
+        # sample's. A wildcard's handler needs the sample's own, made per sample.
+        self._one_key = not any(c in key_expr for c in "*$")
+        # The handler itself, not zenoh_callback's wrapper: one frame less per sample.
+        self._sub: Any = session.declare_subscriber(key_expr, _direct(self._on_zenoh_thread))
 
     def _on_zenoh_thread(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
+        if not _kept.__dict__:
+            keep_thread_state()  # (zenoh_callback's wrapper, inlined: once per thread)
         self.received += 1
+        key = self.key_expr if self._one_key else str(sample.key_expr)
         try:
-            self._on_sample(str(sample.key_expr), sample.payload.to_bytes(), now)
+            self._on_sample(key, sample.payload.to_bytes(), now)
         except Exception:
             print(f"rallypoint: handler for {self.key_expr} raised:", file=sys.stderr)
             traceback.print_exc(file=sys.stderr)

@@ -273,6 +273,32 @@ class NewestMailbox(Generic[T]):
         counters.age_last_ns = age
         return best
 
+    def use(self, source: Hashable, k: int, now_ns: int) -> Stamped[T] | None:
+        """:meth:`need` then :meth:`take`, with one look at the ring: what a step does with
+        each of its inputs (``now_ns``: the step's time, for the age of information)."""
+        counters = self._counters.get(source) or self.counters(source)
+        ring = self._rings.get(source)
+        best: Stamped[T] | None = None
+        if ring:
+            last = ring[-1]
+            best = last if last.k <= k else self._best(source, k)
+        if k > counters._needed_upto:
+            counters._needed_upto = k
+            counters.needed += 1
+            if best is None or best.k != k:
+                self._miss(counters, k)
+        if best is None:
+            return None
+        counters.used += 1
+        if best.k < k:
+            counters.used_stale += 1
+        age = now_ns - best.received_ns
+        counters.age_sum_ns += age
+        if age > counters.age_max_ns:
+            counters.age_max_ns = age
+        counters.age_last_ns = age
+        return best
+
     def _ready(self, source: Hashable, k: int) -> bool:
         newest = self._newest_k.get(source)
         return newest is not None and newest >= k

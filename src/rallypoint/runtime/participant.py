@@ -305,6 +305,16 @@ class Participant:
         return self.keys.alive(role, index)
 
 
+async def first_done(*aws: object) -> bool:
+    """Await the first of several awaitables; cancel the rest. True unless one that finished
+    returned False (a watchdog that gave up)."""
+    tasks = [asyncio.ensure_future(a) for a in aws]  # type: ignore[call-overload]
+    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for p in pending:
+        p.cancel()
+    return all(t.result() is not False for t in done if not t.cancelled())
+
+
 async def lockstep_watch(
     part: Participant,
     done: asyncio.Event,

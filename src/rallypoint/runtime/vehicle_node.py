@@ -8,14 +8,11 @@ observer, publish estimate[k+1]. The per-step messages travel as fast records, d
 (:mod:`rallypoint.wire.fast`); a vehicle process never imports numpy.
 
 The step runs on the zenoh thread that delivers its last missing input (under a lock): no
-asyncio hand-over sits on the control loop's critical path. Realtime: sensor[k] leaves the
-physics at the absolute deadline t_k; if some input is still missing at
-``t_k + input_wait·T_s`` a deadline timer runs the step with the newest older values
-(hold-last) and counts it. The timer is armed only when a step is seen to be incomplete —
-sensor[k] came without some neighbour's estimate[k], or a stamp newer than k came before
-sensor[k] — so a healthy loop costs no wake-up beyond its messages (each wake-up costs
-~0.2–0.4 ms of CPU on this VM; docs/benchmarks.md). The health tick catches anything else.
-Lockstep: the step waits for its inputs, however long it takes.
+asyncio hand-over sits on the control loop's critical path. Realtime: if some input is still
+missing at ``t_k + input_wait·T_s`` a deadline timer, armed only when a step is seen to be
+incomplete (a wake-up costs ~0.2–0.4 ms of CPU here), runs the step hold-last and counts it;
+the health tick catches anything else (docs/runtime.md, "Clocks"). Lockstep: the step waits
+for its inputs, however long it takes.
 """
 
 from __future__ import annotations
@@ -34,7 +31,12 @@ from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
 from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
-from rallypoint.runtime.participant import Participant, lockstep_linger, lockstep_watch
+from rallypoint.runtime.participant import (
+    Participant,
+    first_done,
+    lockstep_linger,
+    lockstep_watch,
+)
 from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.runtime.vehicle_health import vehicle_health
@@ -46,7 +48,7 @@ from rallypoint.wire.fast import (
     reference_fields,
     sensor_fields,
 )
-from rallypoint.wire.messages import HealthMsg, MembersMsg, Message
+from rallypoint.wire.messages import MembersMsg, Message
 
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
@@ -125,20 +127,20 @@ class VehicleNode:
 
     def _on_sensor(self, payload: bytes, _key: str, now: int) -> None:
         k, _t, yr = sensor_fields(payload)
-        check_stamp("SensorMsg", k, self._step_now())
+        check_stamp("SensorMsg", k, self._step_now(now))
         check_values("SensorMsg.yr", (yr,), self.run.value_bound)
         self._input(SENSOR, k, yr, now)
 
     def _on_estimate(self, j: int, payload: bytes, _key: str, now: int) -> None:
         """Neighbour j's estimate: j is bound at subscription, the record must name it."""
         msg = estimate_fields(payload, j)
-        check_stamp("EstimateMsg", msg.k, self._step_now())
+        check_stamp("EstimateMsg", msg.k, self._step_now(now))
         check_values("EstimateMsg", (msg.x, msg.v, msg.u, *msg.z), self.run.value_bound)
         self._input(j, msg.k, msg, now)
 
     def _on_reference(self, payload: bytes, _key: str, now: int) -> None:
         k, _t, x0 = reference_fields(payload)
-        check_stamp("ReferenceMsg", k, self._step_now())
+        check_stamp("ReferenceMsg", k, self._step_now(now))
         check_values("ReferenceMsg.x0", (x0,), self.run.value_bound)
         self._input(LEADER, k, x0, now)
 
@@ -168,30 +170,42 @@ class VehicleNode:
         since = self.dropped.get(source)
         return since is None or k < since
 
-    def _step_now(self) -> int:
-        """The step an honest sender's stamps are measured against (runtime/trust.py)."""
+    def _step_now(self, now: int | None = None) -> int:
+        """The step an honest sender's stamps are measured against (runtime/trust.py), at
+        ``now`` (time.monotonic_ns; the present if None)."""
         k = self.next_k or 0
         clock = self.clock
-        return k if self.lockstep or clock is None else max(k, clock.step_at())
+        return k if self.lockstep or clock is None else max(k, clock.step_at(now))
 
     def _input(self, source: int, k: int, value: float | EstimateFields, now: int) -> None:
         assert self._part is not None
         if k >= self.run.steps:
             return  # the run's last stamps feed no step: ignore them (and count nothing)
         with self._part.lock:
+            nk = self.next_k
+            # Only stamp next_k can complete step next_k: every input is complete up to
+            # next_k − 1, or that step would not have run (each clock's _ready).
             if self.lockstep:
                 if not self.links[source].arrive(k, value, now):
                     counters = self.box.counters(source)
                     counters.received += 1
                     counters.duplicates += 1
-                self._advance()
+                elif nk is not None and k <= nk:
+                    self._run_ready()  # (lockstep has no period to be over)
                 return
             imp = self.imp.get(source)
             if imp is None:
                 self.box.put(source, k, value, now)
             else:
                 self._impaired(imp, source, k, value, now)
-            self._advance()
+            # The clock read now, under the lock, not at receipt: a step whose period ended
+            # while its last input waited for the lock is skipped (_catch_up), never run late.
+            clock = self.clock
+            if nk is not None and clock is not None:
+                if clock.step_at() > nk:
+                    self._advance()  # the period is over: _catch_up skips it
+                elif k == nk:
+                    self._run_ready()
             self._arm_if_incomplete(source, k)
 
     def _arm_if_incomplete(self, source: int, k: int) -> None:
@@ -241,11 +255,21 @@ class VehicleNode:
             return all(link.complete(k) for s, link in self.links.items() if self._active(s, k))
         # Realtime: the stamp itself, not a newer one — a stamp k+1 that overtook k must not
         # start step k on a held value while k may still come within the input wait.
-        return all(self.box.get(s, k) is not None for s in self.sources if self._active(s, k))
+        box = self.box
+        if not self.dropped:
+            for s in self.sources:  # noqa: SIM110 - a loop, no generator per input
+                if box.get(s, k) is None:
+                    return False
+            return True
+        return all(box.get(s, k) is not None for s in self.sources if self._active(s, k))
 
     def _advance(self) -> None:
         """Run every step whose inputs are complete (lock held)."""
         self._catch_up()
+        self._run_ready()
+
+    def _run_ready(self) -> None:
+        """Run every step whose inputs are complete, the period not being over (lock held)."""
         while self.next_k is not None and self.next_k < self.run.steps and self._ready(self.next_k):
             self._run_step(self.next_k)
 
@@ -293,7 +317,7 @@ class VehicleNode:
             # so the dashboard's link panels move during the run, not only at its end.
             every = max(1, round(HEALTH_EVERY_S / ts))
             if self.next_k % every == 0:
-                self._put_health(self._health(final=False))
+                self._put_health(vehicle_health(self, final=False))
         if self.next_k >= self.run.steps and self._loop is not None:
             finished = self._finished
             assert finished is not None
@@ -399,20 +423,20 @@ class VehicleNode:
                 self._advance()
             ok = True
             if run.clock == "lockstep":
-                ok = await _first_of(self._watchdog(), self._finished.wait(), part.stopped.wait())
+                ok = await first_done(self._watchdog(), self._finished.wait(), part.stopped.wait())
             else:
                 while not (self._finished.is_set() or part.stopped.is_set()):
-                    await _first_of(
+                    await first_done(
                         self._finished.wait(),
                         part.stopped.wait(),
                         asyncio.sleep(HEALTH_EVERY_S),
                     )
                     with part.lock:
                         self._check_overdue()
-                        put_health(self._health(final=False))
+                        put_health(vehicle_health(self, final=False))
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k
-                put_health(self._health(final=True))
+                put_health(vehicle_health(self, final=True))
             if run.clock == "lockstep" and ok:
                 await lockstep_linger(
                     part,
@@ -428,13 +452,10 @@ class VehicleNode:
         now = time.monotonic_ns()
         stale = False
         ts = self.run.sample_period
-        if k >= 0:
-            # Counted at use, in both clocks and whichever path ran the step: each stamp
-            # a step needs, once; missing if not here (lost unless it turns up: late).
-            for s in self.sources:
-                if self._active(s, k):
-                    self.box.need(s, k)
-        sensor = self.box.take(SENSOR, k, now)
+        # Counted at use (box.use), in both clocks and whichever path ran the step: each
+        # stamp a step needs, once; missing if not here (lost unless it turns up: late).
+        box = self.box
+        sensor = box.use(SENSOR, k, now)
         if sensor is not None:
             stale |= sensor.k != k
             self.ages[SENSOR].append((k - sensor.k) * ts)  # age of information at use
@@ -442,11 +463,12 @@ class VehicleNode:
             stale = True
         nbrs: list[tuple[float, float, float]] = []
         stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
-        self.own.record(k, est)
+        if self.aligned:
+            self.own.record(k, est)
         for j, w in self.neighbours:
             if self.dropped and not self._active(j, k):
                 continue  # gone from the fleet: out of the sums and the innovation alike
-            got = self.box.take(j, k, now)
+            got = box.use(j, k, now)
             if got is None:
                 continue  # never heard from j: leave it out rather than invent a value
             stale |= got.k != k
@@ -461,7 +483,7 @@ class VehicleNode:
                 self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag) or got)
         x0 = 0.0
         if self.uses_leader:
-            ref = self.box.take(LEADER, k, now)
+            ref = box.use(LEADER, k, now)
             x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
         kern = self.kernel  # docs/algorithm.md §3 (4)–(5), §6 steps 2–3, in plain floats
         sx, sv, sy = kern.relative_terms(est[0], est[1], nbrs, self.spec.b, x0)
@@ -483,16 +505,3 @@ class VehicleNode:
         """Our estimate stamped k as a fast record (DecodeError if not finite)."""
         t = k * self.run.sample_period
         return pack_estimate(self.spec.id, k, t, est[0], est[1], est[2:], u)
-
-    def _health(self, *, final: bool) -> HealthMsg:
-        """Loop timing and per-link counters (lock held): runtime/vehicle_health.py."""
-        return vehicle_health(self, final=final)
-
-
-async def _first_of(*aws: object) -> bool:
-    """Await the first of several awaitables; cancel the rest. True unless a watchdog failed."""
-    tasks = [asyncio.ensure_future(a) for a in aws]  # type: ignore[call-overload]
-    done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    for p in pending:
-        p.cancel()
-    return all(t.result() is not False for t in done if not t.cancelled())
