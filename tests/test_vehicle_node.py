@@ -291,6 +291,37 @@ def test_realtime_node_that_falls_periods_behind_skips_to_the_current_step(
     drive(monkeypatch, b, scenario)
 
 
+def test_realtime_a_step_complete_before_its_predecessor_s_timer_runs_after_the_skip(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Only stamp next_k starts step next_k from an input: a step whose inputs all came while
+    # the step before it still waited must run when the deadline timer's catch-up reaches
+    # it, not wait for a later stamp (found in review; a physics clock a little ahead of the
+    # vehicle's, on another host, and a late loop: input_wait 1.2 stands in for both).
+    b = brief("realtime", steps=6)
+    b = replace(b, run=replace(b.run, input_wait=1.2))
+    inputs = Inputs(b)
+
+    async def scenario(rig: Rig) -> None:
+        await rig.start()
+        await rig.until(rig.t(0))
+        await rig.inputs(0, inputs)
+        await rig.until(rig.t(1))
+        await rig.inputs(1, inputs, skip=(2,))  # step 1 waits for neighbour 2's estimate[1]
+        await rig.until(rig.t(1.9))
+        await rig.inputs(2, inputs)  # step 2 complete while step 1 still waits
+        await rig.until(rig.t(2.3))  # step 1's timer fired at t_2.2: step 1 skipped
+        assert rig.control_ks() == [0, 2]  # and step 2 ran then, in its own period
+        for k in (3, 4, 5):
+            await rig.until(rig.t(k))
+            await rig.inputs(k, inputs)
+        h = await rig.finish()
+        assert rig.control_ks() == [0, 2, 3, 4, 5]
+        assert h.extra["skipped_steps"] == 1
+
+    drive(monkeypatch, b, scenario)
+
+
 # --- 4. staleness policies ----------------------------------------------------------------
 
 

@@ -222,8 +222,10 @@ class DirectSubscriber:
         self.key_expr = key_expr
         self.received = 0
         self._on_sample = on_sample
-        # A subscription to one key hands over that key (the string made once): it is the
-        # sample's. A wildcard's handler needs the sample's own, made per sample.
+        # A subscription to one key hands over that key, the string made once: the link
+        # the sample came on (a put on a wildcard that matches it, e.g. a forged one on
+        # <prefix>/**, is handled, and its rejects counted, as that link's). A wildcard
+        # subscription's handler needs the sample's own key, made per sample.
         self._one_key = not any(c in key_expr for c in "*$")
         # The handler itself, not zenoh_callback's wrapper: one frame less per sample.
         self._sub: Any = session.declare_subscriber(key_expr, _direct(self._on_zenoh_thread))

@@ -342,6 +342,9 @@ class VehicleNode:
         with self._part.lock:
             self._catch_up()
             if self.next_k != k:
+                # Ran, or skipped by the catch-up: a step already complete (its last input
+                # came while k still waited) runs now; only stamp next_k would start it.
+                self._run_ready()
                 return
             now, due = time.monotonic_ns(), self._due_ns(k)
             if now < due:  # woken a hair early (float seconds): come back at the deadline
