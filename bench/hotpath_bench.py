@@ -30,14 +30,13 @@ import argparse
 import asyncio
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from base_tree import base_src
+from base_tree import base_src, run_child
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -261,19 +260,7 @@ def _child_memory() -> dict[str, Any]:
 
 
 def _run_child(src: Path, what: str, arg: int) -> dict[str, Any]:
-    env = {**os.environ, "PYTHONPATH": f"{src}{os.pathsep}{REPO}", "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [sys.executable, __file__, "--child", what, str(arg)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-        check=False,
-    )
-    if proc.returncode != 0:
-        raise SystemExit(f"child {what} ({src}) failed:\n{proc.stderr[-3000:]}")
-    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
-    return result
+    return run_child(__file__, src, what, arg)
 
 
 def bench(args: argparse.Namespace) -> dict[str, Any]:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
+import statistics
 import sys
 import tempfile
 import time
@@ -42,7 +42,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from base_tree import base_src
+from base_tree import base_src, run_child
 
 REPO = Path(__file__).resolve().parents[1]
 TS = 0.01
@@ -272,20 +272,8 @@ def _child_bound(steps: int) -> dict[str, Any]:
     return out
 
 
-def _run_child(src: Path, what: str, steps: int) -> dict[str, Any]:
-    env = {**os.environ, "PYTHONPATH": f"{src}{os.pathsep}{REPO}", "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [sys.executable, __file__, "--child", what, str(steps)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-        check=False,
-    )
-    if proc.returncode != 0:
-        raise SystemExit(f"child {what} ({src}) failed:\n{proc.stderr[-3000:]}")
-    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
-    return result
+def _run_child(src: Path, what: str, arg: int) -> dict[str, Any]:
+    return run_child(__file__, src, what, arg)
 
 
 def bench(args: argparse.Namespace) -> dict[str, Any]:
@@ -313,7 +301,7 @@ def bench(args: argparse.Namespace) -> dict[str, Any]:
             runs.setdefault("floor", []).append(_run_child(REPO / "src", "floor", steps))
             runs.setdefault("bound", []).append(_run_child(REPO / "src", "bound", steps))
         doc["median_cold_p50_us"] = {
-            name: sorted(r["cold_p50_us"] for r in rs)[len(rs) // 2] for name, rs in runs.items()
+            name: statistics.median(r["cold_p50_us"] for r in rs) for name, rs in runs.items()
         }
         doc["load_avg_end"] = list(os.getloadavg())
     return doc
