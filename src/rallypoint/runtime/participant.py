@@ -316,21 +316,36 @@ async def first_done(*aws: object) -> bool:
 
 
 async def lockstep_watch(
-    part: Participant,
-    done: asyncio.Event,
-    progress: Callable[[], int],
-    *,
-    resend_after_s: float,
-    give_up_after_s: float,
-) -> int | None:
+    part: Participant, done: asyncio.Event, progress: Callable[[], int]
+) -> bool:
     """Lockstep: wait for ``done``; re-publish recent messages after every quiet period.
 
     ``progress()`` is the node's step counter. While it does not move, the node re-sends
-    what it last published every ``resend_after_s``, so a message lost on the way (a link
-    re-established, a dropped sample) costs time, never the run. Returns None when done or
-    stopped, else the step at which nothing moved for ``give_up_after_s`` (a real stall:
-    a peer is gone, not slow).
+    what it last published every ``lockstep_resend_s``, so a message lost on the way (a link
+    re-established, a dropped sample) costs time, never the run. True when done or stopped;
+    False, saying so on stdout (the process's log), when nothing moved for
+    ``lockstep_timeout_s``: a real stall, a peer gone, not slow.
     """
+    stalled = await _quiet_for(
+        part, done, progress, part.run.lockstep_resend_s, part.run.lockstep_timeout_s
+    )
+    if stalled is None:
+        return True
+    name = "physics" if part.role == "physics" else f"{part.role} {part.index}"
+    print(
+        f"{name}: no progress at step {stalled} for {part.run.lockstep_timeout_s:g} s",
+        flush=True,
+    )
+    return False
+
+
+async def _quiet_for(
+    part: Participant,
+    done: asyncio.Event,
+    progress: Callable[[], int],
+    resend_after_s: float,
+    give_up_after_s: float,
+) -> int | None:
     last, quiet = progress(), 0.0
     while not (done.is_set() or part.stopped.is_set()):
         try:

@@ -418,19 +418,7 @@ class PhysicsNode:
                 with part.lock:
                     self._started = True
                     self._lockstep_advance()
-                stalled = await lockstep_watch(
-                    part,
-                    self._finished,
-                    lambda: self.published,
-                    resend_after_s=run.lockstep_resend_s,
-                    give_up_after_s=run.lockstep_timeout_s,
-                )
-                if stalled is not None:
-                    print(
-                        f"physics: no progress at step {stalled} for {run.lockstep_timeout_s:g} s",
-                        flush=True,
-                    )
-                    ok = False
+                ok = await lockstep_watch(part, self._finished, lambda: self.published)
             else:
                 clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
                 self._clock = clock

@@ -366,25 +366,6 @@ class VehicleNode:
             assert self._loop is not None
             self._loop.call_soon(self._on_deadline, k)
 
-    async def _watchdog(self) -> bool:
-        """Lockstep: re-send on quiet periods; fail after ``lockstep_timeout_s`` of none."""
-        assert self._part is not None and self._finished is not None
-        stalled = await lockstep_watch(
-            self._part,
-            self._finished,
-            lambda: -1 if self.next_k is None else self.next_k,
-            resend_after_s=self.run.lockstep_resend_s,
-            give_up_after_s=self.run.lockstep_timeout_s,
-        )
-        if stalled is None:
-            return True
-        print(
-            f"vehicle {self.spec.id}: no progress at step {stalled} for "
-            f"{self.run.lockstep_timeout_s:g} s",
-            flush=True,
-        )
-        return False
-
     async def run_async(self) -> int:
         """Run the whole mission; returns a process exit code."""
         spec, run = self.spec, self.run
@@ -426,7 +407,10 @@ class VehicleNode:
                 self._advance()
             ok = True
             if run.clock == "lockstep":
-                ok = await first_done(self._watchdog(), self._finished.wait(), part.stopped.wait())
+                watch = lockstep_watch(
+                    part, self._finished, lambda: -1 if self.next_k is None else self.next_k
+                )
+                ok = await first_done(watch, self._finished.wait(), part.stopped.wait())
             else:
                 while not (self._finished.is_set() or part.stopped.is_set()):
                     await first_done(
