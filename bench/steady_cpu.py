@@ -110,8 +110,8 @@ def measure(cmd: list[str], env: dict[str, str], warm: float, window: float) -> 
     for pid, args in procs:
         role = "parent" if pid == proc.pid else _role(args)
         count[role] += 1
-        if memory[pid] is not None:
-            mem[role].append(memory[pid])  # type: ignore[arg-type]
+        if (m := memory[pid]) is not None:
+            mem[role].append(m)
         for tid, (name, ticks) in after[pid].items():
             if tid in before[pid]:
                 by_role[role][name] += ticks - before[pid][tid][1]

@@ -91,10 +91,6 @@ class LeaderNode:
                     if part.stopped.is_set():
                         break
             if run.clock == "lockstep":
-                await lockstep_linger(
-                    part,
-                    resend_after_s=run.lockstep_resend_s,
-                    give_up_after_s=run.lockstep_timeout_s,
-                )
+                await lockstep_linger(part)
             await asyncio.sleep(0.2)
         return 0

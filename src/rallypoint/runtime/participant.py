@@ -362,14 +362,14 @@ async def _quiet_for(
     return None
 
 
-async def lockstep_linger(
-    part: Participant, *, resend_after_s: float, give_up_after_s: float
-) -> None:
+async def lockstep_linger(part: Participant) -> None:
     """Lockstep, after this node's last step: keep re-sending until the launcher says stop.
 
     A neighbour may still wait for our last message; if that one was lost, only we can
-    replace it. Gives up after ``give_up_after_s`` (the launcher is gone or late).
+    replace it. Re-sends every ``lockstep_resend_s``; gives up after ``lockstep_timeout_s``
+    (the launcher is gone or late).
     """
+    resend_after_s, give_up_after_s = part.run.lockstep_resend_s, part.run.lockstep_timeout_s
     waited = 0.0
     while not part.stopped.is_set() and waited < give_up_after_s:
         try:

@@ -427,11 +427,7 @@ class PhysicsNode:
                 await self._run_realtime(clock, stats, part)
             put_health(physics_health(self, stats, part))
             if run.clock == "lockstep" and ok:
-                await lockstep_linger(
-                    part,
-                    resend_after_s=run.lockstep_resend_s,
-                    give_up_after_s=run.lockstep_timeout_s,
-                )
+                await lockstep_linger(part)
             await asyncio.sleep(0.2)
         return 0 if ok else 1
 

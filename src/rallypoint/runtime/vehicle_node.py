@@ -289,7 +289,8 @@ class VehicleNode:
             return
         assert self._put_estimate is not None
         for s in range(self.next_k, now_k):
-            self.own.record(s, self.est)  # aligned: the skipped stamps' estimates too
+            if self.aligned:  # the skipped stamps' estimates too
+                self.own.record(s, self.est)
             self.est = self.kernel.observer_step(self.est, self.u_last, 0.0)
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
@@ -425,11 +426,7 @@ class VehicleNode:
                 self.next_k = run.steps if self.next_k is None else self.next_k
                 put_health(vehicle_health(self, final=True))
             if run.clock == "lockstep" and ok:
-                await lockstep_linger(
-                    part,
-                    resend_after_s=run.lockstep_resend_s,
-                    give_up_after_s=run.lockstep_timeout_s,
-                )
+                await lockstep_linger(part)
             # Let the last messages leave before the session closes.
             await asyncio.sleep(0.2)
         return 0 if ok else 1
