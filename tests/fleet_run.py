@@ -102,6 +102,38 @@ def skip_if_host_overloaded(summary: dict[str, Any]) -> None:
         pytest.skip(str(summary.get("verdict_reason")))
 
 
+#: a realtime run's miss rate above which the host, not the fleet, set its timing
+HOST_STRUGGLED_MISS_RATE = 0.05
+
+
+def the_fault(summary: dict[str, Any], process: str) -> dict[str, Any]:
+    """The one fault a realtime test injected into ``process``, from summary.json.
+
+    A loaded host can starve an untouched process past its Zenoh lease, and the launcher
+    then reports it too (hung, respawned or left behind). Such a run cannot show what the
+    test is about: the test is skipped naming the extra faults, never passed. Extra faults
+    on a host that kept time fail the test, listed in full.
+    """
+    faults: list[dict[str, Any]] = summary["faults"]
+    mine = next((f for f in faults if f["process"] == process), None)
+    assert mine is not None, f"no fault on {process}: {faults}"
+    extra = [f for f in faults if f is not mine]
+    if extra:
+        rate = float(summary.get("deadline_miss_rate") or 0.0)
+        struggled = rate > HOST_STRUGGLED_MISS_RATE
+        starved = all(
+            "host overloaded" in f["what"]
+            or (struggled and f["what"].startswith(("hung", "liveliness lost")))
+            for f in extra
+        )
+        listed = "; ".join(f"{f['process']} {f['what']}: {f['action']}" for f in extra)
+        if starved:
+            misses = f"{rate * 100:.1f} % deadline misses"
+            pytest.skip(f"the host starved other processes ({misses}): {listed}")
+        raise AssertionError(f"faults beyond the one on {process}: {listed}")
+    return mine
+
+
 def wait_for_file(path_glob: Path, pattern: str, timeout: float) -> Path:
     """Wait until a file matching pattern exists under path_glob."""
     deadline = time.monotonic() + timeout

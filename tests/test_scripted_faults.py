@@ -17,7 +17,7 @@ from rallypoint.model.reference import simulate_sampled
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
-from tests.fleet_run import config, scenario_with, skip_if_host_overloaded, up
+from tests.fleet_run import config, scenario_with, skip_if_host_overloaded, the_fault, up
 
 DETERMINISTIC = (
     "steps_seen",
@@ -85,7 +85,7 @@ def test_a_scripted_restart_in_realtime_rejoins(tmp_path: Path) -> None:
     scn = scenario_with(tmp_path, "paper-leaderless", _fault("vehicle-5", "restart", 2.0))
     run = up(tmp_path, scn, "--duration", "8", "--no-dashboard")
     s = run.summary
-    (event,) = s["faults"]
+    event = the_fault(s, "vehicle-5")
     assert event["process"] == "vehicle-5" and event["action"].endswith("(scripted)")
     assert event["rejoined_at_s"] is not None
     assert s["died"] == [] and set(s["exit_codes"].values()) == {0}
@@ -222,8 +222,8 @@ def test_a_hung_vehicle_under_continue_is_killed_by_pid_and_left_behind(tmp_path
     )
     run = up(tmp_path, scn, "--time-scale", "3", "--no-dashboard")
     s = run.summary
-    (event,) = s["faults"]
-    assert event["process"] == "vehicle-3" and event["detected_by"] == "liveliness"
+    event = the_fault(s, "vehicle-3")
+    assert event["detected_by"] == "liveliness"
     assert event["what"].startswith("hung") and event["action"] == "go on without it (continue)"
     assert s["exit_codes"]["vehicle-3"] == -9  # killed, not resumed
     assert list(s["lost_vehicles"]) == ["3"] and s["died"] == []

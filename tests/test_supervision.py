@@ -22,7 +22,7 @@ from rallypoint.model.reference import simulate_sampled
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import resolve
-from tests.fleet_run import config, skip_if_host_overloaded
+from tests.fleet_run import config, scenario_with, skip_if_host_overloaded, the_fault
 from tests.live_up import LiveUp, children_gone, kill
 
 pytestmark = pytest.mark.slow
@@ -51,9 +51,12 @@ def test_a_killed_vehicle_fails_the_run_naming_it_and_leaves_nothing(tmp_path: P
 
 
 def test_a_killed_vehicle_is_restarted_rejoins_and_the_fleet_converges(tmp_path: Path) -> None:
+    # A 3 s lease: the kill is seen when its links close, at once; the longer lease keeps a
+    # loaded host's stalls of the other processes from being read as more faults.
+    scn = scenario_with(tmp_path, "paper-leaderless", "[zenoh]\nlease = 3.0")
     live = LiveUp(
         tmp_path,
-        "paper-leaderless",
+        scn,
         *("--duration", "45", "--time-scale", "1.5", "--no-dashboard", "--supervise", "restart"),
     )
     try:
@@ -72,7 +75,7 @@ def test_a_killed_vehicle_is_restarted_rejoins_and_the_fleet_converges(tmp_path:
     finally:
         live.close()
     s = run.summary
-    (event,) = s["faults"]
+    event = the_fault(s, "vehicle-3")
     assert event["what"] == "killed by SIGKILL" and event["action"].startswith("restart")
     assert event["rejoined_at_s"] > event["detected_at_s"]
     assert set(s["exit_codes"].values()) == {0}  # the respawned vehicle finished too

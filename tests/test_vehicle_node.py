@@ -23,6 +23,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rallypoint.runtime.fault_script import INCARNATION_ENV
 from tests.vehicle_rig import (
     ME,
     TOL,
@@ -318,6 +319,34 @@ def test_realtime_a_step_complete_before_its_predecessor_s_timer_runs_after_the_
         h = await rig.finish()
         assert rig.control_ks() == [0, 2, 3, 4, 5]
         assert h.extra["skipped_steps"] == 1
+
+    drive(monkeypatch, b, scenario)
+
+
+@pytest.mark.parametrize("respawned", [False, True])
+def test_realtime_a_late_start_counts_its_lost_periods_as_skipped_unless_respawned(
+    monkeypatch: pytest.MonkeyPatch, respawned: bool
+) -> None:
+    # A respawned vehicle joins at the current step: the steps before it are the outage's
+    # (summary.json's restart_outages), and counted as skipped they made every restart
+    # test's run read "host overloaded". A first start heard late is the host's, and counts.
+    if respawned:
+        monkeypatch.setenv(INCARNATION_ENV, "1")
+    else:
+        monkeypatch.delenv(INCARNATION_ENV, raising=False)
+    b = brief("realtime", steps=6)
+    inputs = Inputs(b)
+
+    async def scenario(rig: Rig) -> None:
+        await rig.start_late(3.5)
+        assert [m.k for m in rig.estimates] == [0, 3]  # joined at the current step
+        for k in (3, 4, 5):
+            await rig.inputs(k, inputs)
+            await rig.until(rig.t(k + 1))
+        h = await rig.finish()
+        assert rig.control_ks() == [3, 4, 5]
+        assert h.extra["first_step"] == 3
+        assert h.extra["skipped_steps"] == (0 if respawned else 3)
 
     drive(monkeypatch, b, scenario)
 

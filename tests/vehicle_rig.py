@@ -168,6 +168,15 @@ class Rig:
         await self.settle()
         assert [m.k for m in self.estimates] == [0]
 
+    async def start_late(self, periods_ago: float) -> None:
+        """The run's start heard ``periods_ago`` sample periods after step 0 was due (a
+        respawned vehicle, or a host that starved this one through the start)."""
+        epoch_mono_ns = self.clock.ns - round(periods_ago * TS * 1e9)
+        self.epoch = epoch_mono_ns / 1e9
+        start = StartMsg(epoch_mono_ns + self.clock.wall_offset_ns, 1.0, TS)
+        self.peers.publisher(self.keys.start).put(encode(start))
+        await self.settle()
+
     def t(self, k: float) -> float:
         """Loop time of t_k (a fractional k for an instant inside a period)."""
         return self.epoch + k * TS

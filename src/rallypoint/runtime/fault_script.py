@@ -21,11 +21,16 @@ import sys
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["ACTIONS", "INCARNATION_ENV", "FaultScript"]
+__all__ = ["ACTIONS", "INCARNATION_ENV", "FaultScript", "is_respawned"]
 
 ACTIONS = ("kill", "exit", "hang", "restart")
 #: set by the launcher for a respawned process: how many times it was started before
 INCARNATION_ENV = "RALLYPOINT_INCARNATION"
+
+
+def is_respawned() -> bool:
+    """Whether the launcher started this process again after its predecessor was lost."""
+    return os.environ.get(INCARNATION_ENV, "0") not in ("", "0")
 
 
 class FaultScript:
@@ -38,7 +43,7 @@ class FaultScript:
         )
         # A respawned process joins mid-run: the faults before its first step were its
         # predecessor's (one of them is why it exists), not its own.
-        self._respawned = os.environ.get(INCARNATION_ENV, "0") not in ("", "0")
+        self._respawned = is_respawned()
         self._first = True
 
     def __bool__(self) -> bool:

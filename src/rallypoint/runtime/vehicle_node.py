@@ -26,7 +26,7 @@ from functools import partial
 from rallypoint.model.vehicle_kernel import Est
 from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import LoopStats, RealtimeClock
-from rallypoint.runtime.fault_script import FaultScript
+from rallypoint.runtime.fault_script import FaultScript, is_respawned
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
@@ -405,6 +405,10 @@ class VehicleNode:
                 self.next_k = 0
                 self._catch_up()  # a respawned vehicle joins at the current step
                 self.first_step = self.next_k
+                if is_respawned():
+                    # Its steps before the join were the outage's (summary.json's
+                    # restart_outages), not periods this process let pass: not misses.
+                    self.skipped_steps = 0
                 self._advance()
             ok = True
             if run.clock == "lockstep":
