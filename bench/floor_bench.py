@@ -1,7 +1,8 @@
 """Floor benchmark: bare zenoh-python processes, rallypoint's message pattern, zero maths.
 
     .venv/bin/python bench/floor_bench.py [--quick] [--lockstep-steps 3000]
-        [--sizes 10,25,50,100] [--duration 20] [--mesh-max N] [--pattern two|one] [--out PATH]
+        [--sizes 10,25,50,100] [--duration 20] [--mesh-max N] [--pattern two|one]
+        [--work none|bound] [--out PATH]
 
 rallypoint's numbers (bench/fleet_bench.py) add up Zenoh plus the Python callbacks that move
 the messages, rallypoint's runtime, and the control maths. This keeps only the first: one
@@ -17,8 +18,11 @@ it holds sensor[k] and every neighbour's estimate k, then puts control[k], estim
    is not in by t0 + (k+1)*T. Miss rate after the first second, CPU of each vehicle, the
    physics and the router (% of one core), time until every process is ready.
 
-The gap to fleet_bench's numbers is what rallypoint itself costs. CPU: /proc/<pid>/stat (all
-threads) at the run's start and end; the router's is the parent's own (it also polls a file).
+The gap to fleet_bench's numbers is what rallypoint itself costs. ``--work bound`` runs the
+same fleet with real records, the receivers' checks and the maths (bench/floor_bound.py): the
+least a Python fleet with rallypoint's wire checks does, between the floor and rallypoint.
+CPU: /proc/<pid>/stat (all threads) at the run's start and end; the router's is the parent's
+own (it also polls a file).
 Writes bench/results/floor_bench.json (_quick with --quick) with nproc and load average.
 """
 
@@ -153,10 +157,32 @@ def emit(event: str, **fields: Any) -> None:
     print(json.dumps({"event": event, **fields}), flush=True)
 
 
+class FloorPlant:
+    """The floor's physics work: none (a control's step read, the same bytes to everyone)."""
+
+    def __init__(self, n: int, one: int) -> None:
+        self.n, self.one, self.rejects = n, one, 0
+
+    def control_step(self, sample: zenoh.Sample) -> int:
+        """The step k of the control a sample carries (``one``: estimate k+1 is control k)."""
+        return step_of(sample) - self.one
+
+    def sensors(self, k: int) -> list[bytes]:
+        """sensor[k] for every vehicle."""
+        return [payload(k, SENSOR_BYTES)] * self.n
+
+
 def run_physics(spec: dict[str, Any]) -> None:
     """Put sensors (lockstep: when all controls are in; realtime: on deadlines), count."""
     child = Child(spec)
     n, steps, realtime, p = spec["n"], spec["steps"], spec["realtime"], spec["prefix"]
+    one = int(spec.get("pattern") == "one")
+    if spec.get("work") == "bound":
+        from floor_bound import BoundPlant
+
+        plant: Any = BoundPlant(spec, neighbours(spec["graph"], n))
+    else:
+        plant = FloorPlant(n, one)
     lock, done = threading.Lock(), threading.Event()
     counts: dict[int, int] = {}
     evaluated = [-1]  # realtime: last step whose deadline was checked
@@ -166,12 +192,11 @@ def run_physics(spec: dict[str, Any]) -> None:
         emit("listening")
 
         def put_sensors(k: int) -> None:
-            data = payload(k, SENSOR_BYTES)
-            for pub in sensors:
+            for pub, data in zip(sensors, plant.sensors(k), strict=True):
                 pub.put(data)
 
         def on_control(sample: zenoh.Sample) -> None:
-            k = step_of(sample) - one  # one message: estimate k+1 carries control k
+            k = plant.control_step(sample)  # one message: estimate k+1 carries control k
             if k < 0:
                 return
             with lock:
@@ -187,7 +212,6 @@ def run_physics(spec: dict[str, Any]) -> None:
                 t_end[0] = time.monotonic()
                 done.set()
 
-        one = int(spec.get("pattern") == "one")
         child.sub(f"{p}/vehicle/*/{'estimate' if one else 'control'}", on_control)
         child.ready("physics", {f"vehicle/{i}" for i in range(1, n + 1)})
         ready = time.monotonic()
@@ -199,7 +223,7 @@ def run_physics(spec: dict[str, Any]) -> None:
             while not done.wait(0.2):
                 if child.gone():
                     return
-            emit("done", run_s=t_end[0] - epoch)
+            emit("done", run_s=t_end[0] - epoch, rejects=plant.rejects)
         else:
             misses = counted = 0
             late: list[float] = []
@@ -220,6 +244,8 @@ def run_physics(spec: dict[str, Any]) -> None:
             late.sort()
             p99_ms = 1e3 * late[int(0.99 * len(late))]
             emit("done", misses=misses, counted=counted, wake_late_p99_ms=p99_ms)
+            if plant.rejects:
+                print(f"physics: {plant.rejects} controls rejected", file=sys.stderr)
         child.idle()  # stay alive so the parent can read this process's CPU
     finally:
         child.close()
@@ -259,16 +285,29 @@ class Vehicle:
                 self.control.put(payload(k, CONTROL_BYTES))
             self.estimate.put(payload(k + 1, ESTIMATE_BYTES))
 
+    def first_estimate(self) -> bytes:
+        """estimate[0], put once the neighbours are subscribed."""
+        return payload(0, ESTIMATE_BYTES)
+
+    def begin(self) -> None:
+        """The start: run whatever is complete already."""
+        self.on_input(None)
+
 
 def run_vehicle(spec: dict[str, Any]) -> None:
     """A purely reactive vehicle; idles after its last step until SIGTERM."""
     child = Child(spec)
     try:
         vid, nbrs = spec["id"], spec["neighbours"]
-        vehicle = Vehicle(child, vid, nbrs, spec["steps"])
+        if spec.get("work") == "bound":
+            from floor_bound import BoundVehicle
+
+            vehicle: Any = BoundVehicle(child, vid, nbrs, spec["steps"])
+        else:
+            vehicle = Vehicle(child, vid, nbrs, spec["steps"])
         child.ready(f"vehicle/{vid}", {"physics", *(f"vehicle/{j}" for j in nbrs)})
-        vehicle.estimate.put(payload(0, ESTIMATE_BYTES))  # neighbours are subscribed now
-        vehicle.on_input(None)
+        vehicle.estimate.put(vehicle.first_estimate())  # neighbours are subscribed now
+        vehicle.begin()
         child.idle()
     finally:
         child.close()
@@ -318,18 +357,31 @@ def wait_event(
 
 
 def run_fleet(
-    graph: str, n: int, steps: int, realtime: bool, mesh_max: int, pattern: str = "two"
+    graph: str,
+    n: int,
+    steps: int,
+    realtime: bool,
+    mesh_max: int,
+    pattern: str = "two",
+    work: str = "none",
 ) -> dict[str, Any]:
     """Spawn physics + n vehicles (and a router above ``mesh_max``), run, measure, stop.
 
     ``pattern`` "two": a vehicle puts control[k] and estimate[k+1] (rallypoint's pattern);
-    "one": only estimate[k+1], which the physics takes as control[k] (issue 14 part 3)."""
+    "one": only estimate[k+1], which the physics takes as control[k] (issue 14 part 3).
+    ``work`` "none": the floor; "bound": real records, checks and maths (floor_bound.py)."""
     from rallypoint.fleet.launcher import CHILD_ENV
 
     nbrs = neighbours(graph, n)
     prefix = f"rallypoint/floor-{uuid.uuid4().hex[:8]}"
     common = dict(prefix=prefix, n=n, steps=steps, realtime=realtime, parent=os.getpid())
-    common["pattern"] = pattern
+    common |= {"pattern": pattern, "work": work, "graph": graph}
+    if work == "bound":
+        if pattern != "two":
+            raise ValueError("--work bound models rallypoint's two messages per step")
+        from floor_bound import kernel_spec
+
+        common["kernel"] = kernel_spec()
     seed = loopback_endpoint(free_tcp_port())
     routed = n > mesh_max
     env = {**os.environ, **CHILD_ENV}
@@ -387,6 +439,7 @@ def run_fleet(
         sps = steps / done["run_s"]
         return row | {
             "run_s": done["run_s"],
+            "physics_rejects": done.get("rejects", 0),
             "steps_per_s": sps,
             "x_real_time_at_10ms": sps * LOCKSTEP_TS,
             "cpu_ms_per_step_total": 1e3 * (cpu["physics"] + sum(veh)) / steps,
@@ -420,6 +473,12 @@ def main() -> None:
         default="two",
         help="messages a vehicle puts per step: control + estimate (two), estimate only (one)",
     )
+    p.add_argument(
+        "--work",
+        choices=("none", "bound"),
+        default="none",
+        help="none: the floor; bound: real records, wire checks and the maths (floor_bound.py)",
+    )
     p.add_argument("--out", type=Path, help="JSON path (default bench/results/floor_bench*.json)")
     p.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -448,8 +507,8 @@ def bench(args: argparse.Namespace) -> None:
         "command": " ".join(["bench/floor_bench.py", *sys.argv[1:]]),
         "mesh_max": mesh_max,
     }
-    out["pattern"] = args.pattern
-    out["lockstep"] = lock = run_fleet("paper", 5, steps, False, mesh_max, args.pattern)
+    out["pattern"], out["work"] = args.pattern, args.work
+    out["lockstep"] = lock = run_fleet("paper", 5, steps, False, mesh_max, args.pattern, args.work)
     print(
         f"lockstep paper N=5, {steps} steps: {lock['steps_per_s']:.0f} steps/s = "
         f"{lock['x_real_time_at_10ms']:.1f}x real time at 10 ms, "
@@ -460,7 +519,9 @@ def bench(args: argparse.Namespace) -> None:
     print(f"realtime ring at 50 Hz, {duration:g} s:")
     print("    N  topology  miss rate  CPU/vehicle  physics  router  ready s", flush=True)
     for n in sizes:
-        row = run_fleet("ring", n, round(duration / PERIOD_S), True, mesh_max, args.pattern)
+        row = run_fleet(
+            "ring", n, round(duration / PERIOD_S), True, mesh_max, args.pattern, args.work
+        )
         out["realtime"].append(row)
         router = "-" if row["cpu_router_pct"] is None else f"{row['cpu_router_pct']:.1f}%"
         print(

@@ -1,14 +1,15 @@
 """Issue 14's fleet-level figures, side by side in one run, with their ratios in one JSON.
 
     .venv/bin/python bench/hotpath_fleet.py [--sizes 25,50,75,100] [--duration 15]
-        [--lockstep-steps 3000] [--repeats 2] [--no-sweep] [--out PATH]
+        [--lockstep-steps 3000] [--repeats 2] [--no-sweep] [--parts lockstep,...] [--out PATH]
 
 In sequence, on the same machine state (each figure against its baseline measured in the
 same command, the load average recorded before and after every part):
 
 (a) lockstep paper-leaderless: rallypoint (``rallypoint up --clock lockstep``) against the
-    floor (bench/floor_bench.py: the same processes and messages, zero maths), ``--repeats``
-    times interleaved; the ratio of the medians of "x real time" (target ≥ 0.8);
+    floor (bench/floor_bench.py: the same processes and messages, zero maths) and the
+    bound (the floor with the wire checks and the maths, ``--work bound``), ``--repeats``
+    times interleaved; the ratios of the medians of "x real time" (target ≥ 0.8);
 (b) realtime ring at 50 Hz: for every N of ``--sizes``, rallypoint's deadline-miss rate and
     the floor's, interleaved per N; the largest N with ≤ 1 % misses for each, and their ratio
     (target ≥ 0.8);
@@ -50,9 +51,15 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
     """(a) rallypoint's and the floor's lockstep speed, interleaved."""
     rp: list[float] = []
     floor: list[float] = []
+    bound: list[float] = []
+    cpu: dict[str, list[dict[str, float]]] = {"floor": [], "bound": []}
     for _ in range(repeats):
-        row = floor_bench.run_fleet("paper", 5, steps, False, mesh_max)
-        floor.append(row["x_real_time_at_10ms"])
+        for work, speeds in (("none", floor), ("bound", bound)):
+            row = floor_bench.run_fleet("paper", 5, steps, False, mesh_max, work=work)
+            speeds.append(row["x_real_time_at_10ms"])
+            cpu["floor" if work == "none" else "bound"].append(
+                {k: v for k, v in row.items() if k.startswith("cpu_ms_per_step")}
+            )
         s = fleet_bench.up(
             "paper-leaderless.toml",
             "--clock",
@@ -61,13 +68,28 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
             str(steps * floor_bench.LOCKSTEP_TS),
         )
         rp.append(s["sim_speed"])
-        print(f"lockstep: floor {floor[-1]:.2f}x, rallypoint {rp[-1]:.2f}x real time", flush=True)
+        print(
+            f"lockstep: floor {floor[-1]:.2f}x, bound {bound[-1]:.2f}x, rallypoint {rp[-1]:.2f}x "
+            "real time",
+            flush=True,
+        )
     return {
         "steps": steps,
         "floor_x_real_time": floor,
+        "bound_x_real_time": bound,
         "rallypoint_x_real_time": rp,
         "ratio_of_medians": statistics.median(rp) / statistics.median(floor),
+        "bound_ratio_of_medians": statistics.median(bound) / statistics.median(floor),
+        # Each run against the floor run just before it: robust to the host's drift between
+        # runs, which moves the medians of the sides apart.
+        "median_of_run_ratios": statistics.median(r / f for r, f in zip(rp, floor, strict=True)),
+        "bound_median_of_run_ratios": statistics.median(
+            b / f for b, f in zip(bound, floor, strict=True)
+        ),
+        "cpu_ms_per_step": cpu,
         "target": 0.8,
+        "note": "bound: the floor with real records, the wire checks and the maths "
+        "(bench/floor_bound.py), the least a Python fleet with these checks does",
     }
 
 
@@ -174,6 +196,11 @@ def main() -> None:
     p.add_argument("--lockstep-steps", type=int, default=3000)
     p.add_argument("--repeats", type=int, default=2, help="lockstep pairs")
     p.add_argument("--no-sweep", action="store_true")
+    p.add_argument(
+        "--parts",
+        default="lockstep,latency,realtime,sweep",
+        help="comma list of the parts to run: lockstep (a), realtime (b), latency (c), sweep (d)",
+    )
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "hotpath_fleet.json")
     args = p.parse_args()
     from rallypoint.fleet.launcher import MESH_MAX
@@ -184,25 +211,30 @@ def main() -> None:
         "nproc": os.cpu_count(),
         "load": {"start": _load()},
     }
-    doc["lockstep"] = lockstep(args.lockstep_steps, args.repeats, MESH_MAX)
-    doc["load"]["after_lockstep"] = _load()
-    doc["loop_latency"] = latency(2 * args.duration)
-    doc["load"]["after_latency"] = _load()
-    sizes = [int(a) for a in args.sizes.split(",")]
-    doc["realtime_ring_50hz"] = realtime(sizes, args.duration, MESH_MAX)
-    doc["load"]["after_realtime"] = _load()
-    if not args.no_sweep:
+    parts = set(args.parts.split(","))
+    unknown = parts - {"lockstep", "latency", "realtime", "sweep"}
+    if unknown:
+        p.error(f"--parts: unknown {sorted(unknown)}")
+    ratios: dict[str, Any] = {}
+    if "lockstep" in parts:
+        doc["lockstep"] = lockstep(args.lockstep_steps, args.repeats, MESH_MAX)
+        doc["load"]["after_lockstep"] = _load()
+        ratios["lockstep_rallypoint_over_floor"] = doc["lockstep"]["ratio_of_medians"]
+        ratios["lockstep_bound_over_floor"] = doc["lockstep"]["bound_ratio_of_medians"]
+    if "latency" in parts:
+        doc["loop_latency"] = lat = latency(2 * args.duration)
+        doc["load"]["after_latency"] = _load()
+        ratios["loop_latency_pair_p50_over_paced_rtt"] = lat["pair"]["p50_over_paced_rtt"]
+        ratios["loop_latency_paper5_p50_over_paced_rtt"] = lat["paper_5"]["p50_over_paced_rtt"]
+    if "realtime" in parts:
+        sizes = [int(a) for a in args.sizes.split(",")]
+        doc["realtime_ring_50hz"] = rt = realtime(sizes, args.duration, MESH_MAX)
+        doc["load"]["after_realtime"] = _load()
+        ratios["realtime_largest_n_rallypoint_over_floor"] = rt["ratio"]
+    if "sweep" in parts and not args.no_sweep:
         doc["sweep_4x4"] = sweep()
         doc["load"]["after_sweep"] = _load()
-    rt = doc["realtime_ring_50hz"]
-    doc["ratios"] = {
-        "lockstep_rallypoint_over_floor": doc["lockstep"]["ratio_of_medians"],
-        "realtime_largest_n_rallypoint_over_floor": rt["ratio"],
-        "loop_latency_pair_p50_over_paced_rtt": doc["loop_latency"]["pair"]["p50_over_paced_rtt"],
-        "loop_latency_paper5_p50_over_paced_rtt": doc["loop_latency"]["paper_5"][
-            "p50_over_paced_rtt"
-        ],
-    }
+    doc["ratios"] = ratios
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
     print(json.dumps(doc["ratios"], indent=1))

@@ -10,7 +10,8 @@ run's start and end). This reads every thread's CPU (/proc/<pid>/task/*/stat) of
 process of a running ring of N at 50 Hz, twice, ``--window`` s apart, ``--warm`` s after the
 start: the same window for rallypoint (``rallypoint up configs/ring-20.toml --vehicles N``)
 and for the floor (bench/floor_bench.py's ring), interleaved when ``--repeats`` > 1; with
-``--base-src`` also an older rallypoint tree (``PYTHONPATH``). Per role (vehicle, physics,
+``--base-src`` also an older rallypoint tree (``PYTHONPATH``), with ``--bound`` the floor
+with the wire checks and the maths (bench/floor_bound.py). Per role (vehicle, physics,
 the launcher or the floor's parent, which routes above MESH_MAX) it reports % of a core per
 process and per zenoh thread name (rx-0 runs the vehicles' callbacks and their steps).
 
@@ -136,6 +137,11 @@ def main() -> None:
     p.add_argument("--window", type=float, default=6.0, help="s between the two readings")
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--base-src", type=Path, help="an older rallypoint src to compare with")
+    p.add_argument(
+        "--bound",
+        action="store_true",
+        help="also the floor with the wire checks and the maths (floor_bench.py --work bound)",
+    )
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "steady_cpu.json")
     args = p.parse_args()
     n, duration = args.vehicles, args.warm + args.window + 4.0
@@ -151,6 +157,9 @@ def main() -> None:
             ("rallypoint", up, dict(os.environ)),
             ("floor", floor, dict(os.environ)),
         ]
+        if args.bound:
+            bound = [*floor[:-1], str(Path(tmp) / "bound.json"), "--work", "bound"]
+            sides.append(("bound", bound, dict(os.environ)))
         if args.base_src is not None:
             base_env = {**os.environ, "PYTHONPATH": str(args.base_src.resolve())}
             sides.append(("base", up, base_env))
@@ -175,6 +184,7 @@ def main() -> None:
         "runs": runs,
         "vehicle_pct_core_median": vehicle,
         "vehicle_ratio_to_floor": vehicle["rallypoint"] / vehicle["floor"],
+        "vehicle_ratios_to_floor": {k: v / vehicle["floor"] for k, v in vehicle.items()},
         "vehicle_rss_mb_median": rss,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -52,14 +52,14 @@ def test_model_bench_quick(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("pattern", ["two", "one"])
-def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str) -> None:
+@pytest.mark.parametrize(("pattern", "work"), [("two", "none"), ("one", "none"), ("two", "bound")])
+def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str, work: str) -> None:
     out = tmp_path / "floor.json"
     subprocess.run(
         # --mesh-max 8: the 10-vehicle ring goes through a router, the 5-vehicle paper
         # graph is meshed, so both of the launcher's topologies are exercised. "one": the
         # physics takes estimate[k+1] as control[k] (issue 14 part 3's pattern), so every
-        # step must still be counted exactly once.
+        # step must still be counted exactly once; "bound" decodes, checks and computes.
         [
             sys.executable,
             str(REPO / "bench" / "floor_bench.py"),
@@ -68,6 +68,8 @@ def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str) -> No
             "8",
             "--pattern",
             pattern,
+            "--work",
+            work,
             "--out",
             str(out),
         ],
@@ -76,8 +78,10 @@ def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str) -> No
         timeout=300,
     )
     doc = json.loads(out.read_text())
-    assert doc["pattern"] == pattern
+    assert (doc["pattern"], doc["work"]) == (pattern, work)
     lock = doc["lockstep"]
+    # bound: real records that every control passed the physics' checks (none rejected)
+    assert lock["physics_rejects"] == 0
     assert lock["topology"] == "mesh" and lock["vehicles"] == 5 and lock["steps"] == 500
     assert lock["steps_per_s"] > 0 and lock["cpu_ms_per_step_total"] > 0
     (ring,) = doc["realtime"]
