@@ -243,9 +243,13 @@ def run_physics(spec: dict[str, Any]) -> None:
                     return
             late.sort()
             p99_ms = 1e3 * late[int(0.99 * len(late))]
-            emit("done", misses=misses, counted=counted, wake_late_p99_ms=p99_ms)
-            if plant.rejects:
-                print(f"physics: {plant.rejects} controls rejected", file=sys.stderr)
+            emit(
+                "done",
+                misses=misses,
+                counted=counted,
+                wake_late_p99_ms=p99_ms,
+                rejects=plant.rejects,
+            )
         child.idle()  # stay alive so the parent can read this process's CPU
     finally:
         child.close()
@@ -309,6 +313,8 @@ def run_vehicle(spec: dict[str, Any]) -> None:
         vehicle.estimate.put(vehicle.first_estimate())  # neighbours are subscribed now
         vehicle.begin()
         child.idle()
+        if getattr(vehicle, "rejects", 0):  # the bound's checks: an honest fleet has none
+            print(f"vehicle-{vid}: {vehicle.rejects} inputs rejected", file=sys.stderr)
     finally:
         child.close()
 
@@ -456,6 +462,7 @@ def run_fleet(
         "cpu_physics_pct": 100 * cpu["physics"] / wall,
         "cpu_router_pct": 100 * own / wall if routed else None,
         "physics_wake_late_p99_ms": done["wake_late_p99_ms"],
+        "physics_rejects": done.get("rejects", 0),
     }
 
 
@@ -496,7 +503,7 @@ def main() -> None:
 
 def bench(args: argparse.Namespace) -> None:
     """Run both benchmarks, print the table, write the JSON."""
-    from rallypoint.fleet.launcher import MESH_MAX
+    from rallypoint.fleet.zenoh_plan import MESH_MAX
 
     mesh_max = MESH_MAX if args.mesh_max is None else args.mesh_max
     steps = 500 if args.quick else args.lockstep_steps

@@ -5,9 +5,10 @@ processes and computes nothing. This module's roles move the same messages as re
 records (docs/wire.md) and do, per message and per step, only what no correct fleet can
 leave out:
 
-- a **vehicle** decodes each input once (``wire.fast``), checks its stamp against its own
-  step (runtime/trust.py's rule) and its values against the run's bound, keeps the step's
-  inputs in a dict, and when they are complete runs the plain-float kernel
+- a **vehicle** decodes each input once (``wire.fast``), checks its stamp against the step
+  it is at (runtime/trust.py's slack; with no clock of its own, the newer of its next step
+  and the newest sensor stamp, the physics' clock) and its values against the run's bound,
+  keeps the step's inputs in a dict, and when they are complete runs the plain-float kernel
   (:class:`VehicleKernel`: relative sums, control, observer step; docs/algorithm.md §3–§6)
   and packs its control and estimate;
 - the **physics** decodes each control, checks its vehicle id against the key, its stamp
@@ -30,6 +31,7 @@ from typing import Any
 import zenoh
 
 from rallypoint.model.vehicle_kernel import VehicleKernel
+from rallypoint.runtime.trust import STAMP_AHEAD
 from rallypoint.wire.fast import (
     control_fields,
     estimate_fields,
@@ -39,8 +41,6 @@ from rallypoint.wire.fast import (
     sensor_fields,
 )
 
-#: the stamp slack a receiver allows (runtime/trust.py's STAMP_AHEAD)
-AHEAD = 2
 BOUND = 1e6
 TS = 0.01
 
@@ -76,6 +76,7 @@ class BoundVehicle:
         self.lock = threading.Lock()
         self.inputs: dict[int, dict[int, Any]] = {}
         self.next_k, self.steps, self.need, self.started = 0, steps, len(nbrs) + 1, False
+        self.sensor_k = 0  # the newest sensor stamp taken: the physics' clock, as seen here
         self.rejects = 0
         self.control = child.pub(f"{p}/vehicle/{vid}/control")
         self.estimate = child.pub(f"{p}/vehicle/{vid}/estimate")
@@ -94,14 +95,15 @@ class BoundVehicle:
 
     def on_sensor(self, sample: zenoh.Sample) -> None:
         k, _t, yr = sensor_fields(sample.payload.to_bytes())
-        if k > self.next_k + AHEAD or not -BOUND <= yr <= BOUND:
+        if k > max(self.next_k, self.sensor_k) + STAMP_AHEAD or not -BOUND <= yr <= BOUND:
             self.rejects += 1
             return
+        self.sensor_k = max(self.sensor_k, k)
         self.arrive(k, 0, yr)
 
     def on_estimate(self, j: int, sample: zenoh.Sample) -> None:
         m = estimate_fields(sample.payload.to_bytes(), j)
-        if m.k > self.next_k + AHEAD:
+        if m.k > max(self.next_k, self.sensor_k) + STAMP_AHEAD:
             self.rejects += 1
             return
         for x in (m.x, m.v, m.u, *m.z):
@@ -160,7 +162,7 @@ class BoundPlant:
         vehicle, k, _t, u = control_fields(sample.payload.to_bytes())
         if (
             vehicle != self.ids.get(str(sample.key_expr), 0)
-            or k > self.at + AHEAD
+            or k > self.at + STAMP_AHEAD
             or not -BOUND <= u <= BOUND
         ):
             self.rejects += 1

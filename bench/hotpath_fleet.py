@@ -80,8 +80,8 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
         "rallypoint_x_real_time": rp,
         "ratio_of_medians": statistics.median(rp) / statistics.median(floor),
         "bound_ratio_of_medians": statistics.median(bound) / statistics.median(floor),
-        # Each run against the floor run just before it: robust to the host's drift between
-        # runs, which moves the medians of the sides apart.
+        # Each triple's run against that triple's floor run (started a minute or less before
+        # it): robust to the host's drift between triples, which moves the sides' medians apart.
         "median_of_run_ratios": statistics.median(r / f for r, f in zip(rp, floor, strict=True)),
         "bound_median_of_run_ratios": statistics.median(
             b / f for b, f in zip(bound, floor, strict=True)
@@ -203,7 +203,7 @@ def main() -> None:
     )
     p.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "hotpath_fleet.json")
     args = p.parse_args()
-    from rallypoint.fleet.launcher import MESH_MAX
+    from rallypoint.fleet.zenoh_plan import MESH_MAX
 
     doc: dict[str, Any] = {
         "command": " ".join(["bench/hotpath_fleet.py", *sys.argv[1:]]),

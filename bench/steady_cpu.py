@@ -167,6 +167,9 @@ def main() -> None:
         for _ in range(args.repeats):
             for name, cmd, env in sides:
                 row = measure(cmd, env, args.warm, args.window)
+                if "--out" in cmd:  # a floor side: its own JSON has the ring's miss rate
+                    done = json.loads(Path(cmd[cmd.index("--out") + 1]).read_text())
+                    row["miss_rate"] = done["realtime"][0]["miss_rate"]
                 runs[name].append(row)
                 each = row.get("vehicle", {}).get("pct_core_each")
                 print(f"{name}: vehicle {each} % of a core each; load {row['load_before']}")

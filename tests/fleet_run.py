@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from rallypoint.report.verdict import HOST_MISS_LIMIT
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -102,17 +104,14 @@ def skip_if_host_overloaded(summary: dict[str, Any]) -> None:
         pytest.skip(str(summary.get("verdict_reason")))
 
 
-#: a realtime run's miss rate above which the host, not the fleet, set its timing
-HOST_STRUGGLED_MISS_RATE = 0.05
-
-
 def the_fault(summary: dict[str, Any], process: str) -> dict[str, Any]:
     """The one fault a realtime test injected into ``process``, from summary.json.
 
     A loaded host can starve an untouched process past its Zenoh lease, and the launcher
     then reports it too (hung, respawned or left behind). Such a run cannot show what the
-    test is about: the test is skipped naming the extra faults, never passed. Extra faults
-    on a host that kept time fail the test, listed in full.
+    test is about: the test is skipped naming the extra faults, never passed. Any other
+    extra fault fails the test, listed in full: one on a host that kept time, a death, and
+    any further fault of ``process`` itself (a respawn that hangs is the test's business).
     """
     faults: list[dict[str, Any]] = summary["faults"]
     mine = next((f for f in faults if f["process"] == process), None)
@@ -120,10 +119,13 @@ def the_fault(summary: dict[str, Any], process: str) -> dict[str, Any]:
     extra = [f for f in faults if f is not mine]
     if extra:
         rate = float(summary.get("deadline_miss_rate") or 0.0)
-        struggled = rate > HOST_STRUGGLED_MISS_RATE
+        struggled = rate > HOST_MISS_LIMIT
         starved = all(
-            "host overloaded" in f["what"]
-            or (struggled and f["what"].startswith(("hung", "liveliness lost")))
+            f["process"] != process
+            and (
+                "host overloaded" in f["what"]
+                or (struggled and f["what"].startswith(("hung", "liveliness lost")))
+            )
             for f in extra
         )
         listed = "; ".join(f"{f['process']} {f['what']}: {f['action']}" for f in extra)

@@ -88,7 +88,7 @@ def test_floor_bench_quick_counts_every_step(tmp_path: Path, pattern: str, work:
     assert ring["topology"] == "router" and ring["vehicles"] == 10
     # 3 s at 50 Hz, the first second not counted: 100 steps for each of 10 vehicles.
     assert ring["counted"] == 10 * 100
-    assert 0 <= ring["misses"] <= ring["counted"]
+    assert 0 <= ring["misses"] <= ring["counted"] and ring["physics_rejects"] == 0
     assert ring["cpu_router_pct"] is not None and ring["cpu_router_pct"] > 0
 
 

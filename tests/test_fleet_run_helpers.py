@@ -28,37 +28,29 @@ def test_no_fault_on_the_process_fails() -> None:
         the_fault(_summary(_fault("vehicle-2", "killed by SIGKILL")), "vehicle-3")
 
 
-def test_another_process_starved_on_a_struggling_host_skips_naming_it() -> None:
-    s = _summary(
-        _fault("vehicle-3", "killed by SIGKILL"),
-        _fault("vehicle-1", "hung (liveliness lost, still running)"),
-        rate=0.12,
-    )
-    with pytest.raises(pytest.skip.Exception, match=r"12\.0 % .*vehicle-1 hung"):
-        the_fault(s, "vehicle-3")
+HUNG = "hung (liveliness lost, still running)"
+HOST = "lost the launcher (links timed out) — host overloaded"
 
 
-def test_a_fault_the_launcher_calls_the_host_s_skips_at_any_miss_rate() -> None:
-    lost = _fault("physics", "lost the launcher (links timed out) — host overloaded", "stop")
-    with pytest.raises(pytest.skip.Exception):
-        the_fault(_summary(_fault("vehicle-3", "killed by SIGKILL"), lost), "vehicle-3")
-
-
-def test_an_extra_hang_on_a_host_that_kept_time_fails_listing_it() -> None:
-    s = _summary(
-        _fault("vehicle-3", "killed by SIGKILL"),
-        _fault("vehicle-1", "hung (liveliness lost, still running)"),
-        rate=0.01,
-    )
-    with pytest.raises(AssertionError, match="beyond the one on vehicle-3: vehicle-1 hung"):
-        the_fault(s, "vehicle-3")
-
-
-def test_an_extra_death_fails_even_on_a_struggling_host() -> None:
-    s = _summary(
-        _fault("vehicle-3", "killed by SIGKILL"),
-        _fault("vehicle-4", "exited with code 1"),
-        rate=0.3,
-    )
-    with pytest.raises(AssertionError, match="vehicle-4 exited with code 1"):
+@pytest.mark.parametrize(
+    ("extra", "rate", "outcome", "match"),
+    [
+        # another process starved past its lease on a struggling host: the host's, skipped
+        (_fault("vehicle-1", HUNG), 0.12, pytest.skip.Exception, r"12\.0 % .*vehicle-1 hung"),
+        # a fault the launcher itself calls the host's: skipped at any miss rate
+        (_fault("physics", HOST, "stop"), 0.0, pytest.skip.Exception, "physics lost the launcher"),
+        # the same hang on a host that kept time: a real fault, listed
+        (_fault("vehicle-1", HUNG), 0.01, AssertionError, "beyond the one on vehicle-3: vehicle-1"),
+        # a death is never the host's, however loaded
+        (_fault("vehicle-4", "exited with code 1"), 0.3, AssertionError, "vehicle-4 exited"),
+        # a second fault of the process under test is the test's business, however loaded
+        (_fault("vehicle-3", HUNG), 0.3, AssertionError, "beyond the one on vehicle-3: vehicle-3"),
+    ],
+    ids=["starved-skips", "host-skips", "hang-fails", "death-fails", "own-hang-fails"],
+)
+def test_a_fault_beyond_the_injected_one_skips_only_when_it_is_the_host_s(
+    extra: dict[str, Any], rate: float, outcome: type[BaseException], match: str
+) -> None:
+    s = _summary(_fault("vehicle-3", "killed by SIGKILL"), extra, rate=rate)
+    with pytest.raises(outcome, match=match):
         the_fault(s, "vehicle-3")

@@ -266,11 +266,7 @@ def test_realtime_node_that_falls_periods_behind_skips_to_the_current_step(
         await rig.inputs(0, inputs)
         await rig.until(rig.t(1))
         # Step 1's inputs are queued, then the host does not run the node for 3.5 periods.
-        rig.sensor(1, inputs.yr[1])
-        for msg in inputs.at(1).values():
-            rig.estimate(msg)
-        rig.clock.stall(3.5 * TS)
-        await rig.settle()
+        await rig.stalled_with(1, inputs, 3.5)
         # It skipped to step 4, carrying ê[1] open loop with u[0] held (ε = 0), and told
         # its neighbours with one estimate stamped 4.
         est4 = ests[1]
@@ -340,13 +336,16 @@ def test_realtime_a_late_start_counts_its_lost_periods_as_skipped_unless_respawn
     async def scenario(rig: Rig) -> None:
         await rig.start_late(3.5)
         assert [m.k for m in rig.estimates] == [0, 3]  # joined at the current step
-        for k in (3, 4, 5):
-            await rig.inputs(k, inputs)
-            await rig.until(rig.t(k + 1))
+        await rig.inputs(3, inputs)
+        await rig.until(rig.t(4))
+        # After the join a period lapses as any would: step 4's inputs are queued, and the
+        # host does not run the node until step 5's period. That skip counts either way.
+        await rig.stalled_with(4, inputs, 1.5)
+        await rig.inputs(5, inputs)
         h = await rig.finish()
-        assert rig.control_ks() == [3, 4, 5]
+        assert rig.control_ks() == [3, 5]
         assert h.extra["first_step"] == 3
-        assert h.extra["skipped_steps"] == (0 if respawned else 3)
+        assert h.extra["skipped_steps"] == (1 if respawned else 3 + 1)
 
     drive(monkeypatch, b, scenario)
 

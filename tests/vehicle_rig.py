@@ -202,6 +202,14 @@ class Rig:
     def raw_estimate(self, on: int, payload: bytes) -> None:
         self._est[on].put(payload)
 
+    async def stalled_with(self, k: int, inputs: Inputs, periods: float) -> None:
+        """Step k's inputs are queued, then the host does not run the node for ``periods``."""
+        self.sensor(k, inputs.yr[k])
+        for msg in inputs.at(k).values():
+            self.estimate(msg)
+        self.clock.stall(periods * TS)
+        await self.settle()
+
     async def inputs(self, k: int, inputs: Inputs, skip: tuple[int, ...] = ()) -> None:
         """sensor[k] and every neighbour's estimate[k] but ``skip``'s, delivered."""
         self.sensor(k, inputs.yr[k])

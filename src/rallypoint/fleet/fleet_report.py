@@ -204,7 +204,8 @@ class FleetReport:
             # A step skipped because its period was over (an overloaded host) missed its
             # deadline as surely as one that finished late.
             misses += h.late_steps + int(e.get("skipped_steps") or 0)
-            steps_total += h.k
+            # A respawned vehicle's steps before its join are the outage's: in neither count.
+            steps_total += h.k - int(e.get("first_step") or 0)
             for link in h.links:
                 links[f"{link.peer}->{i}"] = {
                     "received": link.received,

@@ -37,14 +37,9 @@ from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_summary import summary_body
 from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.runs import launcher_fields
-from rallypoint.fleet.secure_launch import (
-    SecureFleet,
-    check_topology,
-    choose_mode,
-    external_router,
-    secure_fleet,
-)
+from rallypoint.fleet.secure_launch import SecureFleet
 from rallypoint.fleet.supervisor import Member, Supervisor
+from rallypoint.fleet.zenoh_plan import plan_zenoh, run_lease
 from rallypoint.model.reference import simulate_sampled
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import write_json
@@ -52,8 +47,7 @@ from rallypoint.report.verdict import judge
 from rallypoint.runtime.briefs import DashboardBrief, RunInfo
 from rallypoint.runtime.briefs import write_brief as _write_brief
 from rallypoint.runtime.fault_script import INCARNATION_ENV
-from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
-from rallypoint.runtime.session import ZenohNode, ZenohSettings, env_connect, env_mode
+from rallypoint.runtime.session import ZenohNode
 from rallypoint.runtime.tls import EXIT_CONFIG, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
 from rallypoint.scenario.resolve import Resolved
@@ -64,22 +58,13 @@ from rallypoint.wire.messages import (
     StopMsg,
 )
 
-#: Largest fleet meshed peer to peer by default; larger ones go through the launcher as router.
-#: Measured on 2 cores (docs/benchmarks.md, session 3): from 20 vehicles on, the router costs
-#: each vehicle 25 % less CPU than the mesh's N² links and even lowers the loop latency; at
-#: 10 the mesh is 10 % faster per loop, so the small fleets stay peer to peer.
-MESH_MAX = 12
-#: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
-#: how long the launcher tries the scenario's ``connect`` endpoints before it gives up
-CONNECT_TIMEOUT_MS = 5000
-#: lockstep Zenoh lease: how long a silent (starved, stopped) process keeps its links
-LOCKSTEP_LEASE_S = 10.0
 #: children exit on their own this long after the last step before they are signalled
 CLEAN_EXIT_S = 3.0
 #: a failed run waits this long for final health still in flight (a dead process sends none)
 FAILED_FINAL_S = 0.3
 #: a failed run signals a child this long after the stop, and each escalation as long again
 FAILED_GRACE_S = 0.5
+#: Tiny matrices only: BLAS thread pools would cost memory and spin CPU in every process.
 CHILD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
@@ -122,16 +107,14 @@ class Launcher:
             out=opts.out if opts.progress else None,
             sim_time=lambda: self.watch.newest_sim_time() if self.watch is not None else None,
             faults=self.scn.faults,
-            lease_s=self.scn.zenoh.lease
-            if self.scn.timing.clock == "realtime"
-            else max(self.scn.zenoh.lease, LOCKSTEP_LEASE_S),
+            lease_s=run_lease(self.scn),
             lockstep=self.scn.timing.clock == "lockstep",
             # a scripted hang lasts ``for`` simulated seconds: in realtime, wall = sim / scale
             hang_scale=1.0 / self.scn.timing.time_scale
             if self.scn.timing.clock == "realtime"
             else 1.0,
         )
-        self.secure: SecureFleet | None = None  # set by _zenoh() in mtls
+        self.secure: SecureFleet | None = None  # set from the Zenoh plan in mtls
         self.config_error = False  # a child refused its credentials: exit 2
         self.security = "none"
         self.rerun_sink = opts.rerun or self.scn.rerun.sink
@@ -142,78 +125,6 @@ class Launcher:
         )
 
     # --- set-up -------------------------------------------------------------------------
-
-    def _zenoh(self) -> tuple[ZenohSettings, dict[str, Any]]:
-        """The launcher's own Zenoh settings and the ones its children get.
-
-        With no ``connect`` endpoint (scenario, or ``RALLYPOINT_CONNECT``) the launcher is the
-        seed: it listens on a free loopback port and every child connects to it, listening
-        itself on an ephemeral loopback port so gossip can mesh the children directly.
-        With ``connect`` (e.g. a router on another host) everyone connects there instead.
-        """
-        z = self.scn.zenoh
-        # Lockstep has no deadline to miss: a process starved by a loaded host (or stopped
-        # for a while) must not lose its links, so the lease is long there.
-        lease = z.lease if self.scn.timing.clock == "realtime" else max(z.lease, LOCKSTEP_LEASE_S)
-        mode = env_mode() or z.mode
-        mode = "peer" if mode == "router" else mode
-        connect = env_connect() or tuple(z.connect)
-        listen = tuple(self.opts.listen) or tuple(z.listen)
-        security = choose_mode(self.opts.security or self.scn.security.mode, (*listen, *connect))
-        user_listen = bool(listen)
-        if not listen and not connect:
-            listen = (loopback_endpoint(free_tcp_port()),)
-        topology = self.opts.topology
-        self.security = security
-        if security == "mtls":
-            check_topology(topology)
-            topology = "router"
-        if topology == "auto":
-            topology = "mesh" if self.res.topology.n <= MESH_MAX else "router"
-        own_mode = mode
-        if topology == "router" and not connect:
-            # A full mesh of N+3 processes is (N+3)²/2 links, each with its own keep-alives
-            # and threads' work: measured, 50 peers could not even all come up on 2 cores.
-            own_mode, mode = "router", "client"
-        self.topology_used = topology if not connect else "external"
-        mine = ZenohSettings(
-            mode=own_mode,
-            listen=listen,
-            connect=connect,
-            multicast_scouting=z.multicast_scouting,
-            gossip=z.gossip,
-            lease_s=lease,
-            config_file=z.config_file or None,
-            # A router or seed nobody listens on must fail the run now, naming it, not
-            # after the whole ready timeout (Zenoh's peers otherwise retry in silence).
-            extra=(
-                {"connect/timeout_ms": CONNECT_TIMEOUT_MS, "connect/exit_on_failure": True}
-                if connect
-                else {}
-            ),
-        )
-        seeds = list(connect) or [
-            e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen
-        ]
-        child = {
-            "mode": mode,
-            "listen": ["tcp/127.0.0.1:0"] if mode == "peer" else [],
-            "connect": seeds,
-            "multicast_scouting": z.multicast_scouting,
-            "gossip": z.gossip,
-            "lease_s": lease,
-            "config_file": z.config_file or None,
-        }
-        self.seeds = seeds
-        if security == "mtls" and connect:
-            timeout = self.scn.security.connect_timeout
-            o = self.opts
-            return external_router(mine, connect, o.credentials, o.spawn, timeout), child
-        if security == "mtls":
-            self.secure = secure_fleet(self.res, self.fleet, listen, user_listen)
-            self.seeds = self.secure.connect
-            return self.secure.router_settings(mine), self.secure.child_zenoh(child)
-        return mine, child
 
     def _prepare(self, child_zenoh: dict[str, Any]) -> dict[str, Path]:
         t = self.scn.timing
@@ -376,7 +287,10 @@ class Launcher:
                 self.secure.scrub()  # no private key outlives the run on disk
 
     async def _run(self) -> LaunchResult:
-        mine, child_zenoh = self._zenoh()
+        plan = plan_zenoh(self.res, self.opts, self.fleet)
+        self.security, self.topology_used = plan.security, plan.topology_used
+        self.seeds, self.secure = plan.seeds, plan.secure
+        mine, child_zenoh = plan.mine, plan.child
         briefs = self._prepare(child_zenoh)
         security = self.secure.run_json() if self.secure else {"security": self.security}
         (self.run_dir / "run.json").write_text(

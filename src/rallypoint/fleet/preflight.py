@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.dashboard.sinks import SinkError, check_sink
-from rallypoint.fleet.launcher import MESH_MAX
 from rallypoint.fleet.machine import Machine, dir_problem, port_problem
+from rallypoint.fleet.zenoh_plan import MESH_MAX
 from rallypoint.report.design_checks import Check, design_checks
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.keys import ROLES
