@@ -18,7 +18,8 @@ loop. Each side runs in a fresh child interpreter:
   ``DirectSubscriber._on_zenoh_thread`` and the participant's reject counting, exactly
   the fleet's path from a Zenoh sample to the two published payloads (the puts and the
   participant are stand-ins: no network).
-- **floor**: bench/floor_bench.py's vehicle (the same inputs, no maths, no checks).
+- **floor**: the floor benchmark's vehicle (bench/floor_roles.py): the same inputs, no maths,
+  no checks.
 - **bound**: the least a Python vehicle with the same wire checks does: four fast-record
   decodes with the stamp, finite and bound checks, a dict of the step's inputs, the
   kernel (:class:`VehicleKernel`) and the two fast-record packs. No mailbox, link
@@ -179,7 +180,7 @@ def _child_rallypoint(clock: str, steps: int) -> dict[str, Any]:
 
 def _child_floor(steps: int) -> dict[str, Any]:
     sys.path.insert(0, str(REPO / "bench"))
-    import floor_bench
+    import floor_roles
 
     class Child:
         prefix = "c"
@@ -200,12 +201,12 @@ def _child_floor(steps: int) -> dict[str, Any]:
 
     child = Child()
     order = [2, 3, 5]
-    vehicle = floor_bench.Vehicle(child, 4, order, steps + 5)  # type: ignore[arg-type]
+    vehicle = floor_roles.Vehicle(child, 4, order, steps + 5)  # type: ignore[arg-type]
     vehicle.on_input(None)
     sensor_key, *est_keys = list(child.subs)
     samples = [
-        [_Sample(key, floor_bench.payload(k, 64)) for key in est_keys]
-        + [_Sample(sensor_key, floor_bench.payload(k, 32))]
+        [_Sample(key, floor_roles.payload(k, 64)) for key in est_keys]
+        + [_Sample(sensor_key, floor_roles.payload(k, 32))]
         for k in range(steps)
     ]
     subs = child.subs
