@@ -45,6 +45,7 @@ BOUND = 1e6
 TS = 0.01
 
 
+@functools.cache  # one design for every run of a benchmark (the parent resolves it once)
 def kernel_spec() -> dict[str, Any]:
     """paper-leaderless's sampled kernel as plain numbers, for the children (parent side)."""
     from dataclasses import asdict

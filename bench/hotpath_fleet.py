@@ -54,12 +54,10 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
     bound: list[float] = []
     cpu: dict[str, list[dict[str, float]]] = {"floor": [], "bound": []}
     for _ in range(repeats):
-        for work, speeds in (("none", floor), ("bound", bound)):
+        for side, work, speeds in (("floor", "none", floor), ("bound", "bound", bound)):
             row = floor_bench.run_fleet("paper", 5, steps, False, mesh_max, work=work)
             speeds.append(row["x_real_time_at_10ms"])
-            cpu["floor" if work == "none" else "bound"].append(
-                {k: v for k, v in row.items() if k.startswith("cpu_ms_per_step")}
-            )
+            cpu[side].append({k: v for k, v in row.items() if k.startswith("cpu_ms_per_step")})
         s = fleet_bench.up(
             "paper-leaderless.toml",
             "--clock",

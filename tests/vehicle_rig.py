@@ -159,23 +159,23 @@ class Rig:
         await asyncio.gather(self.task, return_exceptions=True)
         self.peers.close()
 
-    async def start(self, lead_s: float = 0.1) -> None:
-        """Step 0 due ``lead_s`` from now; returns once the node published estimate[0]."""
-        epoch_mono_ns = self.clock.ns + round(lead_s * 1e9)
+    async def _start_in(self, delay_ns: int) -> None:
+        """The run's start, step 0 due ``delay_ns`` from now (in the past if negative)."""
+        epoch_mono_ns = self.clock.ns + delay_ns
         self.epoch = epoch_mono_ns / 1e9
         start = StartMsg(epoch_mono_ns + self.clock.wall_offset_ns, 1.0, TS)
         self.peers.publisher(self.keys.start).put(encode(start))
         await self.settle()
+
+    async def start(self, lead_s: float = 0.1) -> None:
+        """Step 0 due ``lead_s`` from now; returns once the node published estimate[0]."""
+        await self._start_in(round(lead_s * 1e9))
         assert [m.k for m in self.estimates] == [0]
 
     async def start_late(self, periods_ago: float) -> None:
         """The run's start heard ``periods_ago`` sample periods after step 0 was due (a
         respawned vehicle, or a host that starved this one through the start)."""
-        epoch_mono_ns = self.clock.ns - round(periods_ago * TS * 1e9)
-        self.epoch = epoch_mono_ns / 1e9
-        start = StartMsg(epoch_mono_ns + self.clock.wall_offset_ns, 1.0, TS)
-        self.peers.publisher(self.keys.start).put(encode(start))
-        await self.settle()
+        await self._start_in(-round(periods_ago * TS * 1e9))
 
     def t(self, k: float) -> float:
         """Loop time of t_k (a fractional k for an instant inside a period)."""

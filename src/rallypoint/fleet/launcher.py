@@ -289,7 +289,7 @@ class Launcher:
     async def _run(self) -> LaunchResult:
         plan = plan_zenoh(self.res, self.opts, self.fleet)
         self.security, self.topology_used = plan.security, plan.topology_used
-        self.seeds, self.secure = plan.seeds, plan.secure
+        self.secure = plan.secure
         mine, child_zenoh = plan.mine, plan.child
         briefs = self._prepare(child_zenoh)
         security = self.secure.run_json() if self.secure else {"security": self.security}
@@ -297,7 +297,7 @@ class Launcher:
             json.dumps(
                 {
                     "fleet": self.fleet,
-                    "connect": self.seeds,
+                    "connect": plan.seeds,
                     **launcher_fields(self.scn),
                     **security,
                 }
