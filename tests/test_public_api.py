@@ -22,7 +22,7 @@ import pytest
 import rallypoint
 
 SRC = Path(rallypoint.__file__).resolve().parent
-PACKAGES = ("model", "wire", "scenario", "runtime", "report", "dashboard", "fleet", "sweep", "cli")
+PACKAGES = ("model", "wire", "plugin", "scenario", "runtime", "report", "dashboard", "fleet", "sweep", "cli")
 # A vehicle started from its brief never needs them (docs/runtime.md: the brief carries the
 # sampled matrices), and each costs resident memory in every one of N vehicle processes.
 HEAVY = ("numpy", "scipy", "matplotlib", "rerun")

@@ -1,0 +1,1 @@
+"""rallypoint.plugin: finding and checking the control law a scenario names."""
