@@ -27,9 +27,9 @@ rejects", reported before anything is spawned), then calls, for every vehicle i:
 
 and optionally
 
-``coast(vehicle, state, u) -> (share, state)``
-    a period the vehicle had to skip (realtime, an overloaded host): the physics kept
-    applying ``u``; the default keeps state and share unchanged;
+``coast(vehicle, state, u, k) -> (share, state)``
+    period k, which the vehicle had to skip (realtime, an overloaded host): the physics
+    kept applying ``u``; without it the state and the share stay as they were;
 ``counters(state) -> Mapping[str, int]``
     the law's own counts, reported in the vehicle's health;
 ``design(fleet) -> Mapping[str, Any]``

@@ -107,7 +107,9 @@ def load_law_class(ref: str, base_dir: Path | None = None) -> type:
         try:
             module = importlib.import_module(target)
         except ModuleNotFoundError as exc:
-            raise LawRefError("controller", "an importable module", f"no module {exc.name!r}")
+            raise LawRefError(
+                "controller", "an importable module", f"no module {exc.name!r}"
+            ) from exc
         except Exception as exc:
             raise LawRefError(
                 "controller", f"module {target} to import", f"{type(exc).__name__}: {exc}"[:300]
