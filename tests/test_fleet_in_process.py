@@ -9,6 +9,7 @@ transport. Every result is held against the centralised sampled reference (docs/
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
 import numpy as np
 import pytest
@@ -128,14 +129,16 @@ def test_garbage_at_the_transport_is_counted_and_changes_nothing() -> None:
 def test_an_exception_in_a_step_stops_the_fleet_loudly(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    real_step = VehicleNode._step
+    # A bug in the runtime's own step code (not the law's: a law's failure is one line,
+    # tests/test_law_failures.py): its traceback, printed once.
+    real_inputs = VehicleNode._inputs
 
-    def broken(self: VehicleNode, k: int, est: np.ndarray) -> tuple[float, np.ndarray, bool]:
+    def broken(self: VehicleNode, k: int) -> Any:
         if self.spec.id == 3 and k == 40:
             raise ZeroDivisionError("injected")
-        return real_step(self, k, est)
+        return real_inputs(self, k)
 
-    monkeypatch.setattr(VehicleNode, "_step", broken)
+    monkeypatch.setattr(VehicleNode, "_inputs", broken)
     res = _resolved("paper-leaderless", 2.0)
     with pytest.raises(RuntimeError, match="a node failed"):
         _run(res, timeout_s=30.0)

@@ -64,7 +64,8 @@ def brief(clock: str, steps: int, staleness: str = "hold") -> VehicleBrief:
     nz = len(base.observer0) - 2
     observer0 = [0.7, -0.3, *(0.25 * (i + 1) for i in range(nz))]
     run = replace(base.run, clock=clock, steps=steps)
-    return replace(base, run=run, observer0=observer0, staleness=staleness)
+    params = {**base.law_params, "staleness": staleness}  # the law reads its own policy
+    return replace(base, run=run, observer0=observer0, staleness=staleness, law_params=params)
 
 
 class Inputs:

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.model.law import LawError
+from rallypoint.model.law_reference import simulate_law
 from rallypoint.model.metrics import assess
 from rallypoint.model.reference import SimResult, simulate_sampled
+from rallypoint.model.stationary_law import vehicles_of
 from rallypoint.report.figures import write_run_figures
 from rallypoint.report.summary import json_safe, outcome_fields, write_json
 from rallypoint.scenario.resolve import Resolved, conventional_variant, resolve
@@ -43,8 +47,23 @@ def add_parser(sub: Any) -> None:
 
 
 def run_reference(res: Resolved) -> SimResult:
-    """The sampled reference run of a resolved scenario."""
+    """The sampled reference run of a resolved scenario: the vectorised paper law, or a user
+    law through the per-vehicle reference (:func:`rallypoint.model.law_reference.simulate_law`,
+    the calls every vehicle process makes). A user law breaking its contract raises
+    :class:`~rallypoint.model.law.LawError`."""
     t = res.scenario.timing
+    if res.user_law is not None:
+        leader = res.profile is not None
+        return simulate_law(
+            res.user_law,
+            vehicles_of(res.topology, res.law, res.initial, leader=leader),
+            res.law,
+            res.topology,
+            res.initial,
+            t.duration,
+            profile=res.profile,
+            record_every=t.record_every,
+        )
     return simulate_sampled(
         res.law,
         res.topology,
@@ -56,12 +75,16 @@ def run_reference(res: Resolved) -> SimResult:
 
 
 def summarise(res: Resolved, sim: SimResult, wall: float) -> dict[str, Any]:
-    """The summary.json body of one reference run."""
+    """The summary.json body of one reference run. A user law: ``controller`` is the
+    reference as written and ``law`` its class; the prediction is the law's own (None
+    without ``predict``: the verdict then rests on spread and speed alone)."""
     predicted = res.predicted_stop
     out = assess(sim.trajectory, res.tolerances, predicted)
+    user = res.user_law is not None
     return {
         "scenario": res.scenario.name,
-        "controller": res.design.controller.value,
+        "controller": res.scenario.controller if user else res.design.controller.value,
+        **({"law": res.law_name} if user else {}),
         "mode": "reference",
         "vehicles": res.topology.n,
         "sample_period": res.law.sample_period,
@@ -80,7 +103,11 @@ def run(args: argparse.Namespace) -> int:
     res = load_resolved(args.config, overrides)
     out_dir: Path = args.out or Path("runs") / f"{res.scenario.name}-simulate"
     t0 = time.perf_counter()
-    sim = run_reference(res)
+    try:
+        sim = run_reference(res)
+    except LawError as exc:  # the user law broke its contract: one line, as a dead vehicle
+        print(f"rallypoint simulate: error: {exc}", file=sys.stderr)
+        return 1
     summary = summarise(res, sim, time.perf_counter() - t0)
     compare = None
     if args.compare:
@@ -122,10 +149,16 @@ def render_summary(s: dict[str, Any], path: Path) -> str:
     """A short human-readable verdict."""
     pa = s["predicted_agreement"]
     lines = [
-        f"{s['scenario']} ({s['controller']}, N = {s['vehicles']}, {s['steps']} steps of "
+        f"{s['scenario']} ({s['controller']}"
+        + (f", law {s['law']}" if "law" in s else "")
+        + f", N = {s['vehicles']}, {s['steps']} steps of "
         f"{s['sample_period'] * 1e3:g} ms, {s['wall_time_s']:.2f} s wall)",
         f"  reached {s['reached_agreement']:.6f}"
-        + (f", predicted {pa:.6f} (error {s['stop_error']:.2e})" if pa is not None else "")
+        + (
+            f", predicted {pa:.6f} (error {s['stop_error']:.2e})"
+            if pa is not None
+            else (", no prediction" if "law" in s else "")
+        )
         + f"; spread {s['final_spread']:.2e}, max |v| {s['final_max_speed']:.2e}",
         f"  settling time {s['settling_time']:.2f} s"
         if s["settling_time"] is not None

@@ -13,6 +13,8 @@ import numpy as np
 
 from rallypoint.dashboard.facts import dashboard_facts
 from rallypoint.fleet import network_plan
+from rallypoint.model.stationary_law import params_of
+from rallypoint.plugin.law_loader import BUILTIN_LAWS
 from rallypoint.runtime.briefs import (
     DashboardBrief,
     GainsSpec,
@@ -24,7 +26,7 @@ from rallypoint.runtime.briefs import (
 from rallypoint.runtime.trust import value_bound
 from rallypoint.scenario.resolve import Resolved
 
-__all__ = ["build_briefs", "build_dashboard_brief", "run_value_bound"]
+__all__ = ["build_briefs", "build_dashboard_brief", "law_of", "run_value_bound"]
 
 
 def run_value_bound(res: Resolved) -> float:
@@ -42,12 +44,30 @@ def run_value_bound(res: Resolved) -> float:
     return value_bound([*plant[:, 0].tolist(), *steps], plant[:, 1].tolist(), z.tolist(), duration)
 
 
+def law_of(res: Resolved, staleness: str, aligned: dict[str, int]) -> tuple[str, dict[str, Any]]:
+    """The law every vehicle runs, as its brief names it: a user law's reference and its
+    ``[law]`` table, or a built-in law's class with the resolved sampled matrices."""
+    user_ref = getattr(res.scenario, "law_ref", None)
+    if user_ref:
+        return user_ref, dict(getattr(res.scenario, "law_params", {}))
+    params = params_of(
+        res.law,
+        staleness,
+        aligned_lag=aligned.get("aligned_lag", 0),
+        aligned_history=aligned.get("aligned_history", 0),
+    )
+    return BUILTIN_LAWS[res.scenario.controller], params
+
+
 def build_briefs(
     res: Resolved, run: RunInfo
 ) -> tuple[PhysicsBrief, list[VehicleBrief], LeaderBrief | None]:
     """Split a resolved scenario into what each process may know."""
     gains = GainsSpec.of(res.law)
     topo = res.topology
+    staleness = res.scenario.network.staleness
+    aligned = network_plan.aligned_fields(res.scenario.network, run.sample_period, run.clock)
+    law_ref, law_params = law_of(res, staleness, aligned)
     vehicles = [
         VehicleBrief(
             run=run,
@@ -59,8 +79,10 @@ def build_briefs(
             impair=network_plan.vehicle_links(
                 res.scenario, i + 1, [j + 1 for j in sorted(topo.neighbours(i))]
             ),
-            staleness=res.scenario.network.staleness,
-            **network_plan.aligned_fields(res.scenario.network, run.sample_period, run.clock),
+            staleness=staleness,
+            **aligned,
+            law_ref=law_ref,
+            law_params=law_params,
         )
         for i in range(topo.n)
     ]

@@ -271,6 +271,9 @@ def run_role(role: str, args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         return asyncio.run(_supervise(brief))
+    except BriefError as exc:  # e.g. the law the brief names cannot be loaded or built
+        print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
+        return 2
     except SessionError as exc:
         # Never run with zero peers: one line naming the endpoint and why, then exit.
         settings = brief.run.zenoh_settings()

@@ -75,6 +75,8 @@ def failed(checks: list[Check]) -> list[Check]:
 
 def sample_period_check(res: Resolved, limit: float | None = None) -> Check:
     """T_s against the largest stable sample period (``limit`` if already computed)."""
+    if res.user_law is not None:
+        return user_law_checks(res)[0]
     ts = res.law.sample_period
     limit = max_stable_sample_period(res.design) if limit is None else limit
     ratio = ts / limit if limit > 0 else math.inf
@@ -178,6 +180,8 @@ def delay_checks(
     ``up`` does): with no delay nothing is computed, and a small delay is tested directly
     (one eigenproblem) rather than searching for the whole margin.
     """
+    if res.user_law is not None:
+        return [user_law_checks(res)[1]]
     own = res.scenario.network.staleness
     if policies is None:
         policies = (own,) if quick else (own, *(p for p in STALENESS if p != own))
@@ -237,7 +241,7 @@ def settling_estimate(res: Resolved) -> dict[str, float] | None:
     ln(initial spread / criteria.spread) time constants for the spread to fall within the
     criteria, and at least :data:`MIN_TIME_CONSTANTS`.
     """
-    if res.design.controller is Controller.CONVENTIONAL:
+    if res.user_law is not None or res.design.controller is Controller.CONVENTIONAL:
         return None
     ts = res.law.sample_period
     stab = sampled_stability(res.design, ts)
@@ -264,6 +268,8 @@ def _radius(r: float) -> str:
 
 def duration_check(res: Resolved) -> Check:
     """``timing.duration`` against the settling estimate of :func:`settling_estimate`."""
+    if res.user_law is not None:
+        return user_law_checks(res)[2]
     duration = res.scenario.timing.duration
     est = settling_estimate(res)
     if est is None:
@@ -291,7 +297,11 @@ def design_checks(
     max_stable: float | None = None,
     quick: bool = False,
 ) -> list[Check]:
-    """T_s, delay and duration checks (what ``design`` prints and ``check`` starts with)."""
+    """T_s, delay and duration checks (what ``design`` prints and ``check`` starts with).
+
+    A user law: :func:`user_law_checks` (the paper law's analyses do not apply)."""
+    if res.user_law is not None:
+        return user_law_checks(res)
     return [
         sample_period_check(res, max_stable),
         *delay_checks(res, margins=margins, quick=quick),
@@ -300,11 +310,51 @@ def design_checks(
     ]
 
 
+NOT_FOR_USER_LAW = "not computed for a user law"
+
+
+def user_law_checks(res: Resolved) -> list[Check]:
+    """A user law's maths checks: the largest stable T_s, the delay margins, the settling
+    estimate and the N−1 table are the paper law's, so each says it was not computed
+    (status ok, the numbers that are known in its data)."""
+    ts = res.law.sample_period
+    worst = worst_delay_s(res)
+    need = math.ceil(worst / ts - 1e-9) if worst > 0 else 0
+    duration = res.scenario.timing.duration
+    checks = [
+        Check(
+            "sample period",
+            "ok",
+            f"T_s = {ts * 1e3:g} ms; the largest stable T_s is {NOT_FOR_USER_LAW}",
+            {"sample_period": ts, "max_stable_sample_period": None},
+        ),
+        Check(
+            "delay",
+            "ok",
+            f"worst delay {worst * 1e3:g} ms = {_periods(need)} of T_s = {ts * 1e3:g} ms; "
+            f"the delay margin is {NOT_FOR_USER_LAW}",
+            {"worst_delay_s": worst, "delay_periods": need, "sample_period": ts},
+        ),
+        Check(
+            "duration",
+            "ok",
+            f"timing.duration = {duration:g} s; the settling estimate is {NOT_FOR_USER_LAW}",
+            {"duration": duration},
+        ),
+    ]
+    if res.scenario.supervision.vehicle == "continue":
+        checks.append(
+            Check("continue", "ok", f"the N−1 table (who the fleet survives) is {NOT_FOR_USER_LAW}")
+        )
+    return checks
+
+
 def continue_refusals(res: Resolved) -> dict[str, str]:
     """``[supervision] vehicle = "continue"``: vehicle name -> why the fleet cannot go on
     without it, from the N−1 table (docs/algorithm-notes.md "Losing a vehicle (N−1)"):
-    every loss whose verdict is not ``ok``. Empty for other policies."""
-    if res.scenario.supervision.vehicle != "continue":
+    every loss whose verdict is not ``ok``. Empty for other policies, and for a user law
+    (the N−1 table checks the paper law's gains: nothing is known to refuse)."""
+    if res.scenario.supervision.vehicle != "continue" or res.user_law is not None:
         return {}
     if res.topology.n < 3:
         return {f"vehicle-{i + 1}": "a lone survivor has no graph" for i in range(res.topology.n)}

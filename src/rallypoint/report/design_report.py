@@ -17,7 +17,8 @@ from rallypoint.model.margins import (
 )
 from rallypoint.model.vehicle_loss import N_MINUS_1_AUTO_LIMIT, n_minus_1
 from rallypoint.runtime.impairment import periods
-from rallypoint.scenario.resolve import Resolved
+from rallypoint.scenario.errors import ConfigError
+from rallypoint.scenario.resolve import Resolved, fleet_facts
 from rallypoint.scenario.schema import NetworkSpec
 
 #: Above this many vehicles the JSON carries only the spectra's extremes.
@@ -57,7 +58,7 @@ def delayed_stop_points(
     """Where the leaderless fleet stops with every neighbour estimate ``delay_periods`` old,
     per staleness policy (docs/algorithm.md §6); None for other controllers or fleets too
     large for the sparse solve."""
-    if res.design.controller is not Controller.LEADERLESS:
+    if res.user_law is not None or res.design.controller is not Controller.LEADERLESS:
         return None
     if res.topology.n * (5 + res.design.nz + 2 * delay_periods) > DELAYED_STOP_LIMIT:
         return None
@@ -83,8 +84,9 @@ def _margins(res: Resolved, ts: float) -> dict[str, int | None]:
 
 def n_minus_1_rows(res: Resolved) -> list[dict[str, Any]] | None:
     """The N−1 table (docs/algorithm-notes.md, "Losing a vehicle (N−1)"): one row per lost
-    vehicle, the existing gains checked on the survivors' graph; None for N < 3."""
-    if res.topology.n < 3:
+    vehicle, the existing gains checked on the survivors' graph; None for N < 3 and for a
+    user law (the table checks the paper law's gains)."""
+    if res.topology.n < 3 or res.user_law is not None:
         return None
     rows = n_minus_1(res.design, res.topology, res.law, res.initial)
     return [{**asdict(r), "cut_off": list(r.cut_off), "verdict": r.verdict.value} for r in rows]
@@ -96,8 +98,11 @@ def design_report(
     """A JSON-able description of the design (the `rallypoint design --json` document).
 
     ``with_n_minus_1``: True computes the N−1 table, None only for N ≤ N_MINUS_1_AUTO_LIMIT
-    (what `design` does unless asked), False never (`n_minus_1` is then None).
+    (what `design` does unless asked), False never (`n_minus_1` is then None). A user law:
+    :func:`user_law_report` (its reference, parameters and hooks; nothing certified).
     """
+    if res.user_law is not None:
+        return user_law_report(res)
     d, spec, cert = res.design, res.design.spectra, res.design.certification
     ts = res.law.sample_period
     stab = sampled_stability(d, ts)
@@ -166,8 +171,151 @@ def design_report(
     return report
 
 
+def plain(value: Any) -> Any:
+    """A law hook's output as JSON-able data: mappings, lists, numbers, strings, booleans,
+    None; numpy arrays and scalars through ``tolist``, anything else as its ``repr``."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, dict) or hasattr(value, "items"):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    tolist = getattr(value, "tolist", None)
+    if callable(tolist):
+        return plain(tolist())
+    return repr(value)
+
+
+def law_design(res: Resolved) -> dict[str, Any] | None:
+    """A user law's ``design(fleet)`` as plain data, None without the hook. A hook that
+    raises, or returns no mapping, is a one-line ConfigError on ``controller``."""
+    law = res.user_law
+    hook = getattr(law, "design", None)
+    if law is None or hook is None:
+        return None
+    src, name = res.scenario.source, type(law).__name__
+    what = f"{name}.design(fleet) to return a mapping (docs/laws.md)"
+    try:
+        out = hook(fleet_facts(res)) if callable(hook) else hook
+    except Exception as exc:
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        raise ConfigError(src, "controller", what, text) from None
+    if not hasattr(out, "items"):
+        raise ConfigError(src, "controller", what, type(out).__name__)
+    design: dict[str, Any] = plain(out)
+    return design
+
+
+def user_law_report(res: Resolved) -> dict[str, Any]:
+    """The design report of a user law: the law (reference, class, shares, parameters and
+    its ``design`` hook's output), the fleet, the spectra of its graph and the law's own
+    prediction (``predicted_stop`` None: no prediction). The paper law's margins,
+    certification and N−1 table do not apply: their keys are None."""
+    law, scn = res.user_law, res.scenario
+    assert law is not None
+    spec = res.design.spectra
+    n = res.topology.n
+    full = spec.full and n <= FULL_SPECTRA_LIMIT
+    ts = res.law.sample_period
+    delay, plain_delay = fixed_delay(scn.network, ts)
+    predicted = _finite(res.predicted_stop)
+    return {
+        "scenario": scn.name,
+        "controller": scn.controller,
+        "law": {
+            "ref": scn.law_ref,
+            "class": res.law_name,
+            "shares": list(law.shares),
+            "params": plain(scn.law_params),
+            "design": law_design(res),
+            "predict": callable(getattr(law, "predict", None)),
+        },
+        "leader": res.profile is not None,
+        "vehicles": n,
+        "edges": len(res.topology.edges),
+        "absolute": [i + 1 for i, b in enumerate(res.topology.b) if b > 0],
+        "disturbance": {"shape": res.shape.name, "nz": res.shape.nz},
+        "gains": None,
+        "spectra": {
+            "lambda": [float(a) for a in spec.lam] if full else None,
+            "mu": [float(a) for a in spec.mu] if full else None,
+            "lambda2": spec.lambda2,
+            "lambdaN": spec.lambdaN,
+            "mu1": spec.mu1,
+            "muN": spec.muN,
+            "exhaustive": spec.full,
+        },
+        "certification": None,
+        "sample_period": ts,
+        "sampled_spectral_radius": None,
+        "max_stable_sample_period": None,
+        "delay_margin_periods": None,
+        "delay_margins": None,
+        "staleness": scn.network.staleness,
+        "configured_delay_periods": delay,
+        "configured_delay_is_fixed": plain_delay,
+        "predicted_agreement_delayed": None,
+        "predicted_stop": predicted,
+        "predicted_agreement": predicted,
+        "predicted_agreement_continuous": None,
+        "observer_free_agreement": None,
+        "n_minus_1": None,
+    }
+
+
+def _value_text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_value_text(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _labelled(label: str, rows: list[str]) -> list[str]:
+    """``rows`` under a 12-column label: the first beside it, the others below it."""
+    return [f"  {label if i == 0 else '':<12}{row}" for i, row in enumerate(rows)]
+
+
+def render_user_law(rep: dict[str, Any]) -> str:
+    """The human-readable report of :func:`user_law_report`."""
+    law, s = rep["law"], rep["spectra"]
+    lines = [
+        f"scenario {rep['scenario']}: user law {law['class']}, N = {rep['vehicles']}, "
+        f"{rep['edges']} edges, disturbance {rep['disturbance']['shape']}"
+        + (", with a leader" if rep["leader"] else ""),
+        *_labelled("law", [law["ref"], f"shares ({', '.join(law['shares'])})"]),
+    ]
+    params = [f"{k} = {_value_text(v)}" for k, v in law["params"].items()]
+    lines += _labelled("parameters", params or ["none ([law] is empty)"])
+    hook = law["design"]
+    if hook is None:
+        lines += _labelled("design", ["no design hook: the scenario's [law] gives its gains"])
+    else:
+        rows = [f"{k} = {_value_text(v)}" for k, v in hook.items()]
+        lines += _labelled("design", rows or ["the design hook returned nothing"])
+    lines += [
+        f"  spectra     lambda2 = {s['lambda2']:.6g}   lambdaN = {s['lambdaN']:.6g}   "
+        f"mu1 = {s['mu1']:.6g}   muN = {s['muN']:.6g}"
+        + ("" if s["exhaustive"] else "  (sparse extremes)"),
+        f"  sampling    T_s = {rep['sample_period'] * 1e3:g} ms; largest stable T_s, delay "
+        "margins, certification, N-1: not computed for a user law",
+    ]
+    pa = rep["predicted_stop"]
+    if pa is not None:
+        lines.append(f"  stop point  predicted stop: {pa:.6f} (the law's predict)")
+    elif law["predict"]:
+        lines.append("  stop point  predicted stop: no prediction (the law's predict gave none)")
+    else:
+        lines.append("  stop point  predicted stop: no prediction (the law has no predict)")
+    return "\n".join(lines)
+
+
 def render_design(rep: dict[str, Any]) -> str:
     """The human-readable table of a design report."""
+    if "law" in rep:
+        return render_user_law(rep)
     g, s, c = rep["gains"], rep["spectra"], rep["certification"]
     lines = [
         f"scenario {rep['scenario']}: {rep['controller']}, N = {rep['vehicles']}, "

@@ -188,6 +188,10 @@ class VehicleBrief:
     staleness: str = "hold"  # "hold" | "predict" | "aligned"
     aligned_history: int = 0  # aligned: stamps of own estimates kept (own_history.py)
     aligned_lag: int = 0  # aligned: consensus terms use neighbour stamps <= k - lag
+    #: the law this vehicle runs: "module:Name" or "/abs/path.py:Name" (docs/laws.md)
+    law_ref: str = ""
+    #: what the law is built with, ``Law(law_params)``
+    law_params: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

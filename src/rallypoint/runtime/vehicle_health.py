@@ -10,6 +10,7 @@ import sys
 from collections import deque
 from typing import TYPE_CHECKING
 
+from rallypoint.model.law import law_counters
 from rallypoint.runtime.clock import (
     LoopStats,
     finite_or_zero,
@@ -67,11 +68,11 @@ def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
         "sensor_missing": sc.missing,
         "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
         "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
-        "predicted_uses": self.predicted_uses,
+        **law_counters(self.law, self.state),
+        "law_failed_step": self.law_failed_step,
         "resent": self._part.resent if self._part is not None else 0,
         "conflicts": sum(self.box.counters(s).conflicts for s in self.sources)
         + sum(link.conflicts for link in self.links.values()),
-        "aligned_fallbacks": self.own.fallbacks,
         "skipped_steps": self.skipped_steps,
         "first_step": self.first_step,
         **{f"dropped_since:{j}": k for j, k in self.dropped.items()},

@@ -1,11 +1,15 @@
 """Vehicle i as a process: sense, read neighbours, compute, publish — every sample period.
 
-Step k (docs/algorithm.md §6): take sensor[k] and every neighbour's estimate stamped k (and the
-leader's reference for step k if b_i = 1 in leader-follower), compute the innovation and
-u_i[k] with :class:`rallypoint.model.vehicle_kernel.VehicleKernel` (the reference simulator's
-``SampledLaw`` matrices in plain floats: one law), publish control[k], propagate the
-observer, publish estimate[k+1]. The per-step messages travel as fast records, decoded once
-(:mod:`rallypoint.wire.fast`); a vehicle process never imports numpy.
+Step k (docs/algorithm.md §6): take sensor[k] and every neighbour's share stamped k (and the
+leader's reference for step k if the vehicle hears the leader), hand them to the vehicle's
+law (:mod:`rallypoint.model.law`: whichever the brief names, the paper's or a user's), publish
+control[k] and the share stamped k + 1 the law returned. The per-step messages travel as
+fast records, decoded once (:mod:`rallypoint.wire.fast`); a vehicle process never imports
+numpy (unless its law does).
+
+A law that raises or returns something that is not finite fails the run, once: the vehicle
+prints one line naming itself, the law and the step, stops stepping and exits 1; the rest of
+the fleet is stopped by the supervisor (``fail``), and everything written so far stays.
 
 The step runs on the zenoh thread that delivers its last missing input (under a lock): no
 asyncio hand-over sits on the control loop's critical path. Realtime: if some input is still
@@ -18,19 +22,29 @@ for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
+import sys
 import time
 from collections import deque
 from collections.abc import Callable
 from functools import partial
 
-from rallypoint.model.vehicle_kernel import Est
-from rallypoint.runtime.briefs import VehicleBrief
+from rallypoint.model.law import (
+    Heard,
+    Inputs,
+    Law,
+    LawError,
+    Share,
+    Vehicle,
+    check_step,
+    law_lag,
+)
+from rallypoint.plugin.law_loader import LawRefError, build_law
+from rallypoint.runtime.briefs import BriefError, VehicleBrief
 from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript, is_respawned
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
-from rallypoint.runtime.own_history import MARGIN_PERIODS, OwnHistory
 from rallypoint.runtime.participant import (
     Participant,
     first_done,
@@ -41,12 +55,13 @@ from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.runtime.vehicle_health import vehicle_health
 from rallypoint.wire.fast import (
-    EstimateFields,
-    estimate_fields,
+    estimate_shares,
     pack_control,
     pack_estimate,
+    pack_shares,
     reference_fields,
     sensor_fields,
+    share_fields,
 )
 from rallypoint.wire.messages import MembersMsg, Message
 
@@ -72,11 +87,47 @@ class VehicleNode:
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
-        self.kernel = spec.gains.kernel(spec.run.sample_period)
         self.neighbours = spec.neighbours
-        self.uses_leader = self.kernel.leader_follower and spec.b > 0
-        depth = max(8, spec.aligned_lag + 2)  # aligned reads k − L: keep the newer stamps too
-        self.box: NewestMailbox[float | EstimateFields] = NewestMailbox(depth=depth)
+        self.uses_leader = spec.run.has_leader and spec.b > 0
+        #: what the vehicle knows of itself, as its law is given it
+        self.vehicle = Vehicle(
+            id=spec.id,
+            neighbours=tuple((int(j), float(w)) for j, w in spec.neighbours),
+            b=float(spec.b),
+            sample_period=spec.run.sample_period,
+            g1=float(spec.gains.g1),
+            g2=float(spec.gains.g2),
+            leader=self.uses_leader,
+            nz=len(spec.gains.C_d),
+            estimate0=tuple(float(a) for a in spec.observer0),
+        )
+        try:
+            self.law: Law = build_law(spec.law_ref, spec.law_params)
+        except LawRefError as exc:
+            raise BriefError(f"vehicle {spec.id}: law {spec.law_ref!r}: {exc}") from None
+        self.law_name = type(self.law).__name__
+        self.share_width = len(self.law.shares)
+        #: a law sharing (x, v, u, ẑ) publishes estimate records, any other a shares record
+        self.estimate_layout = tuple(self.law.shares) == estimate_shares(self.share_width - 3)
+        self.lag = law_lag(self.law)
+        self._coast = getattr(self.law, "coast", None)
+        try:
+            share0, self.state = self.law.initial(self.vehicle)
+            why = check_step(0.0, tuple(share0), self.share_width)
+        except Exception as exc:
+            why = f"initial raised {type(exc).__name__}: {exc}"
+        if why is not None:
+            raise BriefError(
+                str(
+                    LawError(spec.id, self.law_name, 0, why.replace("returned", "initial returned"))
+                )
+            )
+        self.share: Share = tuple(share0)
+        #: the run-time failure of the law (LawError's line), once
+        self.law_failure: str | None = None
+        self.law_failed_step = -1
+        depth = max(8, self.lag + 2)  # a lagged read at k − L: keep the newer stamps too
+        self.box: NewestMailbox[float | Share] = NewestMailbox(depth=depth)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
         self.sources = (
@@ -91,9 +142,6 @@ class VehicleNode:
         self.stale_steps = 0
         self.skipped_steps = 0
         self.u_last = 0.0
-        self.predicted_uses = 0
-        self.aligned = spec.staleness == "aligned"
-        self.own = OwnHistory(spec.aligned_history or MARGIN_PERIODS if self.aligned else 1)
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
         self.script = FaultScript(spec.run.faults, f"vehicle-{spec.id}")
@@ -106,11 +154,10 @@ class VehicleNode:
             self.imp[src] = FaultInjector(params_from_dict(prm), seed, reorder_extra=ts)
         # Lockstep: every input goes through a link that admits stamps in order and applies
         # its faults per stamp, so the run is the same whatever order the transport kept.
-        self.links: dict[int, LockstepLink[float | EstimateFields]] = (
+        self.links: dict[int, LockstepLink[float | Share]] = (
             {s: LockstepLink(ts, self.imp.get(s)) for s in self.sources} if self.lockstep else {}
         )
         self._link_list = tuple(self.links.values())
-        self.est: Est = tuple(float(a) for a in spec.observer0)
         # Control-loop state, guarded by the participant's lock once running.
         self.next_k: int | None = None  # None until the start message
         self._armed_k = -1  # realtime: newest step with a deadline timer armed
@@ -133,10 +180,10 @@ class VehicleNode:
 
     def _on_estimate(self, j: int, payload: bytes, _key: str, now: int) -> None:
         """Neighbour j's estimate: j is bound at subscription, the record must name it."""
-        msg = estimate_fields(payload, j)
-        check_stamp("EstimateMsg", msg.k, self._step_now(now))
-        check_values("EstimateMsg", (msg.x, msg.v, msg.u, *msg.z), self.run.value_bound)
-        self._input(j, msg.k, msg, now)
+        k, share = share_fields(payload, j, self.share_width)
+        check_stamp("EstimateMsg", k, self._step_now(now))
+        check_values("EstimateMsg", share, self.run.value_bound)
+        self._input(j, k, share, now)
 
     def _on_reference(self, payload: bytes, _key: str, now: int) -> None:
         k, _t, x0 = reference_fields(payload)
@@ -177,7 +224,7 @@ class VehicleNode:
         clock = self.clock
         return k if self.lockstep or clock is None else max(k, clock.step_at(now))
 
-    def _input(self, source: int, k: int, value: float | EstimateFields, now: int) -> None:
+    def _input(self, source: int, k: int, value: float | Share, now: int) -> None:
         assert self._part is not None
         if k >= self.run.steps:
             return  # the run's last stamps feed no step: ignore them (and count nothing)
@@ -217,7 +264,7 @@ class VehicleNode:
             self._arm(nk)
 
     def _impaired(
-        self, imp: FaultInjector, source: int, k: int, value: float | EstimateFields, now: int
+        self, imp: FaultInjector, source: int, k: int, value: float | Share, now: int
     ) -> None:
         """Realtime, lock held: apply the link's faults, delays by timers (lockstep has its
         :class:`LockstepLink` per input)."""
@@ -230,7 +277,7 @@ class VehicleNode:
                     self._loop.call_later, wall, self._deliver_late, source, k, value
                 )
 
-    def _deliver_late(self, source: int, k: int, value: float | EstimateFields) -> None:
+    def _deliver_late(self, source: int, k: int, value: float | Share) -> None:
         assert self._part is not None
         with self._part.lock:
             self.box.put(source, k, value, time.monotonic_ns())
@@ -270,7 +317,12 @@ class VehicleNode:
 
     def _run_ready(self) -> None:
         """Run every step whose inputs are complete, the period not being over (lock held)."""
-        while self.next_k is not None and self.next_k < self.run.steps and self._ready(self.next_k):
+        while (
+            self.law_failure is None
+            and self.next_k is not None
+            and self.next_k < self.run.steps
+            and self._ready(self.next_k)
+        ):
             self._run_step(self.next_k)
 
     def _catch_up(self) -> None:
@@ -282,35 +334,55 @@ class VehicleNode:
         observer forward open loop with the control the physics has been holding, publishes
         that estimate so its neighbours are not kept waiting, and counts the skipped steps.
         """
-        if self.lockstep or self.clock is None or self.next_k is None:
+        if self.lockstep or self.clock is None or self.next_k is None or self.law_failure:
             return
         now_k = min(self.clock.step_at(), self.run.steps - 1)
         if now_k <= self.next_k:
             return
         assert self._put_estimate is not None
-        for s in range(self.next_k, now_k):
-            if self.aligned:  # the skipped stamps' estimates too
-                self.own.record(s, self.est)
-            self.est = self.kernel.observer_step(self.est, self.u_last, 0.0)
+        if self._coast is not None:
+            for s in range(self.next_k, now_k):
+                try:
+                    share, self.state = self._coast(self.vehicle, self.state, self.u_last, s)
+                except Exception as exc:
+                    self._law_failed(s, f"coast raised {type(exc).__name__}: {exc}")
+                    return
+                why = check_step(0.0, share, self.share_width)
+                if why is not None:
+                    self._law_failed(s, f"coast {why.removeprefix('returned ')}")
+                    return
+                self.share = share
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
-        self._put_estimate(self._estimate_payload(now_k, self.est, self.u_last))
+        self._put_estimate(self._share_payload(now_k, self.share))
 
     def _run_step(self, k: int) -> None:
         """Compute and publish step k (lock held)."""
+        if self.law_failure is not None:
+            return
         assert self._put_control is not None and self._put_estimate is not None
         assert self.stats is not None
         if self.script:
             self.script.check(k)
         t0 = time.monotonic_ns()
         self._release(k)
-        u, self.est, stale = self._step(k, self.est)
-        self.u_last = u
+        inputs, stale = self._inputs(k)
+        try:
+            u, share, self.state = self.law.step(self.vehicle, self.state, inputs)
+        except Exception as exc:
+            self._law_failed(k, f"step raised {type(exc).__name__}: {exc}")
+            return
+        why = check_step(u, share, self.share_width)
+        if why is not None:
+            self._law_failed(k, why)
+            return
+        u = float(u)
+        self.u_last, self.share = u, share
         if stale:
             self.stale_steps += 1
         ts = self.run.sample_period
         self._put_control(pack_control(self.spec.id, k, k * ts, u))
-        self._put_estimate(self._estimate_payload(k + 1, self.est, u))
+        self._put_estimate(self._share_payload(k + 1, share))
         self.stats.record(k, t0, time.monotonic_ns())
         self.next_k = k + 1
         if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
@@ -396,12 +468,12 @@ class VehicleNode:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
             with part.lock:
-                self._step(-1, self.est)  # warm the code paths before the clock starts
+                self._warm_up()
             start = await part.wait_start(timeout=120.0)
             self.clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
             with part.lock:
                 self.stats = LoopStats(self.clock if run.clock == "realtime" else None)
-                self._put_estimate(self._estimate_payload(0, self.est, 0.0))
+                self._put_estimate(self._share_payload(0, self.share))
                 self.next_k = 0
                 self._catch_up()  # a respawned vehicle joins at the current step
                 self.first_step = self.next_k
@@ -433,10 +505,11 @@ class VehicleNode:
                 await lockstep_linger(part)
             # Let the last messages leave before the session closes.
             await asyncio.sleep(0.2)
-        return 0 if ok else 1
+        return 0 if ok and self.law_failure is None else 1
 
-    def _step(self, k: int, est: Est) -> tuple[float, Est, bool]:
-        """One sampled step from the mailbox's inputs (hold-last where stamp k is missing)."""
+    def _inputs(self, k: int) -> tuple[Inputs, bool]:
+        """Step k's inputs from the mailbox (hold-last where stamp k is missing), and whether
+        any of them is stale."""
         now = time.monotonic_ns()
         stale = False
         ts = self.run.sample_period
@@ -444,52 +517,62 @@ class VehicleNode:
         # stamp a step needs, once; missing if not here (lost unless it turns up: late).
         box = self.box
         sensor = box.use(SENSOR, k, now)
+        reading: float | None = None
+        reading_age = 0
         if sensor is not None:
-            stale |= sensor.k != k
-            self.ages[SENSOR].append((k - sensor.k) * ts)  # age of information at use
+            reading_age = k - sensor.k
+            stale |= reading_age != 0
+            self.ages[SENSOR].append(reading_age * ts)  # age of information at use
+            reading = sensor.value  # type: ignore[assignment]
         else:
             stale = True
-        nbrs: list[tuple[float, float, float]] = []
-        stamped: list[tuple[float, float, float, int]] = []  # aligned: (a_ij, x̂_j, v̂_j, s)
-        if self.aligned:
-            self.own.record(k, est)
+        heard: list[Heard] = []
+        lag = self.lag
+        lagged = lag > 0 and k >= lag
         for j, w in self.neighbours:
             if self.dropped and not self._active(j, k):
                 continue  # gone from the fleet: out of the sums and the innovation alike
             got = box.use(j, k, now)
             if got is None:
                 continue  # never heard from j: leave it out rather than invent a value
-            stale |= got.k != k
-            self.ages[j].append((k - got.k) * ts)
-            msg = got.value
-            assert isinstance(msg, EstimateFields)
-            if got.k < k and self.spec.staleness == "predict":
-                nbrs.append((w, *self._predict(msg, k - got.k)))
+            age = k - got.k
+            stale |= age != 0
+            self.ages[j].append(age * ts)
+            share: Share = got.value  # type: ignore[assignment]
+            if lagged:
+                old = box.peek(j, k - lag) or got
+                heard.append(Heard(j, w, share, age, old.value, old.k))  # type: ignore[arg-type]
             else:
-                nbrs.append((w, msg.x, msg.v))
-            if self.aligned and k >= self.spec.aligned_lag:  # both ends alike: from step L
-                self.own.pick(stamped, w, self.box.peek(j, k - self.spec.aligned_lag) or got)
-        x0 = 0.0
+                heard.append(Heard(j, w, share, age))
+        ref: float | None = None
         if self.uses_leader:
-            ref = box.use(LEADER, k, now)
-            x0 = float(ref.value) if ref is not None else 0.0  # type: ignore[arg-type]
-        kern = self.kernel  # docs/algorithm.md §3 (4)–(5), §6 steps 2–3, in plain floats
-        sx, sv, sy = kern.relative_terms(est[0], est[1], nbrs, self.spec.b, x0)
-        if self.aligned:  # consensus terms only; the innovation keeps sy
-            sx, sv = self.own.consensus_terms(stamped, est[0], est[1])
-        u = kern.control(est[1], est[2:], sx, sv)
-        # No reading yet at all: run the observer open loop (ε = 0) rather than guess one.
-        eps = sy - sensor.value if sensor is not None else 0.0  # type: ignore[operator]
-        return u, kern.observer_step(est, u, eps), stale
+            got_ref = box.use(LEADER, k, now)
+            ref = float(got_ref.value) if got_ref is not None else None  # type: ignore[arg-type]
+        return Inputs(k, reading, reading_age, heard, ref), stale
 
-    def _predict(self, msg: EstimateFields, steps: int) -> tuple[float, float]:
-        """The "predict" staleness policy (docs/algorithm.md §6): a neighbour's stamped
-        estimate carried forward to now (:meth:`VehicleKernel.predict`)."""
-        self.predicted_uses += 1
-        e = self.kernel.predict((msg.x, msg.v, *msg.z), msg.u, steps)
-        return e[0], e[1]
+    def _warm_up(self) -> None:
+        """Before the clock starts: one step on a throwaway state (k = −1; the result is
+        dropped), so the first real step does not pay for cold code paths."""
+        try:
+            _share0, scratch = self.law.initial(self.vehicle)
+            self.law.step(self.vehicle, scratch, self._inputs(-1)[0])
+        except Exception:  # a law that fails will fail at step 0, and be reported there
+            pass
 
-    def _estimate_payload(self, k: int, est: Est, u: float) -> bytes:
-        """Our estimate stamped k as a fast record (DecodeError if not finite)."""
+    def _law_failed(self, k: int, what: str) -> None:
+        """Lock held: the law broke its contract at step k. Say so once, stop stepping, and
+        end the mission (exit 1): a law that failed once is not run again."""
+        if self.law_failure is None:
+            err = LawError(self.spec.id, self.law_name, k, what)
+            self.law_failure = str(err)[:500]
+            print(f"rallypoint: {self.law_failure}", file=sys.stderr, flush=True)
+            self.law_failed_step = k
+        if self._loop is not None and self._finished is not None:
+            self._loop.call_soon_threadsafe(self._finished.set)
+
+    def _share_payload(self, k: int, share: Share) -> bytes:
+        """Our share stamped k as a fast record (DecodeError if not finite)."""
         t = k * self.run.sample_period
-        return pack_estimate(self.spec.id, k, t, est[0], est[1], est[2:], u)
+        if self.estimate_layout:
+            return pack_estimate(self.spec.id, k, t, share[0], share[1], share[3:], share[2])
+        return pack_shares(self.spec.id, k, t, share)

@@ -19,7 +19,13 @@ from typing import Any
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.faults import parse_faults
 from rallypoint.scenario.graph import parse_graph
-from rallypoint.scenario.schema import CONTROLLERS, Scenario
+from rallypoint.scenario.law_section import (
+    DESIGN_WHY,
+    build_user_law,
+    parse_controller,
+    parse_law,
+)
+from rallypoint.scenario.schema import Scenario
 from rallypoint.scenario.sections import (
     parse_criteria,
     parse_design,
@@ -55,6 +61,7 @@ _TOP = (
     "supervision",
     "faults",
     "security",
+    "law",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -140,17 +147,32 @@ def _build(
     top = Table(data, source, "", _TOP)
     name = top.string("name", default_name)
     description = top.string("description", "")
-    controller = top.choice("controller", CONTROLLERS)
+    controller = parse_controller(top)
+    law_ref, law_params = parse_law(top, controller, base_dir)
+    user = law_ref is not None
     seed = top.integer("seed", 0, ge=0)
     vehicle = parse_vehicle(top)
     graph = parse_graph(top, controller, seed, vehicles)
     disturbance = parse_disturbance(top, graph.n, seed)
     initial = parse_initial(top, graph.n, disturbance.nz, seed)
-    design = parse_design(top, controller, disturbance.nz)
-    leader = parse_leader(top, controller)
+    if user:  # a user law: no paper design; a leader if [leader] is given
+        top.forbid("design", DESIGN_WHY)
+        design = parse_design(top, "leader_follower", disturbance.nz)  # the defaults, unused
+        leader = parse_leader(top, "leader_follower") if top.has("leader") else None
+    else:
+        design = parse_design(top, controller, disturbance.nz)
+        leader = parse_leader(top, controller)
     timing = parse_timing(top)
     criteria = parse_criteria(top)
     network = parse_network(top, graph, controller)
+    if user and network.staleness != "hold":
+        raise ConfigError(
+            source,
+            "network.staleness",
+            '"hold" with a user law (the "predict" and "aligned" policies belong to the '
+            "built-in law)",
+            repr(network.staleness),
+        )
     zenoh = parse_zenoh(top, base_dir)
     rerun = parse_rerun(top)
     supervision = parse_supervision(top, timing.clock)
@@ -163,6 +185,8 @@ def _build(
     )
     security = parse_security(top)
     top.done()
+    if law_ref is not None:  # load and build it now: a bad law fails before anything runs
+        build_user_law(source, law_ref, law_params)
     return Scenario(
         source=source,
         name=name,
@@ -184,6 +208,8 @@ def _build(
         supervision=supervision,
         faults=faults,
         security=security,
+        law_ref=law_ref,
+        law_params=law_params,
     )
 
 
@@ -200,7 +226,9 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     """The resolved scenario as plain data (lists, no ``None``), e.g. for a run's config file.
 
     Random draws appear as explicit values, so ``scenario_from_dict(scenario_to_dict(s),
-    s.source) == s``. Generated graphs keep their generator parameters.
+    s.source) == s``. Generated graphs keep their generator parameters. A user law is
+    written as its absolute reference (``controller = s.law_ref``, so the file re-loads from
+    anywhere, e.g. a run directory) with its ``[law]`` table and no ``[design]``.
     """
     g = s.graph
     graph: dict[str, Any] = {"kind": g.kind}
@@ -226,14 +254,17 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     out: dict[str, Any] = {
         "name": s.name,
         "description": s.description,
-        "controller": s.controller,
+        "controller": s.law_ref if s.law_ref is not None else s.controller,
         "seed": s.seed,
         "vehicle": asdict(s.vehicle),
         "graph": graph,
         "disturbance": disturbance,
         "initial": asdict(s.initial),
-        "design": asdict(s.design),
     }
+    if s.law_ref is None:
+        out["design"] = asdict(s.design)
+    else:
+        out["law"] = copy.deepcopy(s.law_params)
     if s.leader is not None:
         out["leader"] = {k: v for k, v in asdict(s.leader).items() if v not in (None, ())}
     out.update(

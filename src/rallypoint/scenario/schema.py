@@ -10,6 +10,7 @@ constant disturbance, ``alpha_v`` for leader-follower).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.link_faults import LinkFaults
@@ -19,6 +20,7 @@ Matrix = tuple[tuple[float, ...], ...]
 Edge = tuple[int, int, float]
 
 CONTROLLERS = ("leaderless", "leader_follower", "conventional")
+"""The built-in laws' names; any other ``controller`` is a law reference (``"module:Name"``)."""
 GRAPH_KINDS = ("edges", "path", "ring", "star", "complete", "grid", "random_geometric")
 DISTURBANCE_SHAPES = ("constant", "ramp", "sinusoid", "constant_sinusoid", "custom")
 CANCELLATIONS = ("interval_mean", "held")
@@ -261,7 +263,14 @@ class SecuritySpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A fully resolved scenario; ``n`` is the vehicle count, ``source`` the file read."""
+    """A fully resolved scenario; ``n`` is the vehicle count, ``source`` the file read.
+
+    ``controller`` is a built-in law's name (:data:`CONTROLLERS`) or a law reference as
+    written (``"package.module:Name"``, ``"path/to/law.py:Name"``). For a reference,
+    ``law_ref`` is it with its path made absolute (a run directory re-loads the same file)
+    and ``law_params`` the ``[law]`` table; ``design`` then holds unused defaults. For a
+    built-in law ``law_ref`` is None and ``law_params`` empty.
+    """
 
     source: str
     name: str
@@ -283,3 +292,10 @@ class Scenario:
     supervision: SupervisionSpec = field(default_factory=lambda: SupervisionSpec())
     faults: tuple[ProcessFault, ...] = ()
     security: SecuritySpec = field(default_factory=lambda: SecuritySpec())
+    law_ref: str | None = None
+    law_params: dict[str, Any] = field(default_factory=dict, hash=False)
+
+    @property
+    def is_user_law(self) -> bool:
+        """Whether ``controller`` names a law by reference (not a built-in law)."""
+        return self.law_ref is not None

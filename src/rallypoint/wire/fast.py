@@ -17,11 +17,13 @@ offset  type   field
 
 sensor ``<q d d`` (k, t, yr); reference ``<q d d`` (k, t, x0); control ``<I q d d``
 (vehicle, k, t, u); estimate ``<I q d d d d B`` (vehicle, k, t, x, v, u, nz) then nz float64
-(ẑ). A record is accepted only at its exact length, with a known version and type, k ≥ 0,
-vehicle ≥ 1 and every float finite; anything else is a :class:`DecodeError`. The general
-codec decodes these records too (:func:`rallypoint.wire.codec.decode` dispatches on byte 0),
-and the field decoders here accept the general encoding as well, so a receiver takes either
-(mixed versions of the software interoperate on these keys).
+(ẑ); shares (type 5, a law's shares that are not an estimate, docs/laws.md) ``<I q d B``
+(vehicle, k, t, n) then n float64, 1 ≤ n ≤ 255. A record is accepted only at its exact
+length, with a known version and type, k ≥ 0, vehicle ≥ 1 and every float finite; anything
+else is a :class:`DecodeError`. The general codec decodes these records too
+(:func:`rallypoint.wire.codec.decode` dispatches on byte 0; a shares record only through
+:func:`share_fields`), and the field decoders here accept the general encoding as well, so
+a receiver takes either (mixed versions of the software interoperate on these keys).
 
 The id in a per-vehicle record is checked by the receiver against the id *bound at
 subscription time* (:func:`estimate_fields` takes it), never re-parsed from the key.
@@ -54,15 +56,18 @@ __all__ = [
     "encode_fast",
     "estimate_fields",
     "estimate_record",
+    "estimate_shares",
     "is_fast",
     "message",
     "pack_control",
     "pack_estimate",
     "pack_reference",
     "pack_sensor",
+    "pack_shares",
     "record_k",
     "reference_fields",
     "sensor_fields",
+    "share_fields",
 ]
 
 FAST_TAG = 0xC1
@@ -73,15 +78,18 @@ MAX_FAST_Z = 255
 """Most ẑ entries a fast estimate carries (one byte); a longer ẑ goes by the general codec."""
 _UINT32_MAX = 2**32 - 1
 
-SENSOR, ESTIMATE, CONTROL, REFERENCE = 1, 2, 3, 4
+SENSOR, ESTIMATE, CONTROL, REFERENCE, SHARES = 1, 2, 3, 4, 5
 _NAMES = {SENSOR: "SensorMsg", ESTIMATE: "EstimateMsg", CONTROL: "ControlMsg"}
 _NAMES[REFERENCE] = "ReferenceMsg"
+_NAMES[SHARES] = "SharesMsg"
 
 _SENSOR = struct.Struct("<BBBqdd")
 _REFERENCE = _SENSOR
 _CONTROL = struct.Struct("<BBBIqdd")
 _EST_HEAD = struct.Struct("<BBBIqddddB")
 _EST_BY_NZ = [struct.Struct(f"<BBBIqddddB{nz}d") for nz in range(MAX_FAST_Z + 1)]
+_SHARES_HEAD = struct.Struct("<BBBIqdB")
+_SHARES_BY_N = [struct.Struct(f"<BBBIqdB{n}d") for n in range(MAX_FAST_Z + 1)]
 
 
 class EstimateFields(NamedTuple):
@@ -258,7 +266,7 @@ def control_record(payload: Buffer) -> tuple[int, int, float, float]:
 
 
 _K = struct.Struct("<q")
-_K_AT = {SENSOR: 3, REFERENCE: 3, CONTROL: 7, ESTIMATE: 7}
+_K_AT = {SENSOR: 3, REFERENCE: 3, CONTROL: 7, ESTIMATE: 7, SHARES: 7}
 
 
 def record_k(payload: Buffer) -> int | None:
@@ -292,6 +300,8 @@ def message(payload: Buffer) -> Message:
     if typ == ESTIMATE:
         e = _fast_estimate(payload)
         return EstimateMsg(vehicle=e.vehicle, k=e.k, t=e.t, x=e.x, v=e.v, z=e.z, u=e.u)
+    if typ == SHARES:
+        raise DecodeError("type: a shares record (a law's shares): read by share_fields", "type")
     if view.nbytes < 3:
         raise DecodeError(f"payload: fast record of {view.nbytes} bytes is truncated", "size")
     raise DecodeError(f"type: unknown fast message type {typ}", "type")
@@ -358,3 +368,54 @@ def estimate_fields(payload: bytes, vehicle: int) -> EstimateFields:
             f"EstimateMsg.vehicle: expected {vehicle} (the key's id), got {e.vehicle}", "key"
         )
     return e
+
+
+# --- a law's shares (docs/laws.md): the estimate layout, or the shares record -------------
+
+
+def estimate_shares(nz: int) -> tuple[str, ...]:
+    """The share names that travel in the estimate layout: ``(x, v, u, z1 … z_nz)``; a law
+    whose :attr:`~rallypoint.model.law.Law.shares` are these publishes estimate records."""
+    return ("x", "v", "u", *(f"z{i + 1}" for i in range(nz)))
+
+
+def pack_shares(vehicle: int, k: int, t: float, values: tuple[float, ...]) -> bytes:
+    """A fast shares record (1 to :data:`MAX_FAST_Z` floats); DecodeError if not finite."""
+    _finite_or_raise("SharesMsg", t, *values)
+    n = len(values)
+    if not 1 <= n <= MAX_FAST_Z:
+        raise DecodeError(f"SharesMsg: expected 1 to {MAX_FAST_Z} floats, got {n}", "size")
+    return _SHARES_BY_N[n].pack(FAST_TAG, FAST_VERSION, SHARES, vehicle, k, t, n, *values)
+
+
+_SHARES_N_AT = _SHARES_HEAD.size - 1
+
+
+def share_fields(payload: bytes, vehicle: int, width: int) -> tuple[int, tuple[float, ...]]:
+    """(k, share) of vehicle ``vehicle``'s share: an estimate record read as the flat share
+    (x, v, u, ẑ…) (fast or general codec), or a shares record; DecodeError if the record
+    names another vehicle (reason ``key``) or holds other than ``width`` floats."""
+    if payload[:3] == b"\xc1\x01\x05":
+        n = payload[_SHARES_N_AT] if len(payload) > _SHARES_N_AT else 0
+        try:
+            vals = _SHARES_BY_N[n].unpack(payload)
+        except struct.error:
+            _head(payload, SHARES, _SHARES_HEAD.size + 8 * int(n))
+            raise
+        share: tuple[float, ...] = vals[7:]
+        acc = vals[5] - vals[5]
+        for a in share:
+            acc += a - a
+        if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
+            raise _bad_value("SharesMsg", vals[3:])
+        if vals[3] != vehicle:
+            raise DecodeError(
+                f"SharesMsg.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
+            )
+        k: int = vals[4]
+    else:
+        e = estimate_fields(payload, vehicle)
+        k, share = e.k, (e.x, e.v, e.u, *e.z)
+    if len(share) != width:
+        raise DecodeError(f"share: expected {width} floats, got {len(share)}", "size")
+    return k, share
