@@ -498,6 +498,7 @@ class VehicleNode:
                     with part.lock:
                         self._check_overdue()
                         put_health(vehicle_health(self, final=False))
+            ok = ok and self.law_failure is None
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k
                 put_health(vehicle_health(self, final=True))
@@ -505,7 +506,7 @@ class VehicleNode:
                 await lockstep_linger(part)
             # Let the last messages leave before the session closes.
             await asyncio.sleep(0.2)
-        return 0 if ok and self.law_failure is None else 1
+        return 0 if ok else 1
 
     def _inputs(self, k: int) -> tuple[Inputs, bool]:
         """Step k's inputs from the mailbox (hold-last where stamp k is missing), and whether
@@ -565,7 +566,8 @@ class VehicleNode:
         if self.law_failure is None:
             err = LawError(self.spec.id, self.law_name, k, what)
             self.law_failure = str(err)[:500]
-            print(f"rallypoint: {self.law_failure}", file=sys.stderr, flush=True)
+            # "...: error: ..." is the line the launcher quotes for a failed process
+            print(f"rallypoint vehicle: error: {self.law_failure}", file=sys.stderr, flush=True)
             self.law_failed_step = k
         if self._loop is not None and self._finished is not None:
             self._loop.call_soon_threadsafe(self._finished.set)

@@ -413,7 +413,25 @@ def share_fields(payload: bytes, vehicle: int, width: int) -> tuple[int, tuple[f
                 f"SharesMsg.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
             )
         k: int = vals[4]
-    else:
+    elif payload[:3] == b"\xc1\x01\x02":  # the estimate layout, read flat: (x, v, u, ẑ…)
+        nz = payload[_EST_NZ_AT] if len(payload) > _EST_NZ_AT else 0
+        try:
+            vals = _EST_BY_NZ[nz].unpack(payload)
+        except struct.error:
+            _head(payload, ESTIMATE, _EST_HEAD.size + 8 * int(nz))
+            raise
+        share = vals[6:9] + vals[10:]
+        acc = vals[5] - vals[5]
+        for a in share:
+            acc += a - a
+        if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
+            raise _bad_value("EstimateMsg", vals[3:])
+        if vals[3] != vehicle:
+            raise DecodeError(
+                f"EstimateMsg.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
+            )
+        k = vals[4]
+    else:  # the general codec (or a record that is neither: estimate_fields says why)
         e = estimate_fields(payload, vehicle)
         k, share = e.k, (e.x, e.v, e.u, *e.z)
     if len(share) != width:
