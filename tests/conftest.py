@@ -56,6 +56,13 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_fleet_lockstep.py": ALL,
     "test_fleet_realtime.py": ALL,
     "test_fleet_router.py": ALL,
+    "test_law_plugins.py": frozenset(
+        {
+            "test_the_user_law_over_zenoh_in_lockstep_equals_the_reference",
+            "test_the_user_law_runs_in_realtime_over_zenoh",
+            "test_a_law_that_fails_at_run_time_fails_the_run_in_one_line",
+        }
+    ),
     "test_layers.py": frozenset(
         {"test_the_tree_keeps_the_layer_contract", "test_an_upward_import_breaks_the_contract"}
     ),

@@ -125,14 +125,16 @@ def run(args: argparse.Namespace) -> int:
         doc = {
             "scenario": res.scenario.name,
             "vehicles": res.topology.n,
+            "controller": res.scenario.controller,
             "ok": code == 0,
             "checks": [c.to_json() for c in checks],
         }
         print(json.dumps(json_safe(doc), indent=2))
     else:
+        law = f", user law {res.law_name}" if res.user_law is not None else ""
         print(
             f"rallypoint check: {res.scenario.name}, N = {res.topology.n}, "
-            f"{res.scenario.timing.clock}"
+            f"{res.scenario.timing.clock}{law}"
         )
         for c in checks:
             print(c.line())

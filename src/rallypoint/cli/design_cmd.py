@@ -23,7 +23,10 @@ def add_parser(sub: Any) -> None:
         "mode, and report spectra, the largest stable sample period, the delay margin in "
         "periods and where the fleet will stop. The N-1 table checks, for each single-vehicle "
         "loss, whether the survivors stay connected (H > 0) and stay certified by the same "
-        f"gains; it is computed by default only for N <= {N_MINUS_1_AUTO_LIMIT}.",
+        f"gains; it is computed by default only for N <= {N_MINUS_1_AUTO_LIMIT}. For a user "
+        "law (controller = 'module:Name' or 'path/law.py:Name') it prints the law, its [law] "
+        "parameters, its design(fleet) hook's output and its own predict(fleet), if any; the "
+        "paper law's margins, certification and N-1 table are not computed for it.",
     )
     p.add_argument("config", help="scenario TOML file")
     p.add_argument("--json", action="store_true", help="print the report as JSON")

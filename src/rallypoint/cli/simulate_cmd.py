@@ -11,12 +11,11 @@ from typing import Any
 
 from rallypoint.cli.common import load_resolved, positive_float
 from rallypoint.model.law import LawError
-from rallypoint.model.law_reference import simulate_law
 from rallypoint.model.metrics import assess
-from rallypoint.model.reference import SimResult, simulate_sampled
-from rallypoint.model.stationary_law import vehicles_of
+from rallypoint.model.reference import SimResult
 from rallypoint.report.figures import write_run_figures
 from rallypoint.report.summary import json_safe, outcome_fields, write_json
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved, conventional_variant, resolve
 
 
@@ -47,31 +46,10 @@ def add_parser(sub: Any) -> None:
 
 
 def run_reference(res: Resolved) -> SimResult:
-    """The sampled reference run of a resolved scenario: the vectorised paper law, or a user
-    law through the per-vehicle reference (:func:`rallypoint.model.law_reference.simulate_law`,
-    the calls every vehicle process makes). A user law breaking its contract raises
-    :class:`~rallypoint.model.law.LawError`."""
-    t = res.scenario.timing
-    if res.user_law is not None:
-        leader = res.profile is not None
-        return simulate_law(
-            res.user_law,
-            vehicles_of(res.topology, res.law, res.initial, leader=leader),
-            res.law,
-            res.topology,
-            res.initial,
-            t.duration,
-            profile=res.profile,
-            record_every=t.record_every,
-        )
-    return simulate_sampled(
-        res.law,
-        res.topology,
-        res.initial,
-        t.duration,
-        profile=res.profile,
-        record_every=t.record_every,
-    )
+    """The sampled reference run of a resolved scenario, whichever law it runs
+    (:func:`rallypoint.scenario.reference_run.reference_run`); a user law breaking its
+    contract raises :class:`~rallypoint.model.law.LawError`."""
+    return reference_run(res, record_every=res.scenario.timing.record_every)
 
 
 def summarise(res: Resolved, sim: SimResult, wall: float) -> dict[str, Any]:

@@ -7,7 +7,8 @@ from typing import Any
 import numpy as np
 
 from rallypoint.model.design import Controller
-from rallypoint.model.reference import simulate_sampled
+from rallypoint.model.reference import SimResult
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 
 __all__ = ["dashboard_facts"]
@@ -17,10 +18,17 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
     """The display facts of a scenario (the fields of :class:`DashboardBrief` after run info).
 
     ``report`` is the launcher's design report, if computed; it adds the sampled stability
-    and delay margins to the design facts.
+    and delay margins to the design facts. A user law (``res.user_law`` set) has no paper
+    gains: the facts name the law, its reference, shares and parameters (and what its
+    ``design`` hook said, from ``report``), and its stop point is its own ``predict``'s
+    (None, shown as "no prediction", without one).
     """
     topo, des = res.topology, res.design
-    predicted = res.predicted_stop if des.controller is Controller.LEADERLESS else None
+    user = getattr(res, "user_law", None) is not None
+    if user:
+        predicted = res.predicted_stop  # the law's own predict, leader or not
+    else:
+        predicted = res.predicted_stop if des.controller is Controller.LEADERLESS else None
     xs = [float(a) for a in res.initial.x]
     if predicted is not None and np.isfinite(predicted):
         xs.append(float(predicted))
@@ -32,15 +40,19 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
     lo, hi = min(xs), max(xs)
     if hi - lo < 1e-9:
         lo, hi = lo - 1.0, hi + 1.0
-    design: dict[str, Any] = {
-        "k_cx": float(des.k_cx),
-        "k_cv": float(des.k_cv),
-        "alpha_v": float(des.alpha_v),
-        "K_o": ", ".join(f"{a:.5g}" for a in des.K_o),
-        "lambda2": float(des.spectra.lambda2),
-        "mu1": float(des.spectra.mu1),
-        "disturbance shape": des.shape.name,
-    }
+    design: dict[str, Any]
+    if user:
+        design = _user_law_design(res, report)
+    else:
+        design = {
+            "k_cx": float(des.k_cx),
+            "k_cv": float(des.k_cv),
+            "alpha_v": float(des.alpha_v),
+            "K_o": ", ".join(f"{a:.5g}" for a in des.K_o),
+            "lambda2": float(des.spectra.lambda2),
+            "mu1": float(des.spectra.mu1),
+            "disturbance shape": des.shape.name,
+        }
     if report is not None:
         for key in (
             "max_stable_sample_period",
@@ -53,12 +65,51 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
     return {
         "edges": [(i + 1, j + 1, float(w)) for i, j, w in topo.edges],
         "absolute": [i + 1 for i, b in enumerate(topo.b) if b > 0],
-        "controller": des.controller.value,
+        "controller": res.law_name if user else des.controller.value,
         "C_d": [float(a) for a in des.shape.C_d],
         "predicted_stop": predicted,
         "x_range": [lo, hi],
         "design": design,
     }
+
+
+def _shown(value: Any) -> Any:
+    """A parameter as the design table shows it: a number or a text (JSON-able)."""
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, int | float | str):
+        return value
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(str(_shown(v)) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_shown(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _user_law_design(res: Resolved, report: dict[str, Any] | None) -> dict[str, Any]:
+    """The design facts of a user law: what it is and what it was built with, the graph's
+    spectra, the disturbance model; no gains, nothing certified."""
+    law, scn, des = res.user_law, res.scenario, res.design
+    assert law is not None
+    params = dict(getattr(scn, "law_params", {}) or {})
+    design: dict[str, Any] = {
+        "law": res.law_name,
+        "law reference": str(getattr(scn, "law_ref", None) or scn.controller),
+        "shares": ", ".join(str(s) for s in law.shares),
+    }
+    for key, value in params.items():
+        design[f"[law] {key}"] = _shown(value)
+    if not params:
+        design["[law]"] = "empty (no parameters)"
+    hook = ((report or {}).get("law") or {}).get("design")
+    if isinstance(hook, dict):
+        for key, value in hook.items():
+            design[f"design: {key}"] = _shown(value)
+    design["gains, certification"] = "none (a user law: the paper's design does not apply)"
+    design["lambda2"] = float(des.spectra.lambda2)
+    design["mu1"] = float(des.spectra.mu1)
+    design["disturbance shape"] = des.shape.name
+    return design
 
 
 ENVELOPE_HORIZON_S = 20.0
@@ -75,16 +126,9 @@ def _envelope(res: Resolved) -> list[float]:
     horizon = min(res.scenario.timing.duration, ENVELOPE_HORIZON_S)
     steps = max(1, round(horizon / res.law.sample_period))
     try:
-        sim = simulate_sampled(
-            res.law,
-            res.topology,
-            res.initial,
-            horizon,
-            profile=res.profile,
-            record_every=max(1, steps // 400),
-        )
+        sim = _reference(res, horizon, max(1, steps // 400))
     except (ValueError, FloatingPointError):  # an unstable design: frame the start only
-        return []
+        return []  # (a user law that breaks its contract: a LawError, a ValueError)
     x = sim.trajectory.x
     x = x[np.isfinite(x)]
     if not x.size:
@@ -94,3 +138,8 @@ def _envelope(res: Resolved) -> list[float]:
     span = max(float(start.max() - start.min()), 1.0)
     # A design that diverges would shrink the fleet to a dot in an enormous frame.
     return [lo, hi] if hi - lo <= 10.0 * span else []
+
+
+def _reference(res: Resolved, horizon: float, record_every: int) -> SimResult:
+    """The reference run that frames the road, whichever law the fleet runs."""
+    return reference_run(res, horizon, record_every=record_every)

@@ -70,7 +70,8 @@ def write_trajectory_rrd(
         log = DashboardLogger(rec, facts, live=False)
         log.start()
         ks = steps_of(traj, facts.sample_period)
-        has_est = bool(np.isfinite(traj.x_hat).any())
+        # a user law may share a speed and no position, or neither (docs/laws.md)
+        has_est = bool(np.isfinite(traj.x_hat).any() or np.isfinite(traj.v_hat).any())
         has_u = bool(np.isfinite(traj.u).any())
         log.event(int(ks[0]) if ks.size else 0, "reference simulation (centralised, no network)")
         for lo in range(0, ks.size, BATCH_ROWS):

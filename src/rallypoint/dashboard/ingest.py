@@ -18,6 +18,7 @@ adds those.
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections import deque
 
@@ -34,6 +35,7 @@ from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.runtime.briefs import DashboardBrief
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.wire.codec import MESSAGE_FOR_KIND, decode
+from rallypoint.wire.fast import share_fields
 from rallypoint.wire.keys import KeyKind, Keys, ParsedKey, Role, UnknownKey
 from rallypoint.wire.messages import (
     CommandMsg,
@@ -57,6 +59,7 @@ __all__ = [
     "STEP_KINDS",
     "DashboardIngest",
     "facts_from_brief",
+    "share_columns",
 ]
 
 ROW_MAX_AGE_S = 0.5
@@ -78,6 +81,18 @@ def ordinal(n: int) -> str:
         return f"{n}th"
     suffix = {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
     return f"{n}{suffix}"
+
+
+def share_columns(
+    shares: tuple[str, ...], nz: int
+) -> tuple[int | None, int | None, tuple[int, ...] | None]:
+    """Where a law's share holds x̂, v̂ and ẑ_1 … ẑ_nz: the columns named ``x``, ``v``,
+    ``z1`` … ``z<nz>`` (None where it has none; ẑ only if it has all nz), as the
+    one-process reference reads them (:func:`rallypoint.model.law_reference.simulate_law`)."""
+    where = {name: c for c, name in enumerate(shares)}
+    zs = [where.get(f"z{m + 1}") for m in range(nz)]
+    z_cols = tuple(c for c in zs if c is not None)
+    return where.get("x"), where.get("v"), z_cols if len(z_cols) == nz and nz else None
 
 
 def facts_from_brief(spec: DashboardBrief) -> LayoutFacts:
@@ -118,6 +133,11 @@ class DashboardIngest:
         self._ignored = itertools.count()
         self._parsed: dict[str, ParsedKey | None] = {}
         self.C_d = tuple(float(c) for c in spec.C_d)
+        #: a user law's share names (docs/laws.md): its estimate keys carry shares records,
+        #: read by width; empty: estimate records (the built-in laws), the hot path
+        self.shares = tuple(str(s) for s in spec.shares)
+        self._share_width = len(self.shares)
+        self._share_cols = share_columns(self.shares, len(self.C_d))
         self._truth_rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         self._ref_rows: list[tuple[int, float]] = []
         age = int(ROW_MAX_AGE_S * 1e9)
@@ -262,6 +282,9 @@ class DashboardIngest:
                     c.downsampled += 1
                     return
             if kind is KeyKind.ESTIMATE:
+                if self._share_width:
+                    self._on_share(pk, payload, t_ns)
+                    return
                 est = fast_estimate(payload)
                 if est is None:
                     e = decode(payload, EstimateMsg)
@@ -301,6 +324,31 @@ class DashboardIngest:
         if len(z) != len(self.C_d):
             raise DecodeError(f"EstimateMsg.z: expected {len(self.C_d)} entries, got {len(z)}")
         dh = sum(cd * zz for cd, zz in zip(self.C_d, z, strict=True))
+        if not self.est_rows.put(k, i - 1, (x, v, dh), t_ns):
+            self.counts.late += 1
+        if self.clock is not None and k >= 1:
+            due = self.clock.deadline_mono_ns(k - 1)
+            self.network.latency(i, (t_ns - due) / 1e9)
+
+    def _on_share(self, pk: ParsedKey, payload: bytes, t_ns: int) -> None:
+        """A user law's share on vehicle i's estimate key: shown as the estimate x̂, v̂ where
+        the law shares floats named ``x``, ``v`` (else NaN), d̂ = C_d ẑ from ``z1`` …
+        ``z<nz>`` (else NaN). A record of another width or vehicle is a DecodeError."""
+        i = pk.vehicle
+        if i is None or not 1 <= i <= self.n:
+            raise DecodeError(f"SharesMsg: the key of vehicle {i}, not one of 1..{self.n}", "key")
+        k, share = share_fields(payload, i, self._share_width)
+        if self.factor > 1 and k % self.factor:
+            self.counts.downsampled += 1
+            return
+        xc, vc, zc = self._share_cols
+        x = share[xc] if xc is not None else math.nan
+        v = share[vc] if vc is not None else math.nan
+        dh = (
+            sum(cd * share[c] for cd, c in zip(self.C_d, zc, strict=True))
+            if zc is not None
+            else math.nan
+        )
         if not self.est_rows.put(k, i - 1, (x, v, dh), t_ns):
             self.counts.late += 1
         if self.clock is not None and k >= 1:

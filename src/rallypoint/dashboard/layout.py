@@ -245,6 +245,17 @@ def _series(
     rec.log(path, rr.SeriesLines(names=list(names), colors=colors, widths=width), static=True)
 
 
+def stop_text(facts: LayoutFacts) -> str:
+    """The predicted stop point as the design table says it: its value; the rally point for
+    the leader-follower law (the rally point line shows it); else "no prediction" (the
+    conventional law never stops; a user law without ``predict`` makes none up)."""
+    if facts.predicted_stop is not None:
+        return f"{facts.predicted_stop:.6g}"
+    if facts.has_leader and facts.controller == "leader_follower":
+        return "the rally point x₀"
+    return "no prediction"
+
+
 def design_markdown(facts: LayoutFacts) -> str:
     """The design facts as a markdown document."""
     lines = [f"# {facts.title}", "", "| quantity | value |", "|---|---|"]
@@ -254,9 +265,7 @@ def design_markdown(facts: LayoutFacts) -> str:
         "edges": len(facts.edges),
         "absolute (b_i = 1)": ", ".join(map(str, facts.absolute)) or "none",
         "sample period": f"{facts.sample_period * 1e3:g} ms",
-        "predicted stop point": (
-            f"{facts.predicted_stop:.6g}" if facts.predicted_stop is not None else "—"
-        ),
+        "predicted stop point": stop_text(facts),
     }
     for key, value in {**base, **facts.design}.items():
         shown = f"{value:.6g}" if isinstance(value, float) else str(value)

@@ -254,7 +254,9 @@ class DashboardLogger:
                 xt, vt, dt = self._truth[k]
                 xe, ve, de = self._est.pop(k)
                 diff = np.concatenate([xe - xt, ve - vt, de - dt])
-                err[j, 0] = float(np.sqrt(np.nansum(diff * diff)))
+                sq = diff * diff
+                # a law that shares no x, v, ẑ (docs/laws.md) estimates nothing: NaN, not 0
+                err[j, 0] = float(np.sqrt(np.nansum(sq))) if np.isfinite(sq).any() else np.nan
             self._add(layout.OBSERVER_ERROR, np.asarray(both, dtype=np.int64), err)
         horizon = self.newest_k - JOIN_WINDOW
         if len(self._truth) > JOIN_WINDOW:

@@ -14,7 +14,7 @@ import numpy as np
 from rallypoint.dashboard.facts import dashboard_facts
 from rallypoint.fleet import network_plan
 from rallypoint.model.stationary_law import params_of
-from rallypoint.plugin.law_loader import BUILTIN_LAWS
+from rallypoint.plugin.law_loader import BUILTIN_LAWS, build_law
 from rallypoint.runtime.briefs import (
     DashboardBrief,
     GainsSpec,
@@ -25,6 +25,7 @@ from rallypoint.runtime.briefs import (
 )
 from rallypoint.runtime.trust import value_bound
 from rallypoint.scenario.resolve import Resolved
+from rallypoint.wire.fast import estimate_shares
 
 __all__ = ["build_briefs", "build_dashboard_brief", "law_of", "run_value_bound"]
 
@@ -120,8 +121,13 @@ def build_dashboard_brief(
     """The dashboard's brief for a run (recording named after the run id).
 
     Lockstep runs faster than real time and its recording is the deliverable, so the
-    dashboard tolerates a longer lag there before it downsamples.
+    dashboard tolerates a longer lag there before it downsamples. ``shares`` names what the
+    vehicles' law shares when that is not the estimate layout (x, v, u, ẑ): the dashboard
+    then reads shares records on the estimate keys (empty for the built-in laws).
     """
+    aligned = network_plan.aligned_fields(res.scenario.network, run.sample_period, run.clock)
+    law_ref, law_params = law_of(res, res.scenario.network.staleness, aligned)
+    shares = tuple(build_law(law_ref, law_params).shares)
     return DashboardBrief(
         run=run,
         run_id=run_id,
@@ -135,5 +141,6 @@ def build_dashboard_brief(
         report_path=report_path,
         max_lag_s=30.0 if run.clock == "lockstep" else 1.0,
         flush_s=1.0 if sink == "save" else 0.5,
+        shares=[] if shares == estimate_shares(res.design.nz) else list(shares),
         **dashboard_facts(res, report),
     )

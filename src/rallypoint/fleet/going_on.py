@@ -31,6 +31,7 @@ from rallypoint.model.design import Controller
 from rallypoint.model.reference import SimResult, simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.model.vehicle_loss import stop_after_losses, vehicle_loss, without_vehicles
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import ProcessFault
 from rallypoint.wire.codec import decode, encode
@@ -108,8 +109,11 @@ class GoingOn:
         return [i for i in range(n) if i + 1 not in self.since]
 
     def reference(self, record_every: int) -> SimResult:
-        """The sampled reference with the same losses (docs/runtime.md "Vehicle loss")."""
+        """The sampled reference with the same losses (docs/runtime.md "Vehicle loss"); a
+        user law's reference knows no losses (its survivors are judged on the run alone)."""
         res = self.res
+        if res.user_law is not None:
+            return reference_run(res, record_every=record_every)
         return simulate_sampled(
             res.law,
             res.topology,
@@ -134,7 +138,7 @@ class GoingOn:
         res = self.res
         keep = self.survivors(res.topology.n)
         stop = None
-        if res.design.controller is Controller.LEADERLESS and self.since:
+        if res.user_law is None and res.design.controller is Controller.LEADERLESS and self.since:
             stop = stop_after_losses(
                 res.law, res.topology, res.initial, {j - 1: k for j, k in self.since.items()}
             )
@@ -163,7 +167,7 @@ def restart_fields(
         "restart_outages": {str(j): [k, r] for j, (k, r) in sorted(outages.items())},
         "predicted_agreement_after_restart": None,
     }
-    if res.design.controller is Controller.LEADERLESS and outages:
+    if res.user_law is None and res.design.controller is Controller.LEADERLESS and outages:
         sim = simulate_sampled(
             res.law,
             res.topology,

@@ -40,7 +40,8 @@ from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.secure_launch import SecureFleet
 from rallypoint.fleet.supervisor import Member, Supervisor
 from rallypoint.fleet.zenoh_plan import plan_zenoh, run_lease
-from rallypoint.model.reference import simulate_sampled
+from rallypoint.model.law import LawError
+from rallypoint.model.reference import SimResult
 from rallypoint.report.design_report import design_report
 from rallypoint.report.summary import write_json
 from rallypoint.report.verdict import judge
@@ -50,6 +51,7 @@ from rallypoint.runtime.fault_script import INCARNATION_ENV
 from rallypoint.runtime.session import ZenohNode
 from rallypoint.runtime.tls import EXIT_CONFIG, last_error_line
 from rallypoint.scenario.load import scenario_to_toml
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
@@ -305,14 +307,12 @@ class Launcher:
         )
         if self.secure is not None:
             self.secure.write_for_hand(self.run_dir, list(briefs), self.opts.spawn)
-        reference = simulate_sampled(
-            self.res.law,
-            self.res.topology,
-            self.res.initial,
-            self.scn.timing.duration,
-            profile=self.res.profile,
-            record_every=max(1, self.run_info.steps // 2000),
-        )
+        try:
+            reference: SimResult | None = reference_run(
+                self.res, record_every=max(1, self.run_info.steps // 2000)
+            )
+        except LawError:  # the fleet will fail the same way, and its vehicle will say where
+            reference = None
         t_start = time.monotonic()
         children = ChildProcesses(grace_s=3.0)
         async with ZenohNode(mine) as node:
@@ -431,8 +431,10 @@ class Launcher:
             wall = time.monotonic() - t_start
         if self.going_on.since:  # judged against the reference with the same losses
             reference = self.going_on.reference(max(1, self.run_info.steps // 2000))
-        summary = summary_body(self, reference.trajectory, children, ready_s, wall, started)
-        if self.going_on.enabled:
+        summary = summary_body(
+            self, reference.trajectory if reference else None, children, ready_s, wall, started
+        )
+        if self.going_on.enabled and reference is not None:
             summary.update(self.going_on.fields(reference))
         outages = outages_of(
             self.supervisor, self.report, self.scn.faults, self.run_info.sample_period

@@ -19,7 +19,7 @@ __all__ = ["summary_body"]
 
 def summary_body(
     launcher: Launcher,
-    ref: Trajectory,
+    ref: Trajectory | None,
     children: ChildProcesses,
     ready_s: float,
     wall: float,
@@ -29,7 +29,7 @@ def summary_body(
     (the survivors only, against the reference with the same losses, under ``continue``)."""
     res, run = launcher.res, launcher.run_info
     traj = launcher.report.trajectory(run.sample_period)
-    if traj is not None and launcher.going_on.since:
+    if traj is not None and ref is not None and launcher.going_on.since:
         traj, ref = launcher.going_on.only_survivors(traj), launcher.going_on.only_survivors(ref)
     final_x0 = launcher.report.final_reference()
     predicted: float | None = None
@@ -38,7 +38,9 @@ def summary_body(
         predicted = (
             final_x0 if final_x0 is not None else res.profile.final(launcher.scn.timing.duration)
         )
-    elif res.design.controller is Controller.LEADERLESS:
+    elif res.user_law is not None:
+        predicted = res.predicted_stop  # the law's own predict, or None: no prediction
+    elif res.design.controller is Controller.LEADERLESS and ref is not None:
         predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
     body: dict[str, Any] = {
         "faults": launcher.supervisor.timeline(),
@@ -46,7 +48,8 @@ def summary_body(
         "launcher_worst_stall_s": launcher.supervisor.worst_gap_s,
         "scripted_faults": launcher.supervisor.scripted(),
         "scenario": launcher.scn.name,
-        "controller": res.design.controller.value,
+        "controller": res.scenario.controller,
+        "law": res.law_name,
         "mode": "fleet",
         "clock": run.clock,
         "time_scale": run.time_scale,
@@ -75,7 +78,8 @@ def summary_body(
     if traj is not None and traj.t.size:
         out = assess(traj, res.tolerances, predicted)
         body.update(outcome_fields(out, predicted))
-        body["reference_final_x"] = [float(a) for a in ref.x[-1]]
+        if ref is not None:
+            body["reference_final_x"] = [float(a) for a in ref.x[-1]]
     else:
         body.update({"converged": False, "predicted_agreement": predicted})
     delay, plain = fixed_delay(res.scenario.network, run.sample_period)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict
 from typing import Any
@@ -264,6 +265,11 @@ def user_law_report(res: Resolved) -> dict[str, Any]:
 
 
 def _value_text(value: Any) -> str:
+    """A parameter as the scenario would write it (floats to 6 significant digits)."""
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "none"}[value]
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
     if isinstance(value, float):
         return f"{value:.6g}"
     if isinstance(value, list):

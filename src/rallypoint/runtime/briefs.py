@@ -237,6 +237,10 @@ class DashboardBrief:
     #: wall seconds between flushes to Rerun (one chunk per entity each): a viewer ingests
     #: per chunk, so fewer, larger chunks keep it current (streaming) and load fast (files)
     flush_s: float = 0.5
+    #: the names of the floats the vehicles' law shares each step (docs/laws.md), whose
+    #: shares records the estimate keys then carry; empty: the estimate layout (x, v, u, ẑ),
+    #: the built-in laws' (and a brief written before user laws)
+    shares: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
