@@ -11,11 +11,16 @@ fails at run time (one line, exit 1, nothing lost).
 from __future__ import annotations
 
 import asyncio
+import csv
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from rallypoint.dashboard import layout
+from rallypoint.dashboard.readback import Recording
 from rallypoint.fleet.in_process import run_in_process
 from rallypoint.model.law_reference import simulate_law
 from rallypoint.model.reference import SimResult
@@ -152,8 +157,39 @@ def test_the_user_law_over_zenoh_in_lockstep_equals_the_reference(tmp_path: Path
     np.testing.assert_allclose(truth["v"], sim.trajectory.v, rtol=0, atol=1e-9)
     assert s["rejects_total"] == 0
     assert s["predicted_agreement"] is None  # the law has no predict: no made-up number
+    assert s["controller"] == "laws/flock.py:Flock" and s["law"] == "Flock"
     assert set(s["exit_codes"].values()) == {0}
     assert_no_children_left(s)
+    # The dashboard took every share as the law's (none rejected) and recorded the run.
+    samples = s["dashboard"]["samples"]
+    assert samples["logged"] == samples["received"] > 0 and samples["rejected"] == 0
+    rec = Recording(run.run_dir / "recording.rrd")
+    steps, x = rec.scalars(layout.POS_TRUE)
+    np.testing.assert_array_equal(steps, truth["k"])
+    np.testing.assert_array_equal(x, truth["x"])
+    steps, x_hat = rec.scalars(layout.POS_EST)
+    assert steps.size == s["steps_expected"] + 1 and np.isnan(x_hat).all()  # shares no "x"
+    design = rec.static(layout.DESIGN, "TextDocument:text")
+    design = design[0] if isinstance(design, list) else str(design)
+    assert "Flock" in design and "no prediction" in design
+
+
+def test_a_sweep_runs_the_user_law_and_its_shares_feel_the_loss(tmp_path: Path) -> None:
+    path = flock_scenario(tmp_path, duration=2.0)
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "rallypoint.cli.main", "sweep", str(path), "--loss", "0,0.3"]
+    cmd += ["--delay", "0", "--clock", "lockstep", "--quiet", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode in (0, 1), proc.stderr  # 1: no cell converges in 2 s (it can't)
+    with (out / "sweep.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["loss"]) for r in rows] == [0.0, 0.3]
+    assert all(r["converged"] in ("0", "False", "false") for r in rows)
+    spread = [float(r["final_spread"]) for r in rows]
+    ref = reference(_resolved(path, 2.0)).trajectory
+    final = ref.x[-1]
+    assert spread[0] == pytest.approx(float(final.max() - final.min()), abs=1e-9)
+    assert abs(spread[1] - spread[0]) > 1e-6  # lost shares changed the fleet's motion
 
 
 def test_the_user_law_runs_in_realtime_over_zenoh(tmp_path: Path) -> None:
