@@ -94,6 +94,40 @@ clock = "{clock}"
 """
 
 
+#: summary.json fields a lockstep run gives whichever host ran it (timings aside)
+SAME_SUMMARY = (
+    "converged",
+    "verdict",
+    "verdict_reason",
+    "reached_agreement",
+    "final_spread",
+    "final_max_speed",
+    "final_x",
+    "final_v",
+    "settling_time",
+    "predicted_agreement",
+    "stop_error",
+    "steps_expected",
+    "steps_seen",
+    "rejects_total",
+    "truth_conflicts",
+    "launcher_rejects",
+    "deadline_misses",
+    "controller",
+    "law",
+    "vehicles",
+    "reference_final_x",
+)
+SAME_PER_VEHICLE = (
+    "final",
+    "steps_with_stale_inputs",
+    "steps_with_missing_inputs",
+    "steps_skipped",
+    "rejects",
+    "sensor_missing",
+)
+
+
 def flock_scenario(
     tmp: Path, *, duration: float = 3.0, clock: str = "lockstep", **law: object
 ) -> Path:
@@ -158,6 +192,14 @@ def test_the_user_law_over_zenoh_in_lockstep_equals_the_reference(tmp_path: Path
     assert s["rejects_total"] == 0
     assert s["predicted_agreement"] is None  # the law has no predict: no made-up number
     assert s["controller"] == "laws/flock.py:Flock" and s["law"] == "Flock"
+    # The one-process host writes the same summary from the same report code.
+    alone = asyncio.run(run_in_process(_resolved(path, 3.0))).summary
+    assert alone["host"] == "in-process" and s["host"] == "processes"
+    for key in SAME_SUMMARY:
+        assert alone[key] == s[key], key
+    for i, v in s["processes"]["vehicles"].items():
+        for key in SAME_PER_VEHICLE:
+            assert alone["processes"]["vehicles"][i][key] == v[key], (i, key)
     assert set(s["exit_codes"].values()) == {0}
     assert_no_children_left(s)
     # The dashboard took every share as the law's (none rejected) and recorded the run.

@@ -27,13 +27,18 @@ from numpy.typing import NDArray
 
 from rallypoint.fleet.assemble import build_briefs, run_value_bound
 from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.going_on import GoingOn
+from rallypoint.fleet.run_summary import RunFacts, summary_body
 from rallypoint.fleet.run_watch import RunWatch
+from rallypoint.model.law import LawError
+from rallypoint.report.verdict import judge
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.runtime.leader_node import LeaderNode
 from rallypoint.runtime.memory_bus import Fault, MemoryBus, MemoryTransport
 from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.physics_node import PhysicsNode
 from rallypoint.runtime.vehicle_node import VehicleNode
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
@@ -58,6 +63,8 @@ class InProcessRun:
     truth_conflicts: int = 0  # truths contradicting an earlier copy of the same step
     reference_final: float | None = None  # the leader's rally point heard last
     stop_reasons: dict[str, str] = field(default_factory=dict)
+    #: summary.json's body and verdict, from the report code ``rallypoint up`` uses
+    summary: dict[str, Any] = field(default_factory=dict)
     bus: MemoryBus | None = None
     vehicles: list[VehicleNode] = field(default_factory=list)
     physics: PhysicsNode | None = None
@@ -87,6 +94,8 @@ async def run_in_process(
     ``ValueError`` for a realtime scenario and ``TimeoutError`` if the run is not over
     within ``timeout_s`` wall seconds.
     """
+    t0 = time.monotonic()
+    ready_s = run_phase_s = 0.0
     t = res.scenario.timing
     if t.clock != "lockstep":
         raise ValueError("run_in_process: lockstep scenarios only (timing.clock)")
@@ -149,6 +158,8 @@ async def run_in_process(
     async with launcher:
         launcher.subscribe(keys.truth, watch.on_truth)
         launcher.subscribe(keys.reference, watch.on_reference)
+        launcher.subscribe(keys.all_health, watch.on_health)
+        launcher.subscribe(keys.physics_health, watch.on_health)
         ready = launcher.alive_watcher(keys.ready_all)
         launcher.token(keys.alive("launcher"))
         put_start = launcher.publisher(keys.start)
@@ -177,12 +188,17 @@ async def run_in_process(
         all_tasks = list(tasks.values())
         try:
             async with asyncio.timeout(timeout_s):
+                t_ready = time.monotonic()
                 await _until(ready.wait_for(expected, None), all_tasks, killed)
+                ready_s = time.monotonic() - t_ready
                 start = StartMsg(time.time_ns(), run.time_scale, run.sample_period, run.run_token)
                 put_start.put(encode(start))
                 if rogue is not None:
                     rogue_task = asyncio.ensure_future(rogue(bus.transport("rogue"), keys))
+                t_run = time.monotonic()
                 await _until(done.wait(), all_tasks, killed)
+                run_phase_s = time.monotonic() - t_run
+                await report.wait_final(run.n - len(killed), timeout=3.0)
                 # Lockstep nodes linger (re-sending their last messages) until the stop,
                 # which is repeated until all have left: it can be lost like any message.
                 stop = encode(StopMsg("run over", run.run_token))
@@ -201,6 +217,7 @@ async def run_in_process(
             if rogue_task is not None:
                 await asyncio.gather(rogue_task, return_exceptions=True)
     codes = {name: _exit_code(task, reasons.get(name)) for name, task in tasks.items()}
+    summary = _summary(res, run, report, codes, ready_s, run_phase_s, time.monotonic() - t0)
     ks = sorted(report.truth)
     return InProcessRun(
         k=np.array(ks, dtype=np.int64),
@@ -211,10 +228,49 @@ async def run_in_process(
         reference_final=report.final_reference(),
         exit_codes=codes,
         stop_reasons=reasons,
+        summary=summary,
         bus=bus,
         vehicles=vehicles,
         physics=physics,
     )
+
+
+def _summary(
+    res: Resolved,
+    run: RunInfo,
+    report: FleetReport,
+    codes: dict[str, int | None],
+    ready_s: float,
+    run_phase_s: float,
+    wall: float,
+) -> dict[str, Any]:
+    """summary.json's body and verdict as ``rallypoint up`` writes them (fleet/run_summary.py,
+    report/verdict.py), from what this host saw."""
+    going_on = GoingOn(res)
+    facts = RunFacts(
+        res=res,
+        run_info=run,
+        report=report,
+        going_on=going_on,
+        run_id="in-process",
+        fleet=run.fleet,
+        started=True,
+        ready_after_s=ready_s,
+        wall_time_s=wall,
+        run_phase_s=run_phase_s,
+        died=[],
+        exit_codes=codes,
+        pids={},
+        host="in-process",
+    )
+    try:
+        ref = reference_run(res, record_every=max(1, run.steps // 2000))
+    except LawError:
+        ref = None
+    summary = summary_body(facts, ref.trajectory if ref is not None else None)
+    verdict = judge(summary, res.tolerances, max_stable_period=None, time_scale=run.time_scale)
+    summary["verdict"], summary["verdict_reason"] = verdict.status, verdict.reason
+    return summary
 
 
 class _Kill:

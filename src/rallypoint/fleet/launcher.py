@@ -34,7 +34,7 @@ from rallypoint.fleet.launch_options import (
 )
 from rallypoint.fleet.procs import ChildProcesses, first_of, wait_exited
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
-from rallypoint.fleet.run_summary import summary_body
+from rallypoint.fleet.run_summary import RunFacts, summary_body
 from rallypoint.fleet.run_watch import RunWatch
 from rallypoint.fleet.runs import launcher_fields
 from rallypoint.fleet.secure_launch import SecureFleet
@@ -280,6 +280,34 @@ class Launcher:
                 return
             await asyncio.sleep(0.1)
 
+    def _facts(
+        self, children: ChildProcesses, ready_s: float, wall: float, started: bool
+    ) -> RunFacts:
+        """What this launcher saw of the run, for summary.json (fleet/run_summary.py)."""
+        sup = self.supervisor
+        return RunFacts(
+            res=self.res,
+            run_info=self.run_info,
+            report=self.report,
+            going_on=self.going_on,
+            run_id=self.run_id,
+            fleet=self.fleet,
+            started=started,
+            ready_after_s=ready_s,
+            wall_time_s=wall,
+            run_phase_s=self.run_phase_s,
+            died=self.died,
+            exit_codes={self.names.get(k, str(k)): v for k, v in children.exit_codes.items()},
+            pids={name: pid for pid, name in self.names.items()},
+            interrupted=self.interrupted.is_set(),
+            faults=sup.timeline(),
+            failure_is_host=sup.failure_is_host,
+            worst_stall_s=sup.worst_gap_s,
+            scripted=sup.scripted(),
+            zenoh_topology=self.topology_used,
+            security=self.security,
+        )
+
     async def run(self) -> LaunchResult:
         """The whole run; never raises for a fleet failure (that is in the summary)."""
         try:
@@ -357,7 +385,7 @@ class Launcher:
                     sup.add(name, proc)
 
                 for name in briefs:
-                    if name.split("-")[0] in self.opts.spawn:
+                    if name in self.opts.spawn:  # a role, or this one process (--spawn)
                         spawn(name)
                     else:
                         sup.add(name)  # started by hand: supervised by liveliness
@@ -432,7 +460,8 @@ class Launcher:
         if self.going_on.since:  # judged against the reference with the same losses
             reference = self.going_on.reference(max(1, self.run_info.steps // 2000))
         summary = summary_body(
-            self, reference.trajectory if reference else None, children, ready_s, wall, started
+            self._facts(children, ready_s, wall, started),
+            reference.trajectory if reference else None,
         )
         if self.going_on.enabled and reference is not None:
             summary.update(self.going_on.fields(reference))

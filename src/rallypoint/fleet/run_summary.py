@@ -1,79 +1,104 @@
-"""summary.json's body for one ``up`` run (docs/runtime.md "What `up` writes")."""
+"""summary.json's body for one run (docs/runtime.md "What `up` writes"), whichever host ran
+it: ``rallypoint up``'s launcher (one OS process per node) or the one-process host
+(:mod:`rallypoint.fleet.in_process`). Each fills a :class:`RunFacts` from what it saw; the
+body, and the verdict on it, come from here alone.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field
+from typing import Any
 
-from rallypoint.fleet.procs import ChildProcesses
+from rallypoint.fleet.fleet_report import FleetReport
+from rallypoint.fleet.going_on import GoingOn
 from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import delayed_stop_points, fixed_delay
 from rallypoint.report.summary import outcome_fields
+from rallypoint.runtime.briefs import RunInfo
+from rallypoint.scenario.resolve import Resolved
 
-if TYPE_CHECKING:
-    from rallypoint.fleet.launcher import Launcher
-
-__all__ = ["summary_body"]
+__all__ = ["RunFacts", "summary_body"]
 
 
-def summary_body(
-    launcher: Launcher,
-    ref: Trajectory | None,
-    children: ChildProcesses,
-    ready_s: float,
-    wall: float,
-    started: bool,
-) -> dict[str, Any]:
-    """summary.json's body: what the launcher saw of the run, judged against the reference
+@dataclass
+class RunFacts:
+    """What a host knows of a finished run: the inputs of :func:`summary_body`."""
+
+    res: Resolved
+    run_info: RunInfo
+    report: FleetReport
+    going_on: GoingOn
+    run_id: str
+    fleet: str
+    started: bool
+    ready_after_s: float
+    wall_time_s: float
+    run_phase_s: float | None
+    died: list[str]
+    exit_codes: dict[str, int | None]
+    pids: dict[str, int]
+    interrupted: bool = False
+    #: the supervisor's timeline of process faults, and what it made of them
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    failure_is_host: bool = False
+    worst_stall_s: float = 0.0
+    scripted: list[dict[str, Any]] = field(default_factory=list)
+    zenoh_topology: str = "in-process"
+    security: str = "none"
+    #: "processes" (rallypoint up) or "in-process" (the one-process host)
+    host: str = "processes"
+
+
+def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
+    """summary.json's body: what the host saw of the run, judged against the reference
     (the survivors only, against the reference with the same losses, under ``continue``)."""
-    res, run = launcher.res, launcher.run_info
-    traj = launcher.report.trajectory(run.sample_period)
-    if traj is not None and ref is not None and launcher.going_on.since:
-        traj, ref = launcher.going_on.only_survivors(traj), launcher.going_on.only_survivors(ref)
-    final_x0 = launcher.report.final_reference()
+    res, run, going_on = facts.res, facts.run_info, facts.going_on
+    scn = res.scenario
+    traj = facts.report.trajectory(run.sample_period)
+    if traj is not None and ref is not None and going_on.since:
+        traj, ref = going_on.only_survivors(traj), going_on.only_survivors(ref)
+    final_x0 = facts.report.final_reference()
     predicted: float | None = None
     if res.profile is not None:
         # The rally point in force at the end (a live command may have moved it).
-        predicted = (
-            final_x0 if final_x0 is not None else res.profile.final(launcher.scn.timing.duration)
-        )
+        predicted = final_x0 if final_x0 is not None else res.profile.final(scn.timing.duration)
     elif res.user_law is not None:
         predicted = res.predicted_stop  # the law's own predict, or None: no prediction
     elif res.design.controller is Controller.LEADERLESS and ref is not None:
         predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
     body: dict[str, Any] = {
-        "faults": launcher.supervisor.timeline(),
-        "failure_is_host": launcher.supervisor.failure_is_host,
-        "launcher_worst_stall_s": launcher.supervisor.worst_gap_s,
-        "scripted_faults": launcher.supervisor.scripted(),
-        "scenario": launcher.scn.name,
-        "controller": res.scenario.controller,
+        "faults": facts.faults,
+        "failure_is_host": facts.failure_is_host,
+        "launcher_worst_stall_s": facts.worst_stall_s,
+        "scripted_faults": facts.scripted,
+        "scenario": scn.name,
+        "controller": scn.controller,
         "law": res.law_name,
         "mode": "fleet",
+        "host": facts.host,
         "clock": run.clock,
         "time_scale": run.time_scale,
-        "run_id": launcher.run_id,
-        "fleet": launcher.fleet,
+        "run_id": facts.run_id,
+        "fleet": facts.fleet,
         "vehicles": res.topology.n,
         "sample_period": run.sample_period,
-        "duration": launcher.scn.timing.duration,
+        "duration": scn.timing.duration,
         "steps_expected": run.steps,
         "steps_seen": int(traj.t.size) if traj is not None else 0,
-        "interrupted": launcher.interrupted.is_set(),
-        "started": started,
-        "died": launcher.died,
-        "exit_codes": {launcher.names.get(k, str(k)): v for k, v in children.exit_codes.items()},
-        "pids": {name: pid for pid, name in launcher.names.items()},
-        "ready_after_s": ready_s,
-        "wall_time_s": wall,
-        "run_phase_s": launcher.run_phase_s,
-        "zenoh_topology": launcher.topology_used,
-        "security": launcher.security,
-        "cause": launcher.died[0] if launcher.died else None,
-        "sim_speed": (
-            launcher.scn.timing.duration / launcher.run_phase_s if launcher.run_phase_s else None
-        ),
+        "interrupted": facts.interrupted,
+        "started": facts.started,
+        "died": facts.died,
+        "exit_codes": facts.exit_codes,
+        "pids": facts.pids,
+        "ready_after_s": facts.ready_after_s,
+        "wall_time_s": facts.wall_time_s,
+        "run_phase_s": facts.run_phase_s,
+        "zenoh_topology": facts.zenoh_topology,
+        "security": facts.security,
+        "cause": facts.died[0] if facts.died else None,
+        "sim_speed": (scn.timing.duration / facts.run_phase_s if facts.run_phase_s else None),
     }
     if traj is not None and traj.t.size:
         out = assess(traj, res.tolerances, predicted)
@@ -87,5 +112,5 @@ def summary_body(
         policy = res.scenario.network.staleness
         stops = delayed_stop_points(res, delay, (policy,)) or {}
         body["predicted_agreement_delayed"] = stops.get(policy)
-    body.update(launcher.report.process_stats())
+    body.update(facts.report.process_stats())
     return body
