@@ -21,13 +21,20 @@ import pytest
 
 from rallypoint.dashboard import layout
 from rallypoint.dashboard.readback import Recording
-from rallypoint.fleet.in_process import run_in_process
+from rallypoint.fleet.in_process import run_in_process, run_virtual_realtime
 from rallypoint.model.law_reference import simulate_law
 from rallypoint.model.reference import SimResult
 from rallypoint.model.stationary_law import vehicles_of
+from rallypoint.report.verdict import HOST_MISS_LIMIT
 from rallypoint.scenario.load import load_scenario
 from rallypoint.scenario.resolve import Resolved, resolve
-from tests.fleet_run import REPO, FleetRun, assert_no_children_left, up
+from tests.fleet_run import (
+    REPO,
+    FleetRun,
+    assert_no_children_left,
+    up,
+    up_on_a_host_that_keeps_up,
+)
 
 FLOCK = '''
 """PD on the reading plus a pull toward the neighbours' shared readings."""
@@ -236,7 +243,7 @@ def test_a_sweep_runs_the_user_law_and_its_shares_feel_the_loss(tmp_path: Path) 
 
 def test_the_user_law_runs_in_realtime_over_zenoh(tmp_path: Path) -> None:
     path = flock_scenario(tmp_path, duration=2.0, clock="realtime")
-    run = up(tmp_path, str(path))
+    run = up_on_a_host_that_keeps_up(tmp_path, str(path), max_miss_rate=HOST_MISS_LIMIT)
     s = run.summary
     assert s["died"] == [], run.stderr
     assert s["steps_seen"] == s["steps_expected"] + 1
@@ -244,6 +251,15 @@ def test_the_user_law_runs_in_realtime_over_zenoh(tmp_path: Path) -> None:
     assert s["converged"] is False and run.code == 1
     assert s["rejects_total"] == 0
     assert_no_children_left(s)
+    # The one-process host under a virtual clock writes the same summary fields; its run
+    # is the reference's (nothing is ever late). The process fleet's is not: its controls
+    # reach the physics a millisecond or so into their period (an actuation delay).
+    res = resolve(load_scenario(str(path)))
+    alone = run_virtual_realtime(res).summary
+    assert set(alone) == set(s) - {"dashboard"}
+    assert alone["verdict"] == s["verdict"] and alone["steps_seen"] == s["steps_seen"]
+    ref = reference(res).trajectory
+    np.testing.assert_allclose(alone["final_x"], ref.x[-1], rtol=0, atol=1e-9)
 
 
 def _failed_run(tmp: Path, fail_with: str) -> FleetRun:

@@ -38,13 +38,20 @@ from rallypoint.runtime.memory_bus import Fault, MemoryBus, MemoryTransport
 from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.physics_node import PhysicsNode
 from rallypoint.runtime.vehicle_node import VehicleNode
+from rallypoint.runtime.virtual_clock import (
+    RUNTIME_TIME_MODULES,
+    VirtualClock,
+    VirtualLoop,
+    patched_time,
+    run_on,
+)
 from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import LostMsg, StartMsg, StopMsg
 
-__all__ = ["InProcessRun", "run_in_process"]
+__all__ = ["InProcessRun", "run_in_process", "run_virtual_realtime"]
 
 FloatArray = NDArray[np.float64]
 #: a peer of its own on the bus, started with the run: ``rogue(endpoint, keys)``
@@ -97,8 +104,10 @@ async def run_in_process(
     t0 = time.monotonic()
     ready_s = run_phase_s = 0.0
     t = res.scenario.timing
-    if t.clock != "lockstep":
-        raise ValueError("run_in_process: lockstep scenarios only (timing.clock)")
+    if t.clock != "lockstep" and not isinstance(asyncio.get_running_loop(), VirtualLoop):
+        raise ValueError(
+            "run_in_process: a realtime scenario needs virtual time (run_virtual_realtime)"
+        )
     if res.scenario.faults:  # a scripted kill would take this whole process with it
         raise ValueError("run_in_process: [[faults]] need real processes (rallypoint up)")
     run = RunInfo(
@@ -106,7 +115,7 @@ async def run_in_process(
         n=res.topology.n,
         sample_period=t.sample_period,
         steps=t.steps,
-        clock="lockstep",
+        clock=t.clock,
         time_scale=t.time_scale,
         zenoh={},
         has_leader=res.profile is not None,
@@ -129,7 +138,12 @@ async def run_in_process(
 
         return on_stop
 
-    physics = PhysicsNode(physics_brief, stopper("physics"), bus.transport("physics"))
+    physics = PhysicsNode(
+        physics_brief,
+        stopper("physics"),
+        bus.transport("physics"),
+        steps_on_loop=t.clock == "realtime",
+    )
     vehicles = [
         VehicleNode(b, stopper(f"vehicle-{b.id}"), bus.transport(f"vehicle-{b.id}"))
         for b in vehicle_briefs
@@ -271,6 +285,24 @@ def _summary(
     verdict = judge(summary, res.tolerances, max_stable_period=None, time_scale=run.time_scale)
     summary["verdict"], summary["verdict_reason"] = verdict.status, verdict.reason
     return summary
+
+
+#: modules whose clock a virtual realtime run replaces: the runtime's and this host's
+VIRTUAL_TIME_MODULES = (*RUNTIME_TIME_MODULES, "rallypoint.fleet.in_process")
+
+
+def run_virtual_realtime(res: Resolved, **kw: Any) -> InProcessRun:
+    """A realtime scenario, the whole fleet in this process under a virtual clock.
+
+    The nodes run their realtime code (deadline timers, hold-last, catch-up, health ticks)
+    on a :class:`~rallypoint.runtime.virtual_clock.VirtualLoop`: time moves only when every
+    node is idle, so no step is ever late (a host that cannot keep up is not modelled), the
+    run takes a fraction of its simulated time, and it is the same on every run. ``kw`` as
+    :func:`run_in_process`; its timeouts are virtual seconds.
+    """
+    clock = VirtualClock()
+    with patched_time(clock, VIRTUAL_TIME_MODULES):
+        return run_on(VirtualLoop(clock), run_in_process(res, **kw))
 
 
 class _Kill:

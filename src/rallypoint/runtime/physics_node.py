@@ -66,9 +66,14 @@ class PhysicsNode:
         spec: PhysicsBrief,
         on_stop: Callable[[str], None] | None = None,
         transport: Transport | None = None,
+        *,
+        steps_on_loop: bool = False,
     ) -> None:
         #: the network (a Zenoh session from the brief's settings unless given one)
         self.transport = transport
+        #: realtime steps as timers of the event loop, not on a thread of their own: for a
+        #: host whose loop keeps virtual time (runtime/virtual_clock.py)
+        self.steps_on_loop = steps_on_loop
         self.spec = spec
         self.on_stop = on_stop
         self.run = spec.run
@@ -441,9 +446,12 @@ class PhysicsNode:
         thread, then the event loop): measured, 25 % less physics CPU at 10 vehicles."""
         halt = threading.Event()
         stop_watch = asyncio.ensure_future(part.stopped.wait())
-        worker = asyncio.ensure_future(
-            asyncio.to_thread(self._realtime_steps, clock, stats, part, halt)
+        steps = (
+            self._realtime_steps_on_loop(clock, stats, part)
+            if self.steps_on_loop
+            else asyncio.to_thread(self._realtime_steps, clock, stats, part, halt)
         )
+        worker = asyncio.ensure_future(steps)
         try:
             await asyncio.wait({worker, stop_watch}, return_when=asyncio.FIRST_COMPLETED)
         finally:
@@ -453,25 +461,39 @@ class PhysicsNode:
             # closes, and let an error of its own propagate as the old in-loop code did.
             await asyncio.shield(worker)
 
+    async def _realtime_steps_on_loop(
+        self, clock: RealtimeClock, stats: LoopStats, part: Participant
+    ) -> None:
+        """:meth:`_realtime_steps` with the deadlines as the event loop's timers."""
+        loop = asyncio.get_running_loop()
+        for k in range(self.run.steps + 1):
+            delay = clock.deadline_mono_ns(k) / 1e9 - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            self._realtime_step(k, stats, part)
+
     def _realtime_steps(
         self, clock: RealtimeClock, stats: LoopStats, part: Participant, halt: threading.Event
     ) -> None:
         """Steps 0..steps on deadlines (realtime thread): integrate the period just ended,
         then publish step k's sensors and truth."""
-        run = self.run
-        for k in range(run.steps + 1):
+        for k in range(self.run.steps + 1):
             if clock.block_until(k, halt) is None:
                 return
-            if self.script:
-                self.script.check(k)
-            t0 = time.monotonic_ns()
-            with part.lock:
-                if k > 0:
-                    self._advance_realtime()  # the period [t_k-1, t_k) just ended
-                self._period_k = k
-                if run.has_leader:
-                    ref = self.box.newest(LEADER)
-                    self.x0 = float(ref.value) if ref is not None else self.x0
-                sensors, truth = self._messages(k)
-            self._send(k, sensors, truth)
-            stats.record(k, t0, time.monotonic_ns())
+            self._realtime_step(k, stats, part)
+
+    def _realtime_step(self, k: int, stats: LoopStats, part: Participant) -> None:
+        """Step k: integrate the period just ended, then publish step k's sensors and truth."""
+        if self.script:
+            self.script.check(k)
+        t0 = time.monotonic_ns()
+        with part.lock:
+            if k > 0:
+                self._advance_realtime()  # the period [t_k-1, t_k) just ended
+            self._period_k = k
+            if self.run.has_leader:
+                ref = self.box.newest(LEADER)
+                self.x0 = float(ref.value) if ref is not None else self.x0
+            sensors, truth = self._messages(k)
+        self._send(k, sensors, truth)
+        stats.record(k, t0, time.monotonic_ns())
