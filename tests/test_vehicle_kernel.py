@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -137,3 +138,47 @@ def test_a_kernel_refuses_numbers_that_do_not_fit() -> None:
 def test_the_pure_python_seed_sequence_is_numpys(entropy: list[int]) -> None:
     want = int(np.random.SeedSequence(entropy).generate_state(1, dtype=np.uint64)[0])
     assert seed_sequence_state(entropy) == want
+
+
+def _looped_observer_step(k: VehicleKernel, est: tuple[float, ...], u: float, eps: float):  # type: ignore[no-untyped-def]
+    out = []
+    for row, gu, ge in zip(k.Phi, k.Gamma_u, k.Gamma_eps, strict=True):
+        acc = 0.0
+        for p, e in zip(row, est, strict=True):
+            acc += p * e
+        out.append(acc + gu * u + ge * eps)
+    return tuple(out)
+
+
+def _looped_control(k: VehicleKernel, v_hat: float, z_hat, sx: float, sv: float) -> float:  # type: ignore[no-untyped-def]
+    dz = 0.0
+    for kz, z in zip(k.K_cd, z_hat, strict=True):
+        dz += z * kz
+    return -k.alpha_v * v_hat + k.k_cx * sx + k.k_cv * sv + dz
+
+
+@pytest.mark.parametrize("nz", [0, 1, 2, 4])
+def test_the_unrolled_kernel_is_the_looped_one_bit_for_bit(nz: int) -> None:
+    # The kernel writes its sums out term by term (speed): same operations, same order.
+    rng = np.random.default_rng(nz)
+    n = 2 + nz
+    k = VehicleKernel.build(
+        controller="leaderless",
+        g1=1.0,
+        g2=0.3,
+        alpha_v=float(rng.uniform(0.5, 2)),
+        k_cx=float(rng.normal()),
+        k_cv=float(rng.normal()),
+        K_cd=rng.normal(size=nz).tolist(),
+        Phi=rng.normal(size=(n, n)).tolist(),
+        Gamma_u=rng.normal(size=n).tolist(),
+        Gamma_eps=rng.normal(size=n).tolist(),
+        sample_period=0.01,
+    )
+    for _ in range(200):
+        est = tuple(float(a) for a in rng.normal(scale=1e3, size=n))
+        u, eps, sx, sv = (float(a) for a in rng.normal(scale=50, size=4))
+        assert k.observer_step(est, u, eps) == _looped_observer_step(k, est, u, eps)
+        assert k.control(est[1], est[2:], sx, sv) == _looped_control(k, est[1], est[2:], sx, sv)
+    with pytest.raises(ValueError):
+        k.observer_step(est[:-1], 0.0, 0.0)  # a short estimate is refused, as zip(strict) did

@@ -16,6 +16,7 @@ clock per process and the physics' stepping thread; ``rallypoint up`` runs those
 from __future__ import annotations
 
 import asyncio
+import functools
 import secrets
 import time
 from collections.abc import Callable, Coroutine, Mapping
@@ -70,8 +71,15 @@ class InProcessRun:
     truth_conflicts: int = 0  # truths contradicting an earlier copy of the same step
     reference_final: float | None = None  # the leader's rally point heard last
     stop_reasons: dict[str, str] = field(default_factory=dict)
-    #: summary.json's body and verdict, from the report code ``rallypoint up`` uses
-    summary: dict[str, Any] = field(default_factory=dict)
+    #: what summary.json is made of (:attr:`summary`)
+    _summary_of: Callable[[], dict[str, Any]] | None = field(default=None, repr=False)
+
+    @functools.cached_property
+    def summary(self) -> dict[str, Any]:
+        """summary.json's body and verdict, from the report code ``rallypoint up`` uses
+        (computed when first read: it runs the reference)."""
+        return self._summary_of() if self._summary_of is not None else {}
+
     bus: MemoryBus | None = None
     vehicles: list[VehicleNode] = field(default_factory=list)
     physics: PhysicsNode | None = None
@@ -231,7 +239,11 @@ async def run_in_process(
             if rogue_task is not None:
                 await asyncio.gather(rogue_task, return_exceptions=True)
     codes = {name: _exit_code(task, reasons.get(name)) for name, task in tasks.items()}
-    summary = _summary(res, run, report, codes, ready_s, run_phase_s, time.monotonic() - t0)
+    wall = time.monotonic() - t0
+
+    def summary_of() -> dict[str, Any]:
+        return _summary(res, run, report, codes, ready_s, run_phase_s, wall)
+
     ks = sorted(report.truth)
     return InProcessRun(
         k=np.array(ks, dtype=np.int64),
@@ -242,7 +254,7 @@ async def run_in_process(
         reference_final=report.final_reference(),
         exit_codes=codes,
         stop_reasons=reasons,
-        summary=summary,
+        _summary_of=summary_of,
         bus=bus,
         vehicles=vehicles,
         physics=physics,

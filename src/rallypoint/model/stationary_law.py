@@ -33,7 +33,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from rallypoint.model.law import Heard, Inputs, Share, Vehicle
+from rallypoint.model.law import Inputs, Share, Vehicle
 from rallypoint.model.vehicle_kernel import Est, VehicleKernel
 
 if TYPE_CHECKING:  # the numpy side: only the launcher and tools build params from a law
@@ -151,20 +151,19 @@ class StationaryLaw:
         nbrs: list[tuple[float, float, float]] = []
         stamped: list[tuple[float, float, float, int]] = []
         pairing = own is not None and k >= self._align_from
-        h: Heard
-        for h in inputs.heard:
-            s = h.share
-            if h.age > 0 and self.predict_stale:
+        predict_stale = self.predict_stale
+        for _j, a, s, age, lagged, lagged_stamp in inputs.heard:  # Heard, unpacked
+            if age > 0 and predict_stale:
                 state.predicted_uses += 1
-                e = kern.predict((s[0], s[1], *s[3:]), s[2], h.age)
-                nbrs.append((h.a, e[0], e[1]))
+                e = kern.predict((s[0], s[1], *s[3:]), s[2], age)
+                nbrs.append((a, e[0], e[1]))
             else:
-                nbrs.append((h.a, s[0], s[1]))
+                nbrs.append((a, s[0], s[1]))
             if pairing:
-                if h.lagged is not None:
-                    stamped.append((h.a, h.lagged[0], h.lagged[1], h.lagged_stamp))
+                if lagged is not None:
+                    stamped.append((a, lagged[0], lagged[1], lagged_stamp))
                 else:
-                    stamped.append((h.a, s[0], s[1], k - h.age))
+                    stamped.append((a, s[0], s[1], k - age))
         x0 = inputs.reference if inputs.reference is not None else 0.0
         sx, sv, sy = kern.relative_terms(est[0], est[1], nbrs, vehicle.b, x0)
         if own is not None:  # consensus terms only; the innovation keeps sy

@@ -19,9 +19,9 @@ numpy or scipy.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the numpy side, for building a kernel from a law in tests and tools
     from rallypoint.model.sampled import SampledLaw
@@ -71,6 +71,45 @@ def relative_sums(
     return sx, sv, sy
 
 
+def _unrolled(k: VehicleKernel) -> tuple[Callable[..., Est], Callable[..., float]]:
+    """The observer step and the control written out term by term for k's numbers.
+
+    The per-vehicle step is a few multiply-adds, and Python's loops over zip cost more than
+    them (9 µs of a 16 µs step at n = 3, measured). Unrolled, with the numbers as default
+    arguments (fast locals), the same operations run in the same order — each row's sum
+    left to right from its first product, then + Γ_u u + Γ_ε ε; ẑ's products summed from
+    the first — so the results are bit for bit the looped ones (tests/test_vehicle_kernel.py).
+    """
+    n, nz = len(k.Phi), len(k.K_cd)
+    consts: dict[str, float] = {}
+
+    def c(name: str, value: float) -> str:
+        consts[name] = value
+        return name
+
+    e = ", ".join(f"e{j}" for j in range(n))
+    rows = []
+    for i, (row, gu, ge) in enumerate(zip(k.Phi, k.Gamma_u, k.Gamma_eps, strict=True)):
+        terms = " + ".join(f"{c(f'P{i}_{j}', p)} * e{j}" for j, p in enumerate(row))
+        rows.append(f"{terms} + {c(f'G{i}', gu)} * u + {c(f'H{i}', ge)} * eps")
+    dz = " + ".join(f"z{j} * {c(f'K{j}', kz)}" for j, kz in enumerate(k.K_cd)) or "0.0"
+    zs = "".join(f"z{j}, " for j in range(nz))
+    src = (
+        f"def observer_step(est, u, eps, {', '.join(f'{a}={a}' for a in consts)}):\n"
+        f"    {e}, = est\n"
+        f"    return ({', '.join(rows)},)\n"
+        "def control(v_hat, z_hat, sx, sv, A=A, X=X, V=V, "
+        f"{', '.join(f'{a}={a}' for a in consts if a.startswith('K'))}):\n"
+        + (f"    {zs}= z_hat\n" if nz else "")
+        + f"    dz = {dz}\n"
+        "    return -A * v_hat + X * sx + V * sv + dz\n"
+    )
+    scope: dict[str, Any] = {**consts, "A": k.alpha_v, "X": k.k_cx, "V": k.k_cv}
+    # The text holds names only; every number is bound as a value (a default), never parsed.
+    exec(compile(src, f"<VehicleKernel n={n}>", "exec"), scope)
+    return scope["observer_step"], scope["control"]
+
+
 def _row(values: Sequence[float], n: int, what: str) -> Row:
     out = tuple(float(x) for x in values)
     if len(out) != n or not all(math.isfinite(x) for x in out):
@@ -98,6 +137,13 @@ class VehicleKernel:
     Gamma_u: Row
     Gamma_eps: Row
     sample_period: float
+    #: the observer step and the control, unrolled for this kernel's numbers (_unrolled)
+    _fast: tuple[Callable[..., Est], Callable[..., float]] | None = field(
+        default=None, compare=False, repr=False
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_fast", _unrolled(self))
 
     @staticmethod
     def build(
@@ -178,20 +224,13 @@ class VehicleKernel:
 
     def control(self, v_hat: float, z_hat: Sequence[float], sx: float, sv: float) -> float:
         """u = −α_v v̂ + k_cx·sx + k_cv·sv + K_cd ẑ (docs/algorithm.md §3 (4), §4, §6 step 2)."""
-        dz = 0.0
-        for kz, z in zip(self.K_cd, z_hat, strict=True):
-            dz += z * kz
-        return -self.alpha_v * v_hat + self.k_cx * sx + self.k_cv * sv + dz
+        assert self._fast is not None
+        return self._fast[1](v_hat, z_hat, sx, sv)
 
     def observer_step(self, est: Sequence[float], u: float, eps: float) -> Est:
         """ê[k+1] = Φ ê[k] + Γ_u u[k] + Γ_ε ε[k] (docs/algorithm.md §6 step 3)."""
-        out = []
-        for row, gu, ge in zip(self.Phi, self.Gamma_u, self.Gamma_eps, strict=True):
-            acc = 0.0
-            for p, e in zip(row, est, strict=True):
-                acc += p * e
-            out.append(acc + gu * u + ge * eps)
-        return tuple(out)
+        assert self._fast is not None
+        return self._fast[0](est, u, eps)
 
     def predict(self, est: Sequence[float], u: float, steps: int) -> Est:
         """The "predict" staleness policy (docs/algorithm.md §6): a neighbour's estimate

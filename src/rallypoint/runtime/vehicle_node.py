@@ -22,6 +22,7 @@ for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
+import struct
 import sys
 import time
 from collections import deque
@@ -63,8 +64,9 @@ from rallypoint.wire.fast import (
     sensor_fields,
     share_fields,
 )
-from rallypoint.wire.messages import MembersMsg, Message
+from rallypoint.wire.messages import DecodeError, MembersMsg, Message
 
+_new = tuple.__new__  # a NamedTuple without its Python-level __new__ (half the cost)
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1
 HEALTH_EVERY_S = 0.5
@@ -372,17 +374,23 @@ class VehicleNode:
         except Exception as exc:
             self._law_failed(k, f"step raised {type(exc).__name__}: {exc}")
             return
-        why = check_step(u, share, self.share_width)
-        if why is not None:
+        ts = self.run.sample_period
+        # The records' own checks (finite floats, struct's types) are the contract's: a
+        # step that breaks it fails there, and check_step then says how. No second pass.
+        try:
+            if type(share) is not tuple or len(share) != self.share_width or type(u) is bool:
+                raise TypeError("share")
+            control = pack_control(self.spec.id, k, k * ts, u)
+            estimate = self._share_payload(k + 1, share)
+        except (DecodeError, TypeError, struct.error, ValueError, IndexError):
+            why = check_step(u, share, self.share_width) or "returned values it cannot send"
             self._law_failed(k, why)
             return
-        u = float(u)
-        self.u_last, self.share = u, share
+        self.u_last, self.share = float(u), share
         if stale:
             self.stale_steps += 1
-        ts = self.run.sample_period
-        self._put_control(pack_control(self.spec.id, k, k * ts, u))
-        self._put_estimate(self._share_payload(k + 1, share))
+        self._put_control(control)
+        self._put_estimate(estimate)
         self.stats.record(k, t0, time.monotonic_ns())
         self.next_k = k + 1
         if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
@@ -542,14 +550,14 @@ class VehicleNode:
             share: Share = got.value  # type: ignore[assignment]
             if lagged:
                 old = box.peek(j, k - lag) or got
-                heard.append(Heard(j, w, share, age, old.value, old.k))  # type: ignore[arg-type]
+                heard.append(_new(Heard, (j, w, share, age, old.value, old.k)))
             else:
-                heard.append(Heard(j, w, share, age))
+                heard.append(_new(Heard, (j, w, share, age, None, -1)))
         ref: float | None = None
         if self.uses_leader:
             got_ref = box.use(LEADER, k, now)
             ref = float(got_ref.value) if got_ref is not None else None  # type: ignore[arg-type]
-        return Inputs(k, reading, reading_age, heard, ref), stale
+        return _new(Inputs, (k, reading, reading_age, heard, ref)), stale
 
     def _warm_up(self) -> None:
         """Before the clock starts: one step on a throwaway state (k = −1; the result is

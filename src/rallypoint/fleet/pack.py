@@ -1,0 +1,116 @@
+"""Several vehicles in one OS process: one Zenoh session, one event loop, K vehicle nodes.
+
+    python -m rallypoint.fleet.pack --brief runs/<id>/vehicle-1.json --brief .../vehicle-2.json
+
+Each vehicle node keeps its own keys, liveliness token, receiver-side impairment, health
+and log lines (:class:`~rallypoint.runtime.shared_transport.SharedTransport`); they share
+the process's session, its Zenoh thread pools and its links to the fleet, which is what a
+process per vehicle pays N times over (docs/runtime.md, "Hosts"). The briefs must be
+vehicles of one run. The process exits with the worst of its vehicles' exit codes; a stop
+(the launcher's, SIGINT or SIGTERM) stops them all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from collections.abc import Callable, Sequence
+
+from rallypoint.fleet.programs import _die_with_launcher
+from rallypoint.runtime.briefs import BriefError, VehicleBrief, read_brief
+from rallypoint.runtime.participant import exit_code_for
+from rallypoint.runtime.session import SessionError, ZenohNode, use_fleet_zenoh_runtime
+from rallypoint.runtime.shared_transport import SharedTransport
+from rallypoint.runtime.vehicle_node import VehicleNode
+
+__all__ = ["main", "read_pack", "run_pack"]
+
+
+def read_pack(paths: Sequence[str]) -> list[VehicleBrief]:
+    """The vehicle briefs of one run (BriefError naming the file that does not fit)."""
+    briefs: list[VehicleBrief] = []
+    for path in paths:
+        brief = read_brief(path)
+        if not isinstance(brief, VehicleBrief):
+            raise BriefError(f"{path}: kind: expected a VehicleBrief (a pack holds vehicles)")
+        if briefs and (brief.run.fleet, brief.run.run_token) != (
+            briefs[0].run.fleet,
+            briefs[0].run.run_token,
+        ):
+            raise BriefError(f"{path}: run: expected a vehicle of the same run as {paths[0]}")
+        if any(b.id == brief.id for b in briefs):
+            raise BriefError(f"{path}: id: vehicle {brief.id} is in the pack twice")
+        briefs.append(brief)
+    if not briefs:
+        raise BriefError("expected at least one --brief FILE")
+    return briefs
+
+
+async def run_pack(briefs: Sequence[VehicleBrief]) -> int:
+    """Run the vehicles on one session until each is done; the worst exit code."""
+    loop = asyncio.get_running_loop()
+    reasons: dict[int, str] = {}
+    tasks: dict[int, asyncio.Task[int]] = {}
+
+    def stopper(i: int) -> Callable[[str], None]:
+        def stop(why: str) -> None:
+            reasons.setdefault(i, why)
+            tasks[i].cancel()
+
+        return stop
+
+    async with ZenohNode(briefs[0].run.zenoh_settings()) as node:
+        for b in briefs:
+            vehicle = VehicleNode(b, stopper(b.id), SharedTransport(node))
+            tasks[b.id] = asyncio.ensure_future(vehicle.run_async())
+
+        def stop_all(why: str) -> None:
+            for i, task in tasks.items():
+                reasons.setdefault(i, why)
+                task.cancel()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop_all, sig.name)
+        await asyncio.gather(*tasks.values(), return_exceptions=True)
+    codes = []
+    for i, task in tasks.items():
+        if task.cancelled():
+            codes.append(exit_code_for(reasons.get(i)))
+        elif task.exception() is not None:
+            print(f"rallypoint pack: vehicle {i}: {task.exception()!r}", file=sys.stderr)
+            codes.append(1)
+        else:
+            codes.append(task.result())
+    return max(codes)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse, read the briefs, run the pack; exit 2 with one line on bad input."""
+    p = argparse.ArgumentParser(
+        prog="rallypoint pack", description="Run several vehicles in one process."
+    )
+    p.add_argument("--brief", action="append", default=[], help="a vehicle's brief (repeat)")
+    args = p.parse_args(argv)
+    try:
+        briefs = read_pack(args.brief)
+    except BriefError as exc:
+        print(f"rallypoint pack: error: {exc}", file=sys.stderr)
+        return 2
+    if not _die_with_launcher():
+        print("rallypoint pack: error: the launcher is gone; not starting", file=sys.stderr)
+        return 1
+    use_fleet_zenoh_runtime()
+    try:
+        return asyncio.run(run_pack(briefs))
+    except BriefError as exc:  # a vehicle's law cannot be loaded or built
+        print(f"rallypoint pack: error: {exc}", file=sys.stderr)
+        return 2
+    except SessionError as exc:
+        print(f"rallypoint pack: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
