@@ -112,8 +112,9 @@ def _raw_pong(connect: str, prefix: str, keep: str) -> None:
         session.close()
 
 
-def up(config: str, *args: str) -> dict[str, Any]:
-    """One `rallypoint up` run; its summary."""
+def up(config: str, *args: str, src: str | None = None) -> dict[str, Any]:
+    """One `rallypoint up` run; its summary (``src``: another tree's src/ first on the path)."""
+    env = {**os.environ, "PYTHONPATH": src} if src else None
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run(
             # The dashboard has its own benchmark (bench/dashboard_bench.py): measure the fleet.
@@ -130,6 +131,7 @@ def up(config: str, *args: str) -> dict[str, Any]:
             capture_output=True,
             text=True,
             timeout=900,
+            env=env,
         )
         run_dir = next(Path(tmp).iterdir())
         summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())

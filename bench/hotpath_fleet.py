@@ -47,8 +47,12 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
-    """(a) rallypoint's and the floor's lockstep speed, interleaved."""
+def lockstep(
+    steps: int, repeats: int, mesh_max: int, base_src: str | None = None
+) -> dict[str, Any]:
+    """(a) rallypoint's and the floor's lockstep speed, interleaved (and another tree's
+    rallypoint, ``base_src``, in the same triples)."""
+    base: list[float] = []
     rp: list[float] = []
     floor: list[float] = []
     bound: list[float] = []
@@ -66,6 +70,17 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
             str(steps * floor_bench.LOCKSTEP_TS),
         )
         rp.append(s["sim_speed"])
+        if base_src:
+            b = fleet_bench.up(
+                "paper-leaderless.toml",
+                "--clock",
+                "lockstep",
+                "--duration",
+                str(steps * floor_bench.LOCKSTEP_TS),
+                src=base_src,
+            )
+            base.append(b["sim_speed"])
+            print(f"lockstep: base tree {base[-1]:.2f}x real time", flush=True)
         print(
             f"lockstep: floor {floor[-1]:.2f}x, bound {bound[-1]:.2f}x, rallypoint {rp[-1]:.2f}x "
             "real time",
@@ -85,6 +100,11 @@ def lockstep(steps: int, repeats: int, mesh_max: int) -> dict[str, Any]:
             b / f for b, f in zip(bound, floor, strict=True)
         ),
         "cpu_ms_per_step": cpu,
+        "base_src": base_src,
+        "base_x_real_time": base,
+        "rallypoint_over_base_of_medians": (
+            statistics.median(rp) / statistics.median(base) if base else None
+        ),
         "target": 0.8,
         "note": "bound: the floor with real records, the wire checks and the maths "
         "(bench/floor_bound.py), the least a Python fleet with these checks does",
@@ -193,6 +213,7 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=15.0, help="realtime runs, s")
     p.add_argument("--lockstep-steps", type=int, default=3000)
     p.add_argument("--repeats", type=int, default=2, help="lockstep pairs")
+    p.add_argument("--base-src", help="lockstep: also this tree's src/ (e.g. an older main)")
     p.add_argument("--no-sweep", action="store_true")
     p.add_argument(
         "--parts",
@@ -215,7 +236,7 @@ def main() -> None:
         p.error(f"--parts: unknown {sorted(unknown)}")
     ratios: dict[str, Any] = {}
     if "lockstep" in parts:
-        doc["lockstep"] = lockstep(args.lockstep_steps, args.repeats, MESH_MAX)
+        doc["lockstep"] = lockstep(args.lockstep_steps, args.repeats, MESH_MAX, args.base_src)
         doc["load"]["after_lockstep"] = _load()
         ratios["lockstep_rallypoint_over_floor"] = doc["lockstep"]["ratio_of_medians"]
         ratios["lockstep_bound_over_floor"] = doc["lockstep"]["bound_ratio_of_medians"]

@@ -56,6 +56,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_fleet_lockstep.py": ALL,
     "test_fleet_realtime.py": ALL,
     "test_fleet_router.py": ALL,
+    "test_fleet_pack.py": ALL,
     "test_law_plugins.py": frozenset(
         {
             "test_the_user_law_over_zenoh_in_lockstep_equals_the_reference",
@@ -99,6 +100,9 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
         {"test_up_with_aligned_leader_follower_is_a_one_line_exit_2"}
     ),
     "test_supervision.py": ALL,
+    "test_third_party_vehicle.py": frozenset(
+        {"test_a_vehicle_written_from_the_docs_ends_the_run_where_rallypoints_own_does"}
+    ),
     "test_supervisor.py": frozenset(
         {"test_a_process_found_stopped_when_its_token_goes_is_hung_at_once"}
     ),
