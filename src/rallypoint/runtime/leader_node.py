@@ -14,9 +14,12 @@ from collections.abc import Callable
 from rallypoint.runtime.briefs import LeaderBrief
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript
+from rallypoint.runtime.node_io import leader_io
 from rallypoint.runtime.participant import Participant, fast_encode, lockstep_linger
 from rallypoint.runtime.transport import Transport
 from rallypoint.wire.messages import CommandMsg, ReferenceMsg, TruthMsg
+
+__all__ = ["LeaderNode"]
 
 
 class LeaderNode:
@@ -57,12 +60,12 @@ class LeaderNode:
         run, ts = self.run, self.run.sample_period
         script = FaultScript(run.faults, "leader")
         async with Participant(run, "leader", 0, self.on_stop, self.transport) as part:
-            keys = part.keys
-            part.on(keys.command, CommandMsg, self._on_command)
+            io = leader_io(part.keys, self.spec)  # every key below is a declared port
+            part.on(io.key("command"), CommandMsg, self._on_command)
             if run.clock == "lockstep":
-                part.on(keys.truth, TruthMsg, self._on_truth)
+                part.on(io.key("truth"), TruthMsg, self._on_truth)
             remember = 2 if run.clock == "lockstep" else 0
-            put = part.publisher(keys.reference, remember=remember, encoder=fast_encode)
+            put = part.publisher(io.key("reference"), remember=remember, encoder=fast_encode)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", i) for i in self.spec.absolute
             ]

@@ -22,8 +22,6 @@ for its inputs, however long it takes.
 from __future__ import annotations
 
 import asyncio
-import struct
-import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -32,20 +30,16 @@ from functools import partial
 from rallypoint.model.law import (
     Heard,
     Inputs,
-    Law,
-    LawError,
     Share,
-    Vehicle,
-    check_step,
-    law_lag,
 )
-from rallypoint.plugin.law_loader import LawRefError, build_law
-from rallypoint.runtime.briefs import BriefError, VehicleBrief
+from rallypoint.runtime.briefs import VehicleBrief
 from rallypoint.runtime.clock import LoopStats, RealtimeClock
 from rallypoint.runtime.fault_script import FaultScript, is_respawned
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
+from rallypoint.runtime.law_seat import LawSeat
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
+from rallypoint.runtime.node_io import vehicle_io
 from rallypoint.runtime.participant import (
     Participant,
     first_done,
@@ -56,15 +50,11 @@ from rallypoint.runtime.transport import Transport
 from rallypoint.runtime.trust import check_stamp, check_values
 from rallypoint.runtime.vehicle_health import vehicle_health
 from rallypoint.wire.fast import (
-    estimate_shares,
-    pack_control,
-    pack_estimate,
-    pack_shares,
     reference_fields,
     sensor_fields,
     share_fields,
 )
-from rallypoint.wire.messages import DecodeError, MembersMsg, Message
+from rallypoint.wire.messages import MembersMsg, Message
 
 _new = tuple.__new__  # a NamedTuple without its Python-level __new__ (half the cost)
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
@@ -91,44 +81,9 @@ class VehicleNode:
         self.run = spec.run
         self.neighbours = spec.neighbours
         self.uses_leader = spec.run.has_leader and spec.b > 0
-        #: what the vehicle knows of itself, as its law is given it
-        self.vehicle = Vehicle(
-            id=spec.id,
-            neighbours=tuple((int(j), float(w)) for j, w in spec.neighbours),
-            b=float(spec.b),
-            sample_period=spec.run.sample_period,
-            g1=float(spec.gains.g1),
-            g2=float(spec.gains.g2),
-            leader=self.uses_leader,
-            nz=len(spec.gains.C_d),
-            estimate0=tuple(float(a) for a in spec.observer0),
-        )
-        try:
-            self.law: Law = build_law(spec.law_ref, spec.law_params)
-        except LawRefError as exc:
-            raise BriefError(f"vehicle {spec.id}: law {spec.law_ref!r}: {exc}") from None
-        self.law_name = type(self.law).__name__
-        self.share_width = len(self.law.shares)
-        #: a law sharing (x, v, u, ẑ) publishes estimate records, any other a shares record
-        self.estimate_layout = tuple(self.law.shares) == estimate_shares(self.share_width - 3)
-        self.lag = law_lag(self.law)
-        self._coast = getattr(self.law, "coast", None)
-        try:
-            share0, self.state = self.law.initial(self.vehicle)
-            why = check_step(0.0, tuple(share0), self.share_width)
-        except Exception as exc:
-            why = f"initial raised {type(exc).__name__}: {exc}"
-        if why is not None:
-            raise BriefError(
-                str(
-                    LawError(spec.id, self.law_name, 0, why.replace("returned", "initial returned"))
-                )
-            )
-        self.share: Share = tuple(share0)
-        #: the run-time failure of the law (LawError's line), once
-        self.law_failure: str | None = None
-        self.law_failed_step = -1
-        depth = max(8, self.lag + 2)  # a lagged read at k − L: keep the newer stamps too
+        #: the law, its state and its last share (runtime/law_seat.py)
+        self.seat = LawSeat(spec, self.uses_leader)
+        depth = max(8, self.seat.lag + 2)  # a lagged read at k − L: keep the newer stamps too
         self.box: NewestMailbox[float | Share] = NewestMailbox(depth=depth)
         self.ages: dict[int, deque[float]] = {j: deque(maxlen=2000) for j, _ in self.neighbours}
         self.ages[SENSOR] = deque(maxlen=2000)
@@ -143,7 +98,6 @@ class VehicleNode:
         self.missed_inputs = 0
         self.stale_steps = 0
         self.skipped_steps = 0
-        self.u_last = 0.0
         ts = spec.run.sample_period
         self.lockstep = spec.run.clock == "lockstep"
         self.script = FaultScript(spec.run.faults, f"vehicle-{spec.id}")
@@ -182,7 +136,7 @@ class VehicleNode:
 
     def _on_estimate(self, j: int, payload: bytes, _key: str, now: int) -> None:
         """Neighbour j's estimate: j is bound at subscription, the record must name it."""
-        k, share = share_fields(payload, j, self.share_width)
+        k, share = share_fields(payload, j, self.seat.width)
         check_stamp("EstimateMsg", k, self._step_now(now))
         check_values("EstimateMsg", share, self.run.value_bound)
         self._input(j, k, share, now)
@@ -320,7 +274,7 @@ class VehicleNode:
     def _run_ready(self) -> None:
         """Run every step whose inputs are complete, the period not being over (lock held)."""
         while (
-            self.law_failure is None
+            self.seat.failure is None
             and self.next_k is not None
             and self.next_k < self.run.steps
             and self._ready(self.next_k)
@@ -336,31 +290,22 @@ class VehicleNode:
         observer forward open loop with the control the physics has been holding, publishes
         that estimate so its neighbours are not kept waiting, and counts the skipped steps.
         """
-        if self.lockstep or self.clock is None or self.next_k is None or self.law_failure:
+        if self.lockstep or self.clock is None or self.next_k is None or self.seat.failure:
             return
         now_k = min(self.clock.step_at(), self.run.steps - 1)
         if now_k <= self.next_k:
             return
         assert self._put_estimate is not None
-        if self._coast is not None:
-            for s in range(self.next_k, now_k):
-                try:
-                    share, self.state = self._coast(self.vehicle, self.state, self.u_last, s)
-                except Exception as exc:
-                    self._law_failed(s, f"coast raised {type(exc).__name__}: {exc}")
-                    return
-                why = check_step(0.0, share, self.share_width)
-                if why is not None:
-                    self._law_failed(s, f"coast {why.removeprefix('returned ')}")
-                    return
-                self.share = share
+        if not self.seat.coast(self.next_k, now_k):
+            self._law_failed()
+            return
         self.skipped_steps += now_k - self.next_k
         self.next_k = now_k
-        self._put_estimate(self._share_payload(now_k, self.share))
+        self._put_estimate(self.seat.payload(now_k, self.seat.share))
 
     def _run_step(self, k: int) -> None:
         """Compute and publish step k (lock held)."""
-        if self.law_failure is not None:
+        if self.seat.failure is not None:
             return
         assert self._put_control is not None and self._put_estimate is not None
         assert self.stats is not None
@@ -369,24 +314,11 @@ class VehicleNode:
         t0 = time.monotonic_ns()
         self._release(k)
         inputs, stale = self._inputs(k)
-        try:
-            u, share, self.state = self.law.step(self.vehicle, self.state, inputs)
-        except Exception as exc:
-            self._law_failed(k, f"step raised {type(exc).__name__}: {exc}")
+        records = self.seat.step(inputs)
+        if records is None:
+            self._law_failed()
             return
-        ts = self.run.sample_period
-        # The records' own checks (finite floats, struct's types) are the contract's: a
-        # step that breaks it fails there, and check_step then says how. No second pass.
-        try:
-            if type(share) is not tuple or len(share) != self.share_width or type(u) is bool:
-                raise TypeError("share")
-            control = pack_control(self.spec.id, k, k * ts, u)
-            estimate = self._share_payload(k + 1, share)
-        except (DecodeError, TypeError, struct.error, ValueError, IndexError):
-            why = check_step(u, share, self.share_width) or "returned values it cannot send"
-            self._law_failed(k, why)
-            return
-        self.u_last, self.share = float(u), share
+        control, estimate = records
         if stale:
             self.stale_steps += 1
         self._put_control(control)
@@ -396,7 +328,7 @@ class VehicleNode:
         if self.lockstep and self._put_health is not None and self.next_k < self.run.steps:
             # Lockstep has no health tick: report every HEALTH_EVERY_S of simulated time,
             # so the dashboard's link panels move during the run, not only at its end.
-            every = max(1, round(HEALTH_EVERY_S / ts))
+            every = max(1, round(HEALTH_EVERY_S / self.run.sample_period))
             if self.next_k % every == 0:
                 self._put_health(vehicle_health(self, final=False))
         if self.next_k >= self.run.steps and self._loop is not None:
@@ -454,19 +386,19 @@ class VehicleNode:
             self._part = part
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()
-            keys = part.keys
+            io = vehicle_io(part.keys, spec)  # every key below is a declared port
             # Lockstep remembers what it sent, to re-send it when the fleet goes quiet.
             remember = 2 if self.lockstep else 0
-            self._put_control = part.raw_publisher(keys.control(spec.id), remember=remember)
-            self._put_estimate = part.raw_publisher(keys.estimate(spec.id), remember=remember)
-            put_health = part.publisher(keys.health(spec.id))
+            self._put_control = part.raw_publisher(io.key("control"), remember=remember)
+            self._put_estimate = part.raw_publisher(io.key("estimate"), remember=remember)
+            put_health = part.publisher(io.key("health"))
             self._put_health = put_health
-            part.on_direct_raw(keys.sensor(spec.id), self._on_sensor)
+            part.on_direct_raw(io.key("sensor"), self._on_sensor)
             for j, _ in self.neighbours:  # j bound here: a record must name it
-                part.on_direct_raw(keys.estimate(j), partial(self._on_estimate, j))
+                part.on_direct_raw(io.key(f"estimate:{j}"), partial(self._on_estimate, j))
             if self.uses_leader:
-                part.on_direct_raw(keys.reference, self._on_reference)
-            part.on_direct(keys.members, MembersMsg, self._on_members)
+                part.on_direct_raw(io.key("reference"), self._on_reference)
+            part.on_direct(io.key("members"), MembersMsg, self._on_members)
             peers = [part.peer_alive("physics")] + [
                 part.peer_alive("vehicle", j) for j, _ in self.neighbours
             ]
@@ -476,12 +408,12 @@ class VehicleNode:
                 peers.append(part.peer_alive("dashboard"))
             await part.ready(peers, timeout=60.0)
             with part.lock:
-                self._warm_up()
+                self.seat.warm_up(self._inputs(-1)[0])
             start = await part.wait_start(timeout=120.0)
             self.clock = RealtimeClock(start.epoch_ns, run.sample_period, run.time_scale)
             with part.lock:
                 self.stats = LoopStats(self.clock if run.clock == "realtime" else None)
-                self._put_estimate(self._share_payload(0, self.share))
+                self._put_estimate(self.seat.payload(0, self.seat.share))
                 self.next_k = 0
                 self._catch_up()  # a respawned vehicle joins at the current step
                 self.first_step = self.next_k
@@ -506,7 +438,7 @@ class VehicleNode:
                     with part.lock:
                         self._check_overdue()
                         put_health(vehicle_health(self, final=False))
-            ok = ok and self.law_failure is None
+            ok = ok and self.seat.failure is None
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k
                 put_health(vehicle_health(self, final=True))
@@ -536,7 +468,7 @@ class VehicleNode:
         else:
             stale = True
         heard: list[Heard] = []
-        lag = self.lag
+        lag = self.seat.lag
         lagged = lag > 0 and k >= lag
         for j, w in self.neighbours:
             if self.dropped and not self._active(j, k):
@@ -559,30 +491,8 @@ class VehicleNode:
             ref = float(got_ref.value) if got_ref is not None else None  # type: ignore[arg-type]
         return _new(Inputs, (k, reading, reading_age, heard, ref)), stale
 
-    def _warm_up(self) -> None:
-        """Before the clock starts: one step on a throwaway state (k = −1; the result is
-        dropped), so the first real step does not pay for cold code paths."""
-        try:
-            _share0, scratch = self.law.initial(self.vehicle)
-            self.law.step(self.vehicle, scratch, self._inputs(-1)[0])
-        except Exception:  # a law that fails will fail at step 0, and be reported there
-            pass
-
-    def _law_failed(self, k: int, what: str) -> None:
-        """Lock held: the law broke its contract at step k. Say so once, stop stepping, and
-        end the mission (exit 1): a law that failed once is not run again."""
-        if self.law_failure is None:
-            err = LawError(self.spec.id, self.law_name, k, what)
-            self.law_failure = str(err)[:500]
-            # "...: error: ..." is the line the launcher quotes for a failed process
-            print(f"rallypoint vehicle: error: {self.law_failure}", file=sys.stderr, flush=True)
-            self.law_failed_step = k
+    def _law_failed(self) -> None:
+        """Lock held: the law broke its contract (the seat said so, once). Stop stepping
+        and end the mission (exit 1): a law that failed once is not run again."""
         if self._loop is not None and self._finished is not None:
             self._loop.call_soon_threadsafe(self._finished.set)
-
-    def _share_payload(self, k: int, share: Share) -> bytes:
-        """Our share stamped k as a fast record (DecodeError if not finite)."""
-        t = k * self.run.sample_period
-        if self.estimate_layout:
-            return pack_estimate(self.spec.id, k, t, share[0], share[1], share[3:], share[2])
-        return pack_shares(self.spec.id, k, t, share)
