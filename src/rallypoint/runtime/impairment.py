@@ -6,32 +6,39 @@ delay (fixed + jitter: uniform, normal or exponential), duplication, reordering,
 scripted outages. Every link has its own random stream, seeded from the run seed and the
 link, so a lockstep run is reproducible bit for bit and a different seed gives a different
 fault pattern. Every decision is counted, so a test can check the fault really happened.
+
+The pure part — the seeds, the Gilbert–Elliott chain's probabilities, a delay in whole
+periods, :class:`LinkParams` — lives in :mod:`rallypoint.model.fault_streams` (re-exported
+here), where the stop-point Monte Carlo (:mod:`rallypoint.model.stop_distribution`) draws the
+very same faults for many runs at once.
 """
 
 from __future__ import annotations
 
-import math
 import random
 from dataclasses import dataclass, field
 from typing import Any
 
+from rallypoint.model.fault_streams import (
+    STREAMS,
+    LinkParams,
+    gilbert_elliott,
+    link_seed,
+    periods,
+    seed_sequence_state,
+)
 from rallypoint.model.link_faults import FAULT_FIELDS, LinkFaults
 
-#: Stream ids for seeding: the same link carries independent faults per stream.
-STREAMS = {"estimate": 1, "sensor": 2, "control": 3}
-
-
-@dataclass(frozen=True)
-class LinkParams(LinkFaults):
-    """What one receiver injects on one input link: the link's :class:`LinkFaults` plus its
-    scripted outages ``[start, end)`` (simulated seconds)."""
-
-    outages: tuple[tuple[float, float], ...] = ()
-
-    @property
-    def active(self) -> bool:
-        """Whether this link is impaired at all."""
-        return self.faulty or bool(self.outages)
+__all__ = [
+    "STREAMS",
+    "FaultCounters",
+    "FaultInjector",
+    "LinkParams",
+    "link_seed",
+    "params_from_dict",
+    "periods",
+    "seed_sequence_state",
+]
 
 
 @dataclass
@@ -68,66 +75,6 @@ class FaultCounters:
         }
 
 
-def link_seed(run_seed: int, stream: str, src: int, dst: int) -> int:
-    """A seed for one link's stream, independent across links and streams.
-
-    ``numpy.random.SeedSequence([run_seed, stream, src, dst]).generate_state(1, uint64)``,
-    computed in plain Python (:func:`seed_sequence_state`) so a vehicle never imports numpy;
-    tests/test_impairment.py checks it equals numpy's for random entropy.
-    """
-    return seed_sequence_state([run_seed, STREAMS[stream], src, dst])
-
-
-_M32 = 0xFFFFFFFF
-_INIT_A, _MULT_A = 0x43B0D7E5, 0x931E8875
-_INIT_B, _MULT_B = 0x8B51F9DD, 0x58F38DED
-_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
-_POOL = 4
-
-
-def seed_sequence_state(entropy: list[int]) -> int:
-    """The first uint64 word of numpy's ``SeedSequence(entropy).generate_state(1, uint64)``
-    (numpy's algorithm: O'Neill's seed_seq hash mixing, pool of 4 words, no spawn key),
-    for non-negative int entropy."""
-    words: list[int] = []
-    for n in entropy:
-        if n < 0:
-            raise ValueError(f"entropy must be >= 0, got {n}")
-        words.append(n & _M32)
-        n >>= 32
-        while n:
-            words.append(n & _M32)
-            n >>= 32
-    mult = [_INIT_A]
-
-    def hashmix(value: int) -> int:
-        value ^= mult[0]
-        mult[0] = (mult[0] * _MULT_A) & _M32
-        value = (value * mult[0]) & _M32
-        return value ^ (value >> 16)
-
-    def mix(x: int, y: int) -> int:
-        r = (_MIX_L * x - _MIX_R * y) & _M32
-        return r ^ (r >> 16)
-
-    pool = [hashmix(words[i] if i < len(words) else 0) for i in range(_POOL)]
-    for i_src in range(_POOL):
-        for i_dst in range(_POOL):
-            if i_src != i_dst:
-                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
-    for i_src in range(_POOL, len(words)):
-        for i_dst in range(_POOL):
-            pool[i_dst] = mix(pool[i_dst], hashmix(words[i_src]))
-    h = _INIT_B
-    out = []
-    for i in range(2):  # two uint32 words, little-endian, make the uint64
-        v = pool[i % _POOL] ^ h
-        h = (h * _MULT_B) & _M32
-        v = (v * h) & _M32
-        out.append(v ^ (v >> 16))
-    return out[0] | (out[1] << 32)
-
-
 class FaultInjector:
     """The fault process of one directed link.
 
@@ -142,12 +89,9 @@ class FaultInjector:
         self.reorder_extra = reorder_extra
         self.counters = FaultCounters()
         self._bad = False
-        p, burst = params.loss, max(1.0, params.burst_length)
-        # Gilbert–Elliott with a lossless good state and an all-loss bad state:
-        # mean burst = 1 / P(B→G), stationary loss = P(G→B) / (P(G→B) + P(B→G)).
-        self._p_bg = 1.0 / burst
-        self._p_gb = p * self._p_bg / (1.0 - p) if p < 1.0 else 1.0
-        self._bursty = burst > 1.0 and p > 0.0
+        # Gilbert–Elliott with a lossless good state and an all-loss bad state
+        # (model/fault_streams.py: the same chain the stop-point Monte Carlo draws).
+        self._p_gb, self._p_bg, self._bursty = gilbert_elliott(params.loss, params.burst_length)
 
     def _lost(self) -> bool:
         if not self._bursty:
@@ -199,14 +143,6 @@ class FaultInjector:
             c.delayed += 1
         c.delay_sum += d
         return copies
-
-
-def periods(delay_s: float, sample_period: float) -> int:
-    """A delay as a whole number of periods (lockstep): the next step boundary at or after it.
-
-    A small tolerance keeps exact multiples (e.g. 30 ms at 10 ms) at their value.
-    """
-    return max(0, math.ceil(delay_s / sample_period - 1e-9))
 
 
 def params_from_dict(d: dict[str, Any]) -> LinkParams:
