@@ -15,6 +15,9 @@ from rallypoint.cli.common import (
     load_resolved,
     network_overrides,
     positive_float,
+    rerun_sink,
+    spawn_set,
+    up_gate,
 )
 from rallypoint.dashboard.linger import default_serve_after, keep_serving, stop_serving
 from rallypoint.fleet.launch_options import FleetNameTakenError, LaunchOptions, LaunchResult
@@ -22,7 +25,8 @@ from rallypoint.fleet.launcher import Launcher
 from rallypoint.runtime.session import SessionError
 from rallypoint.runtime.tls import CredentialError
 from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
-from rallypoint.wire.keys import ROLES
+
+__all__ = ["add_parser", "run", "up_supports"]
 
 
 def add_parser(sub: Any) -> None:
@@ -50,10 +54,14 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--spawn",
-        default=",".join(ROLES),
-        help="roles to start locally (comma list of physics,leader,vehicle,dashboard, or "
-        "'none'); the "
-        "others are started by hand, e.g. on other hosts",
+        default="all",
+        metavar="LIST",
+        help="the processes to start here, a comma list read left to right: all, none, a "
+        "role (physics, leader, vehicle, dashboard) or one vehicle (vehicle-3), each "
+        "prefixed by '-' to leave it out: all,-vehicle-3 starts everything but vehicle 3, "
+        "physics,vehicle-1,vehicle-2 only those (a list that begins with '-' starts from "
+        "all: --spawn=-vehicle-3). The others are started by hand, e.g. on other hosts, "
+        "and supervised by liveliness. Default: all",
     )
     p.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
     p.add_argument(
@@ -123,16 +131,6 @@ def _seconds(text: str) -> float:
     return value
 
 
-def _spawn_set(text: str) -> frozenset[str]:
-    if text.strip() == "none":
-        return frozenset()
-    roles = frozenset(r.strip() for r in text.split(",") if r.strip())
-    bad = roles - set(ROLES)
-    if bad:
-        raise SystemExit(f"rallypoint up: error: --spawn: unknown roles {sorted(bad)}")
-    return roles
-
-
 def _writable(runs: Path) -> bool:
     """The runs folder can take a run directory; else one line on stderr (exit 2)."""
     try:
@@ -153,22 +151,6 @@ async def _launch(launcher: Launcher) -> LaunchResult:
     return await launcher.run()
 
 
-def _rerun(args: argparse.Namespace) -> tuple[str | None, str | None]:
-    """The ``--rerun SINK [URL]`` pair, checked; SystemExit(2) with one line if bad."""
-    if not args.rerun:
-        return None, None
-    sink, *rest = args.rerun
-    choices = ("save", "spawn", "serve", "connect", "none")
-    if sink not in choices or len(rest) > (1 if sink == "connect" else 0):
-        print(
-            f"rallypoint {getattr(args, 'command', 'up')}: error: --rerun: expected one of "
-            f"{', '.join(choices)} (connect takes a URL), got {' '.join(args.rerun)!r}",
-            file=sys.stderr,
-        )
-        raise SystemExit(2)
-    return sink, rest[0] if rest else None
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the fleet; print the final table."""
     overrides = {
@@ -179,10 +161,12 @@ def run(args: argparse.Namespace) -> int:
         "supervision.vehicle": args.supervise,
         **network_overrides(args),
     }
-    sink, url = _rerun(args)
+    sink, url = rerun_sink(args)
+    spawn_set(args.spawn)  # a bad list is refused before the scenario is loaded
     res = load_resolved(args.config, overrides)
+    spawn = spawn_set(args.spawn, res.topology.n)
     chosen = sink or res.scenario.rerun.sink
-    if not args.no_dashboard and "dashboard" in _spawn_set(args.spawn):
+    if not args.no_dashboard and "dashboard" in spawn:
         from rallypoint.dashboard.sinks import SinkError, check_sink
 
         try:
@@ -191,14 +175,12 @@ def run(args: argparse.Namespace) -> int:
         except SinkError as exc:
             print(f"rallypoint up: error: {exc}", file=sys.stderr)
             return 2
-    from rallypoint.cli.check_cmd import up_gate
-
     if not up_gate(res, args):  # before anything is written (rallypoint check)
         return 2
     opts = LaunchOptions(
         runs_root=args.runs,
         fleet=args.fleet,
-        spawn=_spawn_set(args.spawn),
+        spawn=spawn,
         listen=tuple(args.listen),
         progress=not args.quiet,
         ready_timeout=args.ready_timeout,

@@ -18,11 +18,43 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.dashboard.sinks import SinkError, check_sink
+from rallypoint.fleet.launch_options import Spawn
 from rallypoint.fleet.machine import Machine, dir_problem, port_problem
 from rallypoint.fleet.zenoh_plan import MESH_MAX
 from rallypoint.report.design_checks import Check, design_checks
 from rallypoint.scenario.resolve import Resolved
-from rallypoint.wire.keys import ROLES
+
+__all__ = [
+    "BASE_FDS",
+    "CPU_DASHBOARD",
+    "CPU_LAUNCHER",
+    "CPU_PHYSICS",
+    "CPU_ROUTER_PER_VEHICLE",
+    "CPU_VEHICLE",
+    "DASHBOARD_BYTES",
+    "DISK_BYTES_PER_PROCESS",
+    "DISK_BYTES_PER_SAMPLE",
+    "HEADROOM",
+    "LAUNCHER_BYTES",
+    "LAUNCHER_BYTES_PER_SAMPLE",
+    "LEADER_BYTES",
+    "PHYSICS_BYTES",
+    "RATE_REF_HZ",
+    "REFERENCE_BYTES_PER_SAMPLE",
+    "REFERENCE_RECORDS",
+    "THREADS_PER_PROCESS",
+    "VEHICLE_BYTES",
+    "Demand",
+    "FleetPlan",
+    "demand",
+    "port_checks",
+    "preflight",
+    "resource_checks",
+    "run_dir_check",
+    "sink_check",
+    "topology_of",
+    "with_dashboard",
+]
 
 MiB = 1 << 20
 #: Measured per vehicle: 52 MB RSS of which most is shared (zenoh, libpython, numpy), so
@@ -66,7 +98,7 @@ HEADROOM = 0.8
 class FleetPlan:
     """How the fleet would be run: the ``up`` (or ``sweep``) flags that change its cost."""
 
-    spawn: frozenset[str] = frozenset(ROLES)
+    spawn: Spawn = field(default_factory=Spawn)
     dashboard: bool = True
     rerun: str | None = None  # overrides the scenario's rerun.sink
     rerun_url: str | None = None
@@ -127,9 +159,9 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
     k = max(1, plan.concurrent)
     dash = with_dashboard(res, plan)
     procs = {
-        "vehicle": n if "vehicle" in plan.spawn else 0,
-        "physics": 1 if "physics" in plan.spawn else 0,
-        "leader": 1 if res.profile is not None and "leader" in plan.spawn else 0,
+        "vehicle": plan.spawn.count("vehicle", n),
+        "physics": plan.spawn.count("physics"),
+        "leader": plan.spawn.count("leader") if res.profile is not None else 0,
         "dashboard": 1 if dash else 0,
     }
     record_every = max(1, steps // REFERENCE_RECORDS)

@@ -16,7 +16,7 @@ import dataclasses
 import ipaddress
 import json
 import shutil
-from collections.abc import Iterable, Sequence
+from collections.abc import Container, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -147,12 +147,12 @@ class SecureFleet:
             self.run_dir = run_dir
 
     def write_for_hand(
-        self, run_dir: Path, processes: Iterable[str], spawn: Iterable[str]
+        self, run_dir: Path, processes: Iterable[str], spawn: Container[str]
     ) -> Path | None:
-        """PEM files for the processes not in ``spawn`` (roles), and the operator bundle."""
-        spawned = set(spawn)
-        names = [n for n in processes if n.split("-")[0] not in spawned]
-        if "dashboard" not in spawned and "dashboard" not in names:
+        """PEM files for the processes not in ``spawn`` (process names: a
+        :class:`~rallypoint.fleet.launch_options.Spawn`), and the operator bundle."""
+        names = [n for n in processes if n not in spawn]
+        if "dashboard" not in spawn and "dashboard" not in names:
             names.append("dashboard")  # one may be started by hand even without a brief
         self._own_dir(run_dir)
         write_private(
@@ -229,7 +229,7 @@ def external_router(
     mine: ZenohSettings,
     connect: Sequence[str],
     creds: Credentials | None,
-    spawn: Iterable[str],
+    spawns: bool,
     timeout_s: float,
 ) -> ZenohSettings:
     """The launcher as one more client of a secure router elsewhere (docker/compose.yaml).
@@ -243,7 +243,7 @@ def external_router(
             f"mtls through the router at {connect[0]}: give the launcher's own "
             "--cert/--key/--ca (from `rallypoint certs`)"
         )
-    if list(spawn):
+    if spawns:
         raise CredentialError(
             "mtls through an external router: processes bring their own certificates "
             "from `rallypoint certs`; start them by hand (--spawn none)"

@@ -126,7 +126,7 @@ def plan_zenoh(res: Resolved, opts: LaunchOptions, fleet: str) -> ZenohPlan:
     plan = ZenohPlan(mine, child, seeds, security, topology_used, None)
     if security == "mtls" and connect:
         timeout = scn.security.connect_timeout
-        plan.mine = external_router(mine, connect, opts.credentials, opts.spawn, timeout)
+        plan.mine = external_router(mine, connect, opts.credentials, bool(opts.spawn), timeout)
     elif security == "mtls":
         plan.secure = secure = secure_fleet(res, fleet, listen, user_listen)
         plan.seeds = secure.connect
