@@ -1,6 +1,7 @@
 """The dashboard's hot decode of the fast records (docs/wire.md, "Fast layout"): estimates
-and controls decoded by wire.fast without the general decoder, strict as it is, the msgpack
-fast path kept, and downsampling by the stamp of a fast record before any decode."""
+by wire's one estimate decoder (wire.fast.estimate_fields), controls by wire.fast without
+the general decoder, strict as it is, the msgpack control fast path kept, and downsampling
+by the stamp of a fast record before any decode."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ import numpy as np
 import pytest
 
 from rallypoint.dashboard import ingest, layout
-from rallypoint.dashboard.fast_decode import fast_control, fast_estimate, peek_k
+from rallypoint.dashboard.fast_decode import fast_control, peek_k
 from rallypoint.dashboard.node import DashboardNode
 from rallypoint.dashboard.readback import Recording
+from rallypoint.wire import fast
 from rallypoint.wire.codec import decode, encode
 from rallypoint.wire.fast import pack_control, pack_estimate, pack_reference, pack_sensor
 from rallypoint.wire.keys import Keys
@@ -32,15 +34,20 @@ KEYS = Keys("unit")
 
 def test_fast_records_decode_to_what_the_general_decoder_reads() -> None:
     est = pack_estimate(7, 12, 0.12, -1.5, 2.0, (0.25, -3.0), 0.5)
-    assert fast_estimate(est) == (7, 12, -1.5, 2.0, (0.25, -3.0))
     e = decode(est, EstimateMsg)
     assert (e.vehicle, e.k, e.x, e.v, e.z) == (7, 12, -1.5, 2.0, (0.25, -3.0))
     ctl = pack_control(2, 3, 0.03, -0.75)
     assert fast_control(ctl) == (2, 3, -0.75)
-    # the general encoding of the same messages still takes the msgpack fast path
-    msg = EstimateMsg(vehicle=7, k=12, t=0.12, x=-1.5, v=2.0, z=(0.25, -3.0), u=0.5)
-    assert fast_estimate(encode(msg)) == fast_estimate(est)
+    # the general encoding of the same control still takes the msgpack fast path
     assert fast_control(encode(ControlMsg(vehicle=2, k=3, t=0.03, u=-0.75))) == (2, 3, -0.75)
+
+
+def test_the_dashboard_decodes_estimates_with_wires_one_estimate_decoder() -> None:
+    # No estimate decoder of its own: a second one could accept what wire's rejects.
+    assert ingest.estimate_fields is fast.estimate_fields
+    est = pack_estimate(7, 12, 0.12, -1.5, 2.0, (0.25, -3.0), 0.5)
+    msg = EstimateMsg(vehicle=7, k=12, t=0.12, x=-1.5, v=2.0, z=(0.25, -3.0), u=0.5)
+    assert fast.estimate_fields(est, 7) == fast.estimate_fields(encode(msg), 7)
 
 
 @pytest.mark.parametrize(
@@ -55,12 +62,16 @@ def test_fast_records_decode_to_what_the_general_decoder_reads() -> None:
         b"\xc1",
     ],
 )
-def test_a_malformed_fast_estimate_is_left_to_the_decoder_which_rejects_it(
-    payload: bytes,
+def test_a_malformed_fast_estimate_is_rejected_on_the_dashboard(
+    tmp_path: Path, payload: bytes
 ) -> None:
-    assert fast_estimate(payload) is None
     with pytest.raises(DecodeError):
         decode(payload, EstimateMsg)
+    node = _node(tmp_path, 3)
+    node.inbox.append((time.monotonic_ns(), KEYS.estimate(7), payload))
+    node.tick()
+    node.finish()
+    assert node.counts.rejected == 1 and node.counts.logged == 0
 
 
 def test_a_non_finite_fast_control_is_left_to_the_decoder_which_rejects_it() -> None:
@@ -139,13 +150,13 @@ def test_downsampling_drops_fast_records_by_their_stamp_before_decoding(
         _feed_fast(node, k, n, old)
         node.inbox.append((old, KEYS.reference, pack_reference(k, k * 0.02, 1.0)))
     decoded: list[bytes] = []
-    real = ingest.fast_estimate
+    real = ingest.estimate_fields
 
-    def spy(payload: bytes) -> tuple[int, int, float, float, tuple[float, ...]] | None:
+    def spy(payload: bytes, vehicle: int) -> fast.EstimateFields:
         decoded.append(payload)
-        return real(payload)
+        return real(payload, vehicle)
 
-    monkeypatch.setattr(ingest, "fast_estimate", spy)
+    monkeypatch.setattr(ingest, "estimate_fields", spy)
     node.tick()
     node.finish()
     c = node.counts

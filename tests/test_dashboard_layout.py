@@ -16,7 +16,7 @@ import pytest
 import rerun as rr
 
 from rallypoint.dashboard import layout
-from rallypoint.dashboard.fast_decode import fast_control, fast_estimate
+from rallypoint.dashboard.fast_decode import fast_control
 from rallypoint.dashboard.from_trajectory import facts_of, steps_of, write_trajectory_rrd
 from rallypoint.dashboard.layout import LayoutFacts, entity_paths
 from rallypoint.dashboard.linger import default_serve_after
@@ -364,23 +364,21 @@ def test_up_with_spawn_and_no_display_exits_2_with_one_line(tmp_path: Path) -> N
 
 def test_fast_paths_accept_only_what_the_wire_decoder_accepts() -> None:
     est = EstimateMsg(vehicle=7, k=12, t=0.12, x=-1.5, v=2.0, z=(0.25, -3.0), u=0.5)
-    assert fast_estimate(encode(est)) == (7, 12, -1.5, 2.0, (0.25, -3.0))
     ctl = ControlMsg(vehicle=2, k=0, t=0.0, u=-0.75)
     assert fast_control(encode(ctl)) == (2, 0, -0.75)
-    base = msgpack.unpackb(encode(est))
+    base = msgpack.unpackb(encode(ctl))
     variants = [
-        {**base, "x": 1},  # an int where a float is meant: the decoder normalises it
-        {**base, "x": True},
-        {**base, "x": float("nan")},
+        {**base, "u": 1},  # an int where a float is meant: the decoder normalises it
+        {**base, "u": True},
+        {**base, "u": float("nan")},
         {**base, "k": -1},
         {**base, "vehicle": 0},
-        {**base, "z": [1.0, "a"]},
-        {**base, "v": 2},
+        {**base, "t": 2},
         {**base, "extra": 1},
         {k: v for k, v in base.items() if k != "u"},
     ]
     for obj in variants:
         payload = msgpack.packb(obj, use_bin_type=True)
-        assert fast_estimate(payload) is None, obj  # left to the decoder ...
-    assert decode(msgpack.packb(variants[0]), EstimateMsg).x == 1.0  # ... which may accept
-    assert fast_estimate(b"\xc1") is None and fast_control(encode(est)) is None
+        assert fast_control(payload) is None, obj  # left to the decoder ...
+    assert decode(msgpack.packb(variants[0]), ControlMsg).u == 1.0  # ... which may accept
+    assert fast_control(b"\xc1") is None and fast_control(encode(est)) is None

@@ -98,3 +98,42 @@ def test_a_control_after_its_own_period_is_applied_late_and_counted() -> None:
     ((q1, u1),) = node.switches[0]
     assert abs(q1 - QUANTA // 4) <= 2 and u1 == 1.0
     assert [u for _, u in node.switches[1]] == [1.0]
+
+
+def test_a_period_some_vehicle_sent_no_control_in_counts_as_a_missed_input() -> None:
+    node = _physics()
+    node.switches = [[(0, 1.0)] for _ in range(node.n)]
+    node._advance_realtime()  # every control came in its period
+    assert node.missed_inputs == 0
+    node.switches = [[(0, 1.0)] for _ in range(node.n)]
+    node.switches[2] = []  # vehicle 3's did not: its last control held
+    node._advance_realtime()
+    assert node.missed_inputs == 1
+    node.lost[3] = 5  # a vehicle dropped from the fleet sends none: not a miss
+    node.switches = [[(0, 1.0)] for _ in range(node.n)]
+    node.switches[2] = []
+    node._advance_realtime()
+    assert node.missed_inputs == 1
+
+
+def test_the_physics_health_reports_its_measured_period_and_missed_inputs() -> None:
+    from rallypoint.runtime.clock import LoopStats
+    from rallypoint.runtime.physics_health import physics_health
+
+    class _Rejects:
+        total = 0
+
+    class _Counted(_Part):
+        rejects = _Rejects()
+        resent = 0
+
+    node = _physics()
+    node.missed_inputs = 2
+    stats = LoopStats(None)
+    ms = 1_000_000
+    for k, start in enumerate((0, 10 * ms, 20 * ms, 32 * ms)):
+        stats.record(k, start, start + ms)
+    h = physics_health(node, stats, _Counted())  # type: ignore[arg-type]
+    assert h.period_p50 == 0.010 and h.period_max == 0.012
+    assert 0.010 < h.period_p99 < 0.012
+    assert h.missed_inputs == 2

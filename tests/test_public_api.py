@@ -1,5 +1,5 @@
-"""The public surface: every public module imports, every ``__all__`` names what exists, and
-a vehicle process stays free of the launcher's heavy imports.
+"""The public surface: every public module imports and defines ``__all__``, every ``__all__``
+names what exists, and a vehicle process stays free of the launcher's heavy imports.
 
 Modules are found on disk (not through imports), so a new module is covered as soon as it
 exists; ``__all__`` is found in each module's source, so a module cannot drop out of the
@@ -22,7 +22,18 @@ import pytest
 import rallypoint
 
 SRC = Path(rallypoint.__file__).resolve().parent
-PACKAGES = ("model", "wire", "plugin", "scenario", "runtime", "report", "dashboard", "fleet", "sweep", "cli")
+PACKAGES = (
+    "model",
+    "wire",
+    "plugin",
+    "scenario",
+    "runtime",
+    "report",
+    "dashboard",
+    "fleet",
+    "sweep",
+    "cli",
+)
 # A vehicle started from its brief never needs them (docs/runtime.md: the brief carries the
 # sampled matrices), and each costs resident memory in every one of N vehicle processes.
 HEAVY = ("numpy", "scipy", "matplotlib", "rerun")
@@ -66,6 +77,12 @@ def test_every_listed_package_is_found_on_disk() -> None:
         assert any(m.startswith(f"rallypoint.{pkg}.") for m in PUBLIC), f"{pkg} has no modules"
     # The package __init__s that define __all__ are checked (a sanity floor for the scan).
     assert {"rallypoint.wire", "rallypoint.runtime", "rallypoint.fleet"} <= set(WITH_ALL)
+
+
+@pytest.mark.parametrize("name", PUBLIC)
+def test_every_public_module_defines_all(name: str) -> None:
+    # What a module offers is written down (and checked below), not guessed from its names.
+    assert name in WITH_ALL, f"{name} defines no __all__"
 
 
 @pytest.mark.parametrize("name", PUBLIC)

@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 import threading
 import time
 
+import numpy as np
 import pytest
 
-from rallypoint.runtime.clock import LoopStats, RealtimeClock, wall_to_monotonic_offset_ns
+from rallypoint.runtime.clock import (
+    LoopStats,
+    RealtimeClock,
+    percentile,
+    wall_to_monotonic_offset_ns,
+)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -106,7 +113,7 @@ def test_loop_stats_arithmetic() -> None:
     s = stats.summary()
     assert s["steps"] == 3
     assert s["deadline_misses"] == 1
-    assert s["skipped_steps"] == 1
+    assert "skipped_steps" not in s  # a loop's own count (a vehicle's), not the clock's
     assert s["lateness"]["max_ms"] == pytest.approx(3.0)
     assert s["lateness"]["min_ms"] == pytest.approx(0.0)
     assert s["lateness"]["p50_ms"] == pytest.approx(1.0)
@@ -116,6 +123,22 @@ def test_loop_stats_arithmetic() -> None:
     assert s["work"]["p99_ms"] == pytest.approx(2.0 + 0.98 * 7.0)
     empty = LoopStats().summary()
     assert empty["steps"] == 0 and math.isnan(empty["lateness"]["p50_ms"])
+
+
+def test_percentile_is_numpys_bit_for_bit() -> None:
+    # The package's one percentile (vehicle and physics health, summary.json, the
+    # dashboard's report): what numpy.percentile gives, to the last bit.
+    rng = random.Random(7)
+    for trial in range(300):
+        n = rng.randint(1, 2500)
+        if trial % 2:
+            values = [rng.randint(0, 10**8) / 1e3 for _ in range(n)]
+        else:
+            values = [rng.lognormvariate(0.0, 2.0) for _ in range(n)]
+        ordered = sorted(values)
+        for q in (1, 5, 50, 95, 99, 100):
+            assert percentile(ordered, q / 100) == float(np.percentile(values, q)), (n, q)
+    assert math.isnan(percentile([], 0.5))
 
 
 @pytest.mark.parametrize(("wake", "spin_s"), [("thread", 0.0), ("asyncio", 0.0), ("thread", 0.001)])
@@ -140,7 +163,7 @@ async def test_200_step_loop_at_10ms(wake: str, spin_s: float) -> None:
         f"period p50 {s['period']['p50_ms']:.3f} p99 {s['period']['p99_ms']:.3f} ms; "
         f"misses {s['deadline_misses']}"
     )
-    assert s["steps"] == 200 and s["skipped_steps"] == 0
+    assert s["steps"] == 200
     # Loose bounds only: this is a shared machine; real numbers go to the notes.
     assert s["lateness"]["p50_ms"] < 20.0
     assert s["period"]["p50_ms"] == pytest.approx(10.0, abs=5.0)

@@ -448,7 +448,7 @@ def test_mailbox_exact_stamp_survives_newer_arrival() -> None:
     assert box.get(2, 5) is None and box.newest(2) is None
 
 
-def test_mailbox_take_is_hold_last_and_measures_age() -> None:
+def test_mailbox_take_is_hold_last() -> None:
     box: NewestMailbox[float] = NewestMailbox()
     box.put("n", 3, 3.0, received_ns=1_000)
     box.put("n", 5, 5.0, received_ns=2_000)
@@ -459,7 +459,6 @@ def test_mailbox_take_is_hold_last_and_measures_age() -> None:
     assert box.take("n", 2) is None
     c = box.counters("n")
     assert (c.used, c.used_stale) == (2, 1)
-    assert (c.age_last_ns, c.age_max_ns, c.age_mean_ns) == (3_000, 3_000, 1_750.0)
 
 
 def test_mailbox_use_is_need_then_take() -> None:

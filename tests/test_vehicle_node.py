@@ -443,6 +443,7 @@ def test_final_health_reports_what_happened(monkeypatch: pytest.MonkeyPatch) -> 
         assert [(lk.peer, lk.received, lk.lost) for lk in h.links] == [(2, 6, 0), (3, 5, 1)]
         assert (h.extra["sensor_received"], h.extra["sensor_missing"]) == (7, 0)
         assert h.extra["skipped_steps"] == 0 and h.extra["predicted_uses"] == 0
+        assert h.extra["window_steps"] == 6  # the age percentiles cover all 6 steps' uses
         assert h.late_steps == 0
         # Steps start at t_k but step 2, at its deadline 0.5 T_s on: periods T_s, 1.5, 0.5 T_s.
         assert h.period_p50 == pytest.approx(TS, abs=1e-8)

@@ -6,4 +6,6 @@ mailboxes, impairment, nodes) | ``scenario`` <- ``report`` <- ``dashboard`` <- `
 (assembling and supervising a fleet) <- ``sweep`` <- ``cli``.
 """
 
+__all__ = ["__version__"]
+
 __version__ = "0.1.0"

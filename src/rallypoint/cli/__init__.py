@@ -1,1 +1,3 @@
 """rallypoint.cli."""
+
+__all__: list[str] = []

@@ -17,6 +17,8 @@ from typing import Any
 from rallypoint.cli.common import load_resolved
 from rallypoint.fleet.security import FleetCA, identity_names, write_credentials_dir
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: Any) -> None:
     """Register the sub-command."""

@@ -14,12 +14,23 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.cli import up_cmd
-from rallypoint.cli.common import load_resolved
+from rallypoint.cli.common import gate, load_resolved, network_overrides, plan_of, up_gate
+from rallypoint.fleet.launch_options import Spawn
 from rallypoint.fleet.preflight import FleetPlan, preflight
-from rallypoint.report.design_checks import Check, failed, forced
+from rallypoint.report.design_checks import failed, forced
 from rallypoint.report.summary import json_safe
 from rallypoint.scenario.resolve import Resolved
-from rallypoint.wire.keys import ROLES
+
+__all__ = [
+    "FORCE_HELP",
+    "add_parser",
+    "gate",
+    "plan_of",
+    "run",
+    "sweep_gate",
+    "up_gate",
+    "up_overrides",
+]
 
 FORCE_HELP = "run even if a pre-flight check FAILs (rallypoint check); FAILs become warnings"
 
@@ -49,26 +60,8 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
-def plan_of(args: argparse.Namespace) -> FleetPlan:
-    """The :class:`FleetPlan` of ``up``'s (or ``check``'s) parsed flags."""
-    sink, url = up_cmd._rerun(args)
-    return FleetPlan(
-        spawn=up_cmd._spawn_set(args.spawn),
-        dashboard=not args.no_dashboard,
-        rerun=sink,
-        rerun_url=url,
-        web_port=args.web_port,
-        grpc_port=args.grpc_port,
-        listen=tuple(args.listen),
-        topology=args.topology,
-        runs_root=args.runs,
-    )
-
-
 def up_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The scenario overrides of ``up``'s flags (as ``up`` applies them)."""
-    from rallypoint.cli.common import network_overrides
-
     return {
         "vehicles": args.vehicles,
         "timing.duration": args.duration,
@@ -78,34 +71,11 @@ def up_overrides(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def gate(checks: list[Check], prog: str, *, force: bool) -> bool:
-    """Print every check that is not ok to stderr; True if the run may go on."""
-    if force:
-        checks = forced(checks)
-    for c in checks:
-        if c.status != "ok":
-            print(f"{prog}: {c.line()}", file=sys.stderr)
-    bad = failed(checks)
-    if bad:
-        names = ", ".join(c.name for c in bad)
-        print(
-            f"{prog}: error: pre-flight failed ({names}); nothing written. "
-            "See `rallypoint check`; --force runs anyway",
-            file=sys.stderr,
-        )
-    return not bad
-
-
-def up_gate(res: Resolved, args: argparse.Namespace) -> bool:
-    """``up``'s pre-flight (quick delay check); True if it may spawn."""
-    return gate(preflight(res, plan_of(args), quick=True), "rallypoint up", force=args.force)
-
-
 def sweep_gate(res: Resolved, runs_root: Path, jobs: int, *, force: bool) -> bool:
     """``sweep``'s pre-flight: ``jobs`` fleets at once without dashboards, no delay check
     (crossing the delay margin is what a sweep is for)."""
     plan = FleetPlan(
-        spawn=frozenset(ROLES) - {"dashboard"},
+        spawn=Spawn.parse("all,-dashboard"),
         dashboard=False,
         runs_root=runs_root,
         concurrent=jobs,

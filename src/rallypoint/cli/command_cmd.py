@@ -19,6 +19,8 @@ from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import CommandMsg
 
+__all__ = ["MAX_RALLY_POINT", "add_parser", "rally_point", "run"]
+
 #: Largest |x0| accepted. Positions are float64 and every vehicle computes gain × (x̂ − x0):
 #: 1e308 overflows to inf and the fleet's states turn to NaN; at 1e6 positions still
 #: resolve to ~1e-10, far below the stationary-consensus tolerances ([criteria] spread

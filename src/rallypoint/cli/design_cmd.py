@@ -13,6 +13,8 @@ from rallypoint.report.design_checks import design_checks
 from rallypoint.report.design_report import design_report, render_design
 from rallypoint.report.summary import json_safe
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: Any) -> None:
     """Register the sub-command."""

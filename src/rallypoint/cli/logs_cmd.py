@@ -10,6 +10,8 @@ from typing import Any
 
 from rallypoint.fleet.runs import RunLookupError, RunRecord, find_run
 
+__all__ = ["FOLLOW_POLL_S", "add_parser", "run"]
+
 #: How often -f looks for new output and whether the run has ended.
 FOLLOW_POLL_S = 0.2
 

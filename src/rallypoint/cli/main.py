@@ -27,6 +27,8 @@ from rallypoint.cli import (
 )
 from rallypoint.scenario.errors import ConfigError
 
+__all__ = ["COMMANDS", "build_parser", "join_negative_values", "main"]
+
 COMMANDS = (
     design_cmd,
     simulate_cmd,

@@ -8,6 +8,8 @@ from typing import Any
 from rallypoint.fleet.programs import add_arguments, run_role
 from rallypoint.wire.keys import ROLES
 
+__all__ = ["add_parser"]
+
 
 def add_parser(sub: Any) -> None:
     """Register one sub-command per role."""

@@ -10,6 +10,8 @@ from typing import Any
 
 from rallypoint.fleet.runs import describe_started, list_runs, ps_rows
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: Any) -> None:
     """Register the sub-command."""

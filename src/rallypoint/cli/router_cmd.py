@@ -17,6 +17,8 @@ from rallypoint.runtime.session import SessionError, ZenohNode, ZenohSettings
 from rallypoint.runtime.tls import CredentialError, require_tls
 from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: Any) -> None:
     """Register the sub-command."""

@@ -18,6 +18,8 @@ from rallypoint.report.summary import json_safe, outcome_fields, write_json
 from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved, conventional_variant, resolve
 
+__all__ = ["add_parser", "render_summary", "run", "run_reference", "summarise"]
+
 
 def add_parser(sub: Any) -> None:
     """Register the sub-command."""

@@ -40,6 +40,8 @@ from rallypoint.sweep.margin import DesignProbe
 from rallypoint.sweep.outputs import write_heatmaps
 from rallypoint.sweep.run import UpRunner
 
+__all__ = ["CHILD_ENV", "DEFAULT_DELAY", "DEFAULT_LOSS", "add_parser", "run"]
+
 DEFAULT_LOSS = "0,0.1,0.3,0.5"
 DEFAULT_DELAY = "0,20ms,50ms,100ms"
 # Each run is several single-threaded processes: BLAS thread pools only fight over the cores.

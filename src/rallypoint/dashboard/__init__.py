@@ -6,3 +6,5 @@ process over Zenoh), ``from_trajectory`` (a reference run to a ``.rrd`` with the
 layout), ``screenshot`` (headless Chromium pictures of the web viewer). Nothing is imported
 here, so ``rallypoint up`` can check a sink without loading rerun. docs/dashboard.md.
 """
+
+__all__: list[str] = []

@@ -19,6 +19,8 @@ from rallypoint.model.trajectory import Trajectory
 if TYPE_CHECKING:
     from rallypoint.scenario.resolve import Resolved
 
+__all__ = ["APPLICATION_ID", "BATCH_ROWS", "facts_of", "steps_of", "write_trajectory_rrd"]
+
 APPLICATION_ID = "rallypoint"
 """Every rallypoint recording shares it, so the viewer shows them in one app."""
 

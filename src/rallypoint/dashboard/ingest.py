@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 
 from rallypoint.dashboard import layout
-from rallypoint.dashboard.fast_decode import fast_control, fast_estimate, peek_k
+from rallypoint.dashboard.fast_decode import fast_control, peek_k
 from rallypoint.dashboard.layout import LayoutFacts
 from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.dashboard.network_health import NetworkHealth
@@ -35,13 +35,12 @@ from rallypoint.dashboard.step_rows import StepRows
 from rallypoint.runtime.briefs import DashboardBrief
 from rallypoint.runtime.clock import RealtimeClock
 from rallypoint.wire.codec import MESSAGE_FOR_KIND, decode
-from rallypoint.wire.fast import share_fields
+from rallypoint.wire.fast import estimate_fields, share_fields
 from rallypoint.wire.keys import KeyKind, Keys, ParsedKey, Role, UnknownKey
 from rallypoint.wire.messages import (
     CommandMsg,
     ControlMsg,
     DecodeError,
-    EstimateMsg,
     HealthMsg,
     MembersMsg,
     Message,
@@ -285,14 +284,13 @@ class DashboardIngest:
                 if self._share_width:
                     self._on_share(pk, payload, t_ns)
                     return
-                est = fast_estimate(payload)
-                if est is None:
-                    e = decode(payload, EstimateMsg)
-                    est = (e.vehicle, e.k, e.x, e.v, e.z)
-                if self.factor > 1 and est[1] % self.factor:
+                # wire's estimate decoder: a fast record, else the general codec; the id
+                # the record names must be the key's
+                vehicle, k, _t, x, v, z, _u = estimate_fields(payload, pk.vehicle or 0)
+                if self.factor > 1 and k % self.factor:
                     c.downsampled += 1
                 else:
-                    self._on_estimate(pk, *est, t_ns)
+                    self._on_estimate(pk, vehicle, k, x, v, z, t_ns)
                 return
             if kind is KeyKind.CONTROL:
                 ctl = fast_control(payload)

@@ -19,6 +19,8 @@ from numpy.typing import NDArray
 from rallypoint.dashboard import layout, road
 from rallypoint.dashboard.layout import LayoutFacts
 
+__all__ = ["JOIN_WINDOW", "DashboardLogger", "LoggerStats"]
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 

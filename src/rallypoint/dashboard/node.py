@@ -26,7 +26,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rerun as rr
 import zenoh
 
@@ -37,6 +36,7 @@ from rallypoint.dashboard.logger import DashboardLogger
 from rallypoint.dashboard.sinks import SinkError, SinkInfo, open_sink
 from rallypoint.runtime.bridge import zenoh_callback
 from rallypoint.runtime.briefs import DashboardBrief
+from rallypoint.runtime.clock import percentile
 from rallypoint.runtime.participant import Participant
 from rallypoint.runtime.session import ZenohNode, ZenohSettings
 from rallypoint.wire.keys import Role
@@ -84,12 +84,8 @@ def _count_value(counter: itertools.count[int]) -> int:
 def _pcts_ms(values: list[float]) -> dict[str, float]:
     if not values:
         return {"p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
-    a = np.asarray(values) * 1e3
-    return {
-        "p50_ms": float(np.percentile(a, 50)),
-        "p99_ms": float(np.percentile(a, 99)),
-        "max_ms": float(a.max()),
-    }
+    ms = sorted(v * 1e3 for v in values)
+    return {"p50_ms": percentile(ms, 0.50), "p99_ms": percentile(ms, 0.99), "max_ms": ms[-1]}
 
 
 class DashboardNode(DashboardIngest):

@@ -22,6 +22,8 @@ from rerun.chunk import Chunk, RrdReader
 
 from rallypoint.dashboard.layout import STEP
 
+__all__ = ["Recording"]
+
 
 def _column(chunk: Chunk, name: str) -> list[Any] | None:
     batch = chunk.to_record_batch()

@@ -26,10 +26,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rallypoint.model.errors import RallypointError
+
+__all__ = ["BROWSERS", "BrowserError", "find_browser", "main", "screenshot"]
+
 BROWSERS = ("chromium-headless-shell", "chromium", "chromium-browser", "google-chrome")
 
 
-class BrowserError(RuntimeError):
+class BrowserError(RuntimeError, RallypointError):
     """No headless browser, or it failed (message names the cause)."""
 
 

@@ -16,14 +16,27 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from urllib.parse import quote
 
+from rallypoint.model.errors import RallypointError
+
 if TYPE_CHECKING:  # `rallypoint up` checks a sink without importing rerun (~1 s)
     import rerun as rr
     import rerun.blueprint as rrb
 
+__all__ = [
+    "SINKS",
+    "SinkError",
+    "SinkInfo",
+    "check_sink",
+    "display_available",
+    "grpc_url",
+    "open_sink",
+    "web_viewer_url",
+]
+
 SINKS = ("save", "spawn", "serve", "connect")
 
 
-class SinkError(RuntimeError):
+class SinkError(RuntimeError, RallypointError):
     """A sink that cannot be opened here (one line naming the sink and what to do)."""
 
 

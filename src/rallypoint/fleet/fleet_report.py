@@ -10,18 +10,28 @@ from typing import Any
 import numpy as np
 
 from rallypoint.model.trajectory import Trajectory
+from rallypoint.runtime.clock import percentile
 from rallypoint.runtime.mailbox import link_loss
 from rallypoint.wire.messages import HealthMsg, ReferenceMsg, TruthMsg
+
+__all__ = ["FleetReport"]
 
 
 def _pcts(values: list[float]) -> dict[str, float]:
     if not values:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
-    a = np.asarray(values)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
+    ordered = sorted(values)
+    return {"p50": percentile(ordered, 0.50), "p99": percentile(ordered, 0.99), "max": ordered[-1]}
+
+
+def _physics(h: HealthMsg) -> dict[str, Any]:
+    """The physics' fields of summary.json: its health extra, loop timing and misses."""
+    return dict(h.extra) | {
+        "deadline_misses": h.late_steps,
+        "period_p50_ms": h.period_p50 * 1e3,
+        "period_p99_ms": h.period_p99 * 1e3,
+        "period_max_ms": h.period_max * 1e3,
+        "steps_with_missing_inputs": h.missed_inputs,
     }
 
 
@@ -187,6 +197,7 @@ class FleetReport:
                 "steps_with_stale_inputs": e.get("stale_steps"),
                 "aligned_fallbacks": e.get("aligned_fallbacks"),
                 "steps_with_missing_inputs": h.missed_inputs,
+                "window_steps": e.get("window_steps"),
                 "rejects": h.rejects,
                 "sensor_missing": e.get("sensor_missing"),
                 "cpu_s": e.get("cpu_s"),
@@ -221,7 +232,7 @@ class FleetReport:
         return {
             "processes": {
                 "vehicles": vehicles,
-                "physics": dict(ph.extra) | {"deadline_misses": ph.late_steps} if ph else None,
+                "physics": _physics(ph) if ph else None,
             },
             "links": links,
             "network": network,

@@ -60,6 +60,8 @@ from rallypoint.wire.messages import (
     StopMsg,
 )
 
+__all__ = ["CHILD_ENV", "CLEAN_EXIT_S", "FAILED_FINAL_S", "FAILED_GRACE_S", "Launcher"]
+
 #: children exit on their own this long after the last step before they are signalled
 CLEAN_EXIT_S = 3.0
 #: a failed run waits this long for final health still in flight (a dead process sends none)

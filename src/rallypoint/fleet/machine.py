@@ -13,6 +13,8 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
+__all__ = ["Machine", "dir_problem", "mem_available", "port_problem", "usable_cores"]
+
 
 def _read(path: str) -> str | None:
     try:

@@ -12,6 +12,15 @@ from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY
 if TYPE_CHECKING:
     from rallypoint.scenario.schema import LinkImpairment, NetworkSpec, Scenario
 
+__all__ = [
+    "JITTER_SPAN",
+    "aligned_fields",
+    "control_links",
+    "history_size",
+    "vehicle_links",
+    "worst_delay_periods",
+]
+
 
 def _params(scn: Scenario, src: int, dst: int, outages: list[tuple[float, float]]) -> LinkParams:
     return LinkParams(**scn.network.impairment(src, dst).faults(), outages=tuple(outages))

@@ -18,6 +18,8 @@ import os
 import signal
 import sys
 
+__all__ = ["LAUNCHER_PID_ENV", "add_arguments", "brief_from_args", "main", "run_role"]
+
 #: set by the launcher in its children's environment: the pid they must not outlive
 LAUNCHER_PID_ENV = "RALLYPOINT_LAUNCHER_PID"
 _PR_SET_PDEATHSIG = 1

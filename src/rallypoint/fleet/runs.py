@@ -15,7 +15,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rallypoint.model.errors import RallypointError
 from rallypoint.scenario.schema import Scenario
+
+__all__ = [
+    "RunLookupError",
+    "RunRecord",
+    "describe_started",
+    "find_run",
+    "launcher_fields",
+    "list_runs",
+    "load_run",
+    "pid_alive",
+    "ps_rows",
+    "running_runs",
+]
 
 
 def launcher_fields(scn: Scenario) -> dict[str, Any]:
@@ -29,7 +43,7 @@ def launcher_fields(scn: Scenario) -> dict[str, Any]:
     }
 
 
-class RunLookupError(LookupError):
+class RunLookupError(LookupError, RallypointError):
     """No run matches, or several do; the message says which."""
 
 

@@ -1,1 +1,3 @@
 """rallypoint.model."""
+
+__all__: list[str] = []

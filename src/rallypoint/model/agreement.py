@@ -12,6 +12,8 @@ from rallypoint.model.reference import InitialState
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
+__all__ = ["observer_free_agreement", "predicted_agreement", "predicted_agreement_sampled"]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -24,6 +24,8 @@ from rallypoint.model.profile import RallyProfile
 from rallypoint.model.reference import InitialState
 from rallypoint.model.topology import Topology
 
+__all__ = ["ClosedLoop", "closed_loop", "propagate_exact", "propagate_ivp"]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -47,6 +47,8 @@ from rallypoint.model.reference import InitialState
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
+__all__ = ["JORDAN_COND", "DelayLayout", "delay_system_matrix", "predicted_stop_point"]
+
 FloatArray = NDArray[np.float64]
 Row = dict[int, sp.spmatrix]
 

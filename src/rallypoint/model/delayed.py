@@ -35,6 +35,8 @@ from rallypoint.model.reference import InitialState
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
+__all__ = ["POLICIES", "DelayedFleet", "check_policy", "simulate_delayed", "spread_growth"]
+
 FloatArray = NDArray[np.float64]
 Policy = Literal["hold", "predict", "aligned"]
 POLICIES: tuple[Policy, ...] = ("hold", "predict", "aligned")

@@ -15,9 +15,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rallypoint.model.disturbance import DisturbanceShape
+from rallypoint.model.errors import RallypointError
 
 if TYPE_CHECKING:  # keeps scipy.sparse out of vehicle processes, which only need Gains
     from rallypoint.model.topology import Spectra, Topology
+
+__all__ = [
+    "INTERVAL_PROBES",
+    "STABILITY_EPS",
+    "Certification",
+    "Controller",
+    "Design",
+    "DesignError",
+    "Gains",
+    "Weights",
+    "certify_modes",
+    "design",
+    "leader_follower_closed_form",
+    "observer_matrices",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -35,7 +51,7 @@ class Controller(StrEnum):
     CONVENTIONAL = "conventional"
 
 
-class DesignError(ValueError):
+class DesignError(ValueError, RallypointError):
     """A design that cannot be built or fails certification."""
 
 

@@ -16,6 +16,8 @@ from numpy.typing import NDArray
 from rallypoint.model.design import Controller, Gains
 from rallypoint.model.topology import Topology
 
+__all__ = ["FleetMatrices"]
+
 FloatArray = NDArray[np.float64]
 
 

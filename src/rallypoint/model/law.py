@@ -52,6 +52,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
+from rallypoint.model.errors import RallypointError
+
 __all__ = [
     "FleetFacts",
     "Heard",
@@ -69,7 +71,7 @@ Share = tuple[float, ...]
 """What a vehicle publishes for its neighbours each step: floats, named by :attr:`Law.shares`."""
 
 
-class LawError(ValueError):
+class LawError(ValueError, RallypointError):
     """A law broke its contract at run time (raised, or returned something not finite).
 
     ``vehicle``, ``law`` and ``step`` say where; the message is one line.

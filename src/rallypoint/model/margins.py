@@ -22,6 +22,17 @@ from rallypoint.model.design import INTERVAL_PROBES, Controller, Design
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
+__all__ = [
+    "DENSE_AUGMENTED_LIMIT",
+    "MAX_DELAY_PERIODS",
+    "SampledStability",
+    "delay_augmented_matrix",
+    "delay_margin_periods",
+    "delayed_radius",
+    "max_stable_sample_period",
+    "sampled_stability",
+]
+
 FloatArray = NDArray[np.float64]
 
 #: Largest augmented system solved densely when computing a delay margin.

@@ -9,6 +9,8 @@ from numpy.typing import NDArray
 
 from rallypoint.model.trajectory import Trajectory
 
+__all__ = ["Outcome", "Tolerances", "assess", "settled_mask", "settling_time"]
+
 FloatArray = NDArray[np.float64]
 
 

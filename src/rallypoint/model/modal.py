@@ -37,6 +37,16 @@ from numpy.typing import NDArray
 
 from rallypoint.model.profile import RallyProfile
 
+__all__ = [
+    "DECOUPLING_LIMIT",
+    "PROBE_RTOL",
+    "LoopParts",
+    "ModalForm",
+    "modal_form",
+    "propagate_blocks",
+    "propagate_modal",
+]
+
 FloatArray = NDArray[np.float64]
 
 #: Largest ‖Y‖∞ accepted. σ = σ̃ + Y η loses about log10‖Y‖ digits to cancellation, and

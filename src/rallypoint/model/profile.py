@@ -6,6 +6,8 @@ import itertools
 import math
 from dataclasses import dataclass
 
+__all__ = ["RallyProfile"]
+
 
 @dataclass(frozen=True)
 class RallyProfile:

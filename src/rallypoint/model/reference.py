@@ -19,6 +19,8 @@ from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 from rallypoint.model.trajectory import Trajectory
 
+__all__ = ["FloatArray", "InitialState", "SimResult", "simulate_sampled"]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -16,6 +16,8 @@ from numpy.typing import NDArray
 from rallypoint.model.design import Gains
 from rallypoint.model.vehicle_kernel import relative_sums
 
+__all__ = ["Cancellation", "SampledLaw", "relative_terms", "zoh_blocks"]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -16,13 +16,28 @@ import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
+from rallypoint.model.errors import RallypointError
+
+__all__ = [
+    "DENSE_LIMIT",
+    "Spectra",
+    "Topology",
+    "TopologyError",
+    "complete_edges",
+    "grid_edges",
+    "path_edges",
+    "random_geometric_edges",
+    "ring_edges",
+    "star_edges",
+]
+
 FloatArray = NDArray[np.float64]
 
 #: Above this many vehicles spectra come from sparse eigsh (extremes only).
 DENSE_LIMIT = 1500
 
 
-class TopologyError(ValueError):
+class TopologyError(ValueError, RallypointError):
     """A graph that cannot support the controller (disconnected, H not positive definite)."""
 
 

@@ -40,6 +40,17 @@ from rallypoint.model.reference import InitialState, simulate_sampled
 from rallypoint.model.sampled import SampledLaw
 from rallypoint.model.topology import Topology
 
+__all__ = [
+    "N_MINUS_1_AUTO_LIMIT",
+    "VehicleLoss",
+    "Verdict",
+    "n_minus_1",
+    "stop_after_losses",
+    "vehicle_loss",
+    "without_vehicle",
+    "without_vehicles",
+]
+
 IntArray = NDArray[np.int64]
 
 #: Above this many vehicles ``design`` computes the N−1 table only on request.

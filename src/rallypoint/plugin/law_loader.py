@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from rallypoint.model.errors import RallypointError
 from rallypoint.model.law import Law
 
 __all__ = [
@@ -40,7 +41,7 @@ BUILTIN_LAWS: dict[str, str] = {
 }
 
 
-class LawRefError(ValueError):
+class LawRefError(ValueError, RallypointError):
     """A law reference that cannot be loaded or built: what was expected, what was found."""
 
     def __init__(self, key: str, expected: str, got: str) -> None:

@@ -25,6 +25,27 @@ from rallypoint.model.vehicle_loss import n_minus_1
 from rallypoint.scenario.resolve import Resolved
 from rallypoint.scenario.schema import STALENESS, LinkImpairment
 
+__all__ = [
+    "JITTER_WORST",
+    "MIN_TIME_CONSTANTS",
+    "NOT_FOR_USER_LAW",
+    "QUICK_DELAY_PERIODS",
+    "SAMPLE_PERIOD_WARN_FRACTION",
+    "Check",
+    "continue_checks",
+    "continue_refusals",
+    "delay_checks",
+    "design_checks",
+    "duration_check",
+    "failed",
+    "forced",
+    "margin_function",
+    "sample_period_check",
+    "settling_estimate",
+    "user_law_checks",
+    "worst_delay_s",
+]
+
 Status = Literal["ok", "warn", "FAIL"]
 
 #: T_s above this fraction of the largest stable one leaves little room for model error.

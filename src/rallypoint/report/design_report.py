@@ -22,6 +22,21 @@ from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.resolve import Resolved, fleet_facts
 from rallypoint.scenario.schema import NetworkSpec
 
+__all__ = [
+    "DELAYED_STOP_LIMIT",
+    "FULL_SPECTRA_LIMIT",
+    "delayed_stop_points",
+    "design_report",
+    "fixed_delay",
+    "law_design",
+    "n_minus_1_lines",
+    "n_minus_1_rows",
+    "plain",
+    "render_design",
+    "render_user_law",
+    "user_law_report",
+]
+
 #: Above this many vehicles the JSON carries only the spectra's extremes.
 FULL_SPECTRA_LIMIT = 1000
 

@@ -17,6 +17,31 @@ from numpy.typing import ArrayLike, NDArray
 
 from rallypoint.model.trajectory import FloatArray, Trajectory
 
+__all__ = [
+    "DPI",
+    "FIG_SIZE_PX",
+    "LABEL_SIZE",
+    "LOG_FLOOR",
+    "MAX_DRAWN_VEHICLES",
+    "MAX_LEGEND_VEHICLES",
+    "MAX_PLOT_SAMPLES",
+    "NOTE_SIZE",
+    "REFERENCE_ZORDER",
+    "TICK_SIZE",
+    "TITLE_SIZE",
+    "IndexArray",
+    "check_trajectory",
+    "finite",
+    "new_figure",
+    "note",
+    "sample_indices",
+    "save_png",
+    "style_axis",
+    "time_limits",
+    "vehicle_colors",
+    "vehicle_indices",
+]
+
 DPI = 110
 FIG_SIZE_PX = (1400, 900)
 # Beyond this many samples a line costs more to rasterise than the eye can resolve.

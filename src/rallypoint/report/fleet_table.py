@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+__all__ = ["render_fleet_summary"]
+
 
 def _f(x: Any, fmt: str = ".4g") -> str:
     return "-" if x is None else format(x, fmt)

@@ -9,6 +9,8 @@ from typing import Any
 
 from rallypoint.model.metrics import Outcome
 
+__all__ = ["json_safe", "outcome_fields", "write_json"]
+
 
 def json_safe(x: Any) -> Any:
     """JSON has no NaN/inf: map them to None recursively."""

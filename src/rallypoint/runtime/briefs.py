@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rallypoint.model.errors import RallypointError
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.vehicle_kernel import VehicleKernel
 from rallypoint.runtime.session import ZenohSettings
@@ -22,8 +23,22 @@ if TYPE_CHECKING:  # vehicle processes import this module; keep numpy and scipy 
     from rallypoint.model.sampled import SampledLaw
     from rallypoint.model.topology import Topology
 
+__all__ = [
+    "Brief",
+    "BriefError",
+    "DashboardBrief",
+    "GainsSpec",
+    "LeaderBrief",
+    "PhysicsBrief",
+    "RunInfo",
+    "VehicleBrief",
+    "read_brief",
+    "topology_of",
+    "write_brief",
+]
 
-class BriefError(ValueError):
+
+class BriefError(ValueError, RallypointError):
     """A brief file that cannot be read (names the file and the problem)."""
 
 

@@ -183,14 +183,20 @@ def sorted_tail(values: Iterable[float], recent: int | None = None) -> list[floa
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
-    """Quantile q (0–1) of sorted values, linear interpolation (numpy's default); NaN if
-    empty. Plain Python: for a few hundred values it costs less than numpy's call overhead."""
+    """Quantile q (0–1) of sorted values, linear interpolation; NaN if empty.
+
+    The one percentile of the package: bit for bit ``numpy.percentile(values, 100 * q)``
+    (its default method, and its interpolation, from the upper neighbour past the middle).
+    Plain Python: for a few hundred values it costs less than numpy's call overhead, and a
+    vehicle process never loads numpy."""
     if not sorted_values:
         return math.nan
     pos = (len(sorted_values) - 1) * q
     lo = math.floor(pos)
     hi = min(lo + 1, len(sorted_values) - 1)
-    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (pos - lo)
+    below, above = sorted_values[lo], sorted_values[hi]
+    gap, t = above - below, pos - lo
+    return above - gap * (1 - t) if t >= 0.5 else below + gap * t
 
 
 class LoopStats:
@@ -199,30 +205,27 @@ class LoopStats:
     ``record(k, start_ns, end_ns)`` with monotonic times of the step's wake-up and the end
     of its work. With a ``clock``, lateness is ``start - deadline(k)`` and a deadline miss
     is a step whose work ended after ``deadline(k+1)``. Only the last ``window`` steps are
-    kept for percentiles; counts and maxima cover the whole run.
+    kept for percentiles; counts and maxima cover the whole run. (Steps a loop skipped are
+    its own to count: a vehicle's ``skipped_steps``; the physics never skips one.)
     """
 
     def __init__(self, clock: RealtimeClock | None = None, window: int = 100_000) -> None:
         self.clock = clock
         self.steps = 0
         self.deadline_misses = 0
-        self.skipped_steps = 0
         self.max_lateness_ns = 0
         self._lateness: deque[int] = deque(maxlen=window)
         self._period: deque[int] = deque(maxlen=window)
         self._work: deque[int] = deque(maxlen=window)
-        self._last: tuple[int, int] | None = None
+        self._last_start: int | None = None
 
     def record(self, k: int, start_ns: int, end_ns: int) -> None:
         """Record step ``k`` woken at ``start_ns`` whose work finished at ``end_ns``."""
         self.steps += 1
         self._work.append(end_ns - start_ns)
-        if self._last is not None:
-            last_k, last_start = self._last
-            if k > last_k + 1:
-                self.skipped_steps += k - last_k - 1
-            self._period.append(start_ns - last_start)
-        self._last = (k, start_ns)
+        if self._last_start is not None:
+            self._period.append(start_ns - self._last_start)
+        self._last_start = start_ns
         if self.clock is not None:
             lateness = start_ns - self.clock.deadline_mono_ns(k)
             self._lateness.append(lateness)
@@ -249,7 +252,6 @@ class LoopStats:
         return {
             "steps": self.steps,
             "deadline_misses": self.deadline_misses,
-            "skipped_steps": self.skipped_steps,
             "lateness": stats(self._lateness),
             "period": stats(self._period),
             "work": stats(self._work),

@@ -63,7 +63,8 @@ class LinkCounters:
         timed out); a missing stamp may still arrive.
     late: missing stamps that did arrive afterwards.
     used / used_stale: values taken with ``take``; stale = an older stamp than asked.
-    age_*: age of information (receive -> use) over ``take`` calls, in ns.
+    (The age of information at use is the receiver's to measure, in steps: a vehicle's
+    ``LinkHealth.age_p50`` / ``age_p99``.)
 
     Every needed stamp is either :attr:`arrived` or :attr:`lost`, the pair
     :func:`link_loss` takes. Arrivals nothing needed (a step skipped by an overloaded
@@ -79,9 +80,6 @@ class LinkCounters:
     missing: int = 0
     used: int = 0
     used_stale: int = 0
-    age_sum_ns: int = 0
-    age_max_ns: int = 0
-    age_last_ns: int = 0
     # Stamps missed recently (insertion-ordered, bounded): an arrival of one of them is late.
     _missed: dict[int, None] = field(default_factory=dict, repr=False)
     _needed_upto: int = field(default=-1, repr=False)
@@ -96,11 +94,6 @@ class LinkCounters:
         """Needed stamps that arrived, on time or late."""
         return self.needed - self.lost
 
-    @property
-    def age_mean_ns(self) -> float:
-        """Mean age of information at use, ns (0 if nothing used yet)."""
-        return self.age_sum_ns / self.used if self.used else 0.0
-
     def as_dict(self) -> dict[str, float]:
         """Plain numbers for a health message or summary."""
         return {
@@ -113,9 +106,6 @@ class LinkCounters:
             "lost": self.lost,
             "used": self.used,
             "used_stale": self.used_stale,
-            "age_mean_ms": self.age_mean_ns / 1e6,
-            "age_max_ms": self.age_max_ns / 1e6,
-            "age_last_ms": self.age_last_ns / 1e6,
         }
 
 
@@ -258,7 +248,8 @@ class NewestMailbox(Generic[T]):
         """The value to use at step ``k``: stamped exactly ``k``, else the newest older one.
 
         Never returns a value stamped after ``k`` (hold-last, docs/algorithm.md §6). Updates the
-        ``used`` / ``used_stale`` / age-of-information counters. ``None`` if nothing usable.
+        ``used`` / ``used_stale`` counters. ``None`` if nothing usable. ``now_ns`` is
+        accepted and ignored (it timed an age counter no report read; callers may drop it).
         """
         best = self._best(source, k)
         if best is None:
@@ -267,15 +258,11 @@ class NewestMailbox(Generic[T]):
         counters.used += 1
         if best.k < k:
             counters.used_stale += 1
-        age = (time.monotonic_ns() if now_ns is None else now_ns) - best.received_ns
-        counters.age_sum_ns += age
-        counters.age_max_ns = max(counters.age_max_ns, age)
-        counters.age_last_ns = age
         return best
 
-    def use(self, source: Hashable, k: int, now_ns: int) -> Stamped[T] | None:
+    def use(self, source: Hashable, k: int, now_ns: int | None = None) -> Stamped[T] | None:
         """:meth:`need` then :meth:`take`, with one look at the ring: what a step does with
-        each of its inputs (``now_ns``: the step's time, for the age of information)."""
+        each of its inputs (``now_ns``: ignored, as by :meth:`take`)."""
         counters = self._counters.get(source) or self.counters(source)
         ring = self._rings.get(source)
         best: Stamped[T] | None = None
@@ -292,11 +279,6 @@ class NewestMailbox(Generic[T]):
         counters.used += 1
         if best.k < k:
             counters.used_stale += 1
-        age = now_ns - best.received_ns
-        counters.age_sum_ns += age
-        if age > counters.age_max_ns:
-            counters.age_max_ns = age
-        counters.age_last_ns = age
         return best
 
     def _ready(self, source: Hashable, k: int) -> bool:

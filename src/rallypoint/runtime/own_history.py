@@ -29,6 +29,8 @@ from rallypoint.runtime.mailbox import Stamped
 from rallypoint.wire.fast import EstimateFields
 from rallypoint.wire.messages import EstimateMsg
 
+__all__ = ["MARGIN_PERIODS", "MAX_HISTORY", "OwnHistory"]
+
 #: Periods kept beyond the configured delay and jitter: an unimpaired network's own latency,
 #: runs of lost messages (hold-last reaches one period further back per loss) and reordering.
 MARGIN_PERIODS = 32

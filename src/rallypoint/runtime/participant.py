@@ -36,6 +36,18 @@ from rallypoint.wire.fast import encode_fast
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import DecodeError, Message, StartMsg, StopMsg
 
+__all__ = [
+    "ERROR_PREFIX",
+    "EXIT_LAUNCHER_LOST",
+    "LAUNCHER_LOST",
+    "Participant",
+    "exit_code_for",
+    "fast_encode",
+    "first_done",
+    "lockstep_linger",
+    "lockstep_watch",
+]
+
 #: the reason a process stops when one of its handlers raised (exit code 1)
 ERROR_PREFIX = "error: "
 #: the reason a process stops when the launcher's liveliness token went (exit code 75)

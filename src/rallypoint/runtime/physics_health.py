@@ -8,26 +8,26 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from rallypoint.runtime.clock import LoopStats, finite_or_zero, process_usage
+from rallypoint.runtime.clock import LoopStats, finite_or_zero, percentile, process_usage
 from rallypoint.wire.messages import HealthMsg
 
 if TYPE_CHECKING:
     from rallypoint.runtime.participant import Participant
     from rallypoint.runtime.physics_node import PhysicsNode
 
+__all__ = ["latency_stats", "physics_health"]
+
 
 def latency_stats(loop_latency_ns: list[int]) -> dict[str, float]:
     """p50/p99/max of sensor-out to control-in, µs (the control-loop latency)."""
     if not loop_latency_ns:
         return {}
-    a = np.asarray(loop_latency_ns, dtype=np.float64) / 1e3
+    us = sorted(ns / 1e3 for ns in loop_latency_ns)
     return {
-        "loop_latency_p50_us": float(np.percentile(a, 50)),
-        "loop_latency_p99_us": float(np.percentile(a, 99)),
-        "loop_latency_max_us": float(a.max()),
-        "loop_latency_count": int(a.size),
+        "loop_latency_p50_us": percentile(us, 0.50),
+        "loop_latency_p99_us": percentile(us, 0.99),
+        "loop_latency_max_us": us[-1],
+        "loop_latency_count": len(us),
     }
 
 
@@ -39,11 +39,11 @@ def physics_health(node: PhysicsNode, stats: LoopStats, part: Participant) -> He
         vehicle=0,
         t=run.steps * run.sample_period,
         k=run.steps,
-        period_p50=0.0,
-        period_p99=0.0,
-        period_max=0.0,
+        period_p50=finite_or_zero(s["period"]["p50_ms"]) / 1e3,
+        period_p99=finite_or_zero(s["period"]["p99_ms"]) / 1e3,
+        period_max=finite_or_zero(s["period"]["max_ms"]) / 1e3,
         late_steps=stats.deadline_misses,
-        missed_inputs=0,
+        missed_inputs=node.missed_inputs,
         links=(),
         rejects=part.rejects.total,
         extra={

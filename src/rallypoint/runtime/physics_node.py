@@ -33,6 +33,7 @@ from rallypoint.runtime.fault_script import FaultScript
 from rallypoint.runtime.impairment import FaultInjector, link_seed, params_from_dict
 from rallypoint.runtime.lockstep_link import LockstepLink
 from rallypoint.runtime.mailbox import NewestMailbox
+from rallypoint.runtime.node_io import physics_io
 from rallypoint.runtime.participant import (
     Participant,
     lockstep_linger,
@@ -50,6 +51,8 @@ from rallypoint.wire.messages import (
     MembersMsg,
     Message,
 )
+
+__all__ = ["LEADER", "MEMBERS_REPEAT", "QUANTA", "PhysicsNode"]
 
 QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
 LEADER = -1
@@ -90,6 +93,9 @@ class PhysicsNode:
         self.switches: list[list[tuple[int, float]]] = [[] for _ in range(self.n)]
         self.applied_k = np.full(self.n, -1)
         self.late_controls = 0
+        #: steps the plant advanced with some vehicle's control for the step not in (lost or
+        #: late: its last control held) — the physics' HealthMsg.missed_inputs
+        self.missed_inputs = 0
         self._clock: RealtimeClock | None = None
         # control-loop latency: vehicle i's sensor[k] put -> its control[k] back here
         self._sensor_sent_ns: dict[int, list[int]] = {}
@@ -274,6 +280,8 @@ class PhysicsNode:
         one vectorised exact step; several switches in one period take the general path."""
         counts = [len(sw) for sw in self.switches]
         held = [i for i in range(self.n) if counts[i] == 0]
+        if held and (not self.lost or any(i + 1 not in self.lost for i in held)):
+            self.missed_inputs += 1  # a vehicle's control of the period did not come in it
         if held:  # no new control this period: one exact step with u held, all at once
             self.state[held] = self.law.plant_step(self.state[held], self.u[held])
         one = [i for i in range(self.n) if counts[i] == 1]
@@ -370,9 +378,15 @@ class PhysicsNode:
                     return
                 t0 = time.monotonic_ns()
                 self._release(k)
+                missed = False
                 for i in self._active_ids:
                     got = self.box.take(i, k)  # newest delivered by now (hold-last)
-                    self.u[i - 1] = float(got.value) if got is not None else self.u[i - 1]
+                    if got is None:
+                        missed = True
+                        continue
+                    missed |= got.k != k
+                    self.u[i - 1] = float(got.value)
+                self.missed_inputs += missed
                 self.state = self.law.plant_step(self.state, self.u)
                 self._stats.record(k, t0, time.monotonic_ns())
             elif run.has_leader and not self._have(LEADER, 0):
@@ -393,18 +407,19 @@ class PhysicsNode:
             self._part = part
             self._loop = asyncio.get_running_loop()
             self._finished = asyncio.Event()
-            keys = part.keys
+            io = physics_io(part.keys, self.spec)  # every key below is a declared port
             remember = 2 if run.clock == "lockstep" else 0  # re-sent when the fleet is quiet
             self._put_sensor = [
-                part.raw_publisher(keys.sensor(i + 1), remember=remember) for i in range(self.n)
+                part.raw_publisher(io.key(f"sensor:{i + 1}"), remember=remember)
+                for i in range(self.n)
             ]
-            self._put_truth = part.raw_publisher(keys.truth, remember=remember)
-            put_health = part.publisher(keys.physics_health)
-            self._put_members = part.publisher(keys.members, remember=remember)
-            part.on_direct_raw(keys.all_controls, self._on_control)
-            part.on_direct(keys.lost, LostMsg, self._on_lost)
+            self._put_truth = part.raw_publisher(io.key("truth"), remember=remember)
+            put_health = part.publisher(io.key("health"))
+            self._put_members = part.publisher(io.key("members"), remember=remember)
+            part.on_direct_raw(io.key("controls"), self._on_control)
+            part.on_direct(io.key("lost"), LostMsg, self._on_lost)
             if run.has_leader:
-                part.on_direct_raw(keys.reference, self._on_reference)
+                part.on_direct_raw(io.key("reference"), self._on_reference)
             peers = [part.peer_alive("vehicle", i + 1) for i in range(self.n)]
             if run.has_leader:
                 peers.append(part.peer_alive("leader"))

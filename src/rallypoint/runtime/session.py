@@ -25,6 +25,7 @@ from typing import Any, Self, TypeVar
 
 import zenoh
 
+from rallypoint.model.errors import RallypointError
 from rallypoint.runtime.bridge import (
     BridgeSubscriber,
     DirectSubscriber,
@@ -49,7 +50,7 @@ __all__ = [
 _MODES = ("peer", "router", "client")
 
 
-class SessionError(RuntimeError):
+class SessionError(RuntimeError, RallypointError):
     """A Zenoh session could not be configured or opened (message names the cause)."""
 
 

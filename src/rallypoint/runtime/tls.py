@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rallypoint.model.errors import RallypointError
+
 __all__ = [
     "EXIT_CONFIG",
     "EXIT_RUNTIME",
@@ -46,7 +48,7 @@ EXIT_RUNTIME = 1
 _TLS = "transport/link/tls/"
 
 
-class CredentialError(ValueError):
+class CredentialError(ValueError, RallypointError):
     """Credentials that cannot be used (names the file or endpoint and the problem)."""
 
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import sys
 from collections import deque
+from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
-from rallypoint.model.law import law_counters
 from rallypoint.runtime.clock import (
     LoopStats,
     finite_or_zero,
@@ -23,6 +23,8 @@ from rallypoint.wire.messages import MAX_EXTRA_KEY, HealthMsg, LinkHealth
 if TYPE_CHECKING:
     from rallypoint.runtime.vehicle_node import VehicleNode
 
+__all__ = ["HEALTH_WINDOW", "SENSOR", "vehicle_health"]
+
 SENSOR = 0  # the mailbox's source id of the sensor (vehicle_node.SENSOR)
 HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
 
@@ -30,6 +32,12 @@ HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
 def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
     """Percentile q (0–100) of the last ``recent`` values (all if None); 0 if none."""
     return percentile(sorted_tail(values, recent), q / 100.0) if values else 0.0
+
+
+def _window(ages: Iterable[deque[float]], recent: int | None) -> int:
+    """How many entries the age percentiles cover: the longest deque's, up to ``recent``."""
+    covered = max((len(a) for a in ages), default=0)
+    return covered if recent is None else min(covered, recent)
 
 
 def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
@@ -68,8 +76,9 @@ def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
         "sensor_missing": sc.missing,
         "sensor_age_p50_ms": _pct(self.ages[SENSOR], 50, recent) * 1e3,
         "sensor_age_p99_ms": _pct(self.ages[SENSOR], 99, recent) * 1e3,
-        **law_counters(self.law, self.state),
-        "law_failed_step": self.law_failed_step,
+        # the most recent uses of an input the age percentiles above cover (bounded deques)
+        "window_steps": _window(self.ages.values(), recent),
+        **self.seat.counters(),
         "resent": self._part.resent if self._part is not None else 0,
         "conflicts": sum(self.box.counters(s).conflicts for s in self.sources)
         + sum(link.conflicts for link in self.links.values()),

@@ -56,6 +56,8 @@ from rallypoint.wire.fast import (
 )
 from rallypoint.wire.messages import MembersMsg, Message
 
+__all__ = ["HEALTH_EVERY_S", "LEADER", "SENSOR", "VehicleNode"]
+
 _new = tuple.__new__  # a NamedTuple without its Python-level __new__ (half the cost)
 SENSOR = 0  # mailbox source ids: 0 the sensor, j the neighbour j, -1 the leader
 LEADER = -1

@@ -16,6 +16,8 @@ import argparse
 import math
 import re
 
+from rallypoint.model.errors import RallypointError
+
 __all__ = ["UNITS", "DurationError", "duration_arg", "parse_duration"]
 
 #: Seconds per unit.
@@ -27,7 +29,7 @@ _DURATION = re.compile(
 _EXAMPLE = "e.g. 10ms or 0.01s"
 
 
-class DurationError(ValueError):
+class DurationError(ValueError, RallypointError):
     """A duration that cannot be read; ``expected`` says what would have been accepted.
 
     ``str(err)`` is one line: ``expected <expected>, got '<text>'``. ``unit`` tells a

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from rallypoint.model.errors import RallypointError
 
-class ConfigError(Exception):
+__all__ = ["ConfigError"]
+
+
+class ConfigError(RallypointError):
     """A scenario file (or override) is unreadable, malformed or out of range.
 
     ``file`` is the scenario path as given (or ``<dict>``), ``key`` the dotted path of the

@@ -14,6 +14,16 @@ from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.schema import GRAPH_KINDS, Edge, GraphSpec
 from rallypoint.scenario.validate import Table, describe, to_list, to_number, vehicle_id
 
+__all__ = [
+    "complete_edges",
+    "grid_edges",
+    "parse_graph",
+    "path_edges",
+    "random_geometric_edges",
+    "ring_edges",
+    "star_edges",
+]
+
 _GRAPH_KEYS = ("kind", "n", "edges", "rows", "cols", "radius", "seed", "absolute")
 
 

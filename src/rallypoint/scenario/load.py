@@ -42,6 +42,8 @@ from rallypoint.scenario.sections import (
 from rallypoint.scenario.supervision import parse_supervision
 from rallypoint.scenario.validate import Table, describe, to_integer
 
+__all__ = ["load_scenario", "scenario_from_dict", "scenario_to_dict", "scenario_to_toml"]
+
 _TOP = (
     "name",
     "description",

@@ -41,6 +41,18 @@ from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.law_section import build_user_law
 from rallypoint.scenario.schema import Scenario
 
+__all__ = [
+    "NOT_CERTIFIED",
+    "Resolved",
+    "conventional_variant",
+    "fleet_facts",
+    "plant_design",
+    "profile_of",
+    "resolve",
+    "scenario_facts",
+    "shape_of",
+]
+
 #: a user law's plant-only design certifies nothing (every number NaN, no mode checked)
 NOT_CERTIFIED = Certification(
     controller_max_real=math.nan,

@@ -15,6 +15,41 @@ from typing import Any
 from rallypoint.model.disturbance import DisturbanceShape
 from rallypoint.model.link_faults import LinkFaults
 
+__all__ = [
+    "CANCELLATIONS",
+    "CLOCKS",
+    "CONTROLLERS",
+    "DISTURBANCE_SHAPES",
+    "GRAPH_KINDS",
+    "JITTER_DISTRIBUTIONS",
+    "LEADER_PROFILES",
+    "RERUN_SINKS",
+    "SECURITY_MODES",
+    "STALENESS",
+    "VEHICLE_POLICIES",
+    "ZENOH_MODES",
+    "CriteriaSpec",
+    "DesignSpec",
+    "DisturbanceSpec",
+    "Edge",
+    "GraphSpec",
+    "InitialSpec",
+    "LeaderSpec",
+    "LinkImpairment",
+    "Matrix",
+    "NetworkSpec",
+    "Outage",
+    "ProcessFault",
+    "RerunSpec",
+    "Scenario",
+    "SecuritySpec",
+    "SupervisionSpec",
+    "TimingSpec",
+    "VehicleSpec",
+    "ZenohSpec",
+    "disturbance_matrices",
+]
+
 Vector = tuple[float, ...]
 Matrix = tuple[tuple[float, ...], ...]
 Edge = tuple[int, int, float]

@@ -53,6 +53,20 @@ from rallypoint.scenario.validate import (
     vehicle_id,
 )
 
+__all__ = [
+    "parse_criteria",
+    "parse_design",
+    "parse_disturbance",
+    "parse_initial",
+    "parse_leader",
+    "parse_network",
+    "parse_rerun",
+    "parse_security",
+    "parse_timing",
+    "parse_vehicle",
+    "parse_zenoh",
+]
+
 FloatArray = NDArray[np.float64]
 _IMPAIR = FAULT_FIELDS
 _LEADER_KEY_PROFILE = {

@@ -15,6 +15,22 @@ from typing import Any
 from rallypoint.scenario.durations import DurationError, parse_duration
 from rallypoint.scenario.errors import ConfigError
 
+__all__ = [
+    "Table",
+    "check_symmetric",
+    "describe",
+    "join_key",
+    "plural",
+    "range_text",
+    "to_duration",
+    "to_integer",
+    "to_list",
+    "to_matrix",
+    "to_number",
+    "to_numbers",
+    "vehicle_id",
+]
+
 
 def describe(value: object) -> str:
     """A short human description of a TOML value for the ``got`` part of an error."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from rallypoint.model.errors import RallypointError
 from rallypoint.sweep.grid import RunSpec, SweepMeta, format_delay
 from rallypoint.sweep.margin import Margin, MarginSource
 from rallypoint.sweep.outputs import grid_order, write_outputs
@@ -42,7 +43,7 @@ class SweepResult:
     abort_error: str | None = None
 
 
-class SweepAbortError(Exception):
+class SweepAbortError(RallypointError):
     """`up` rejected its input (exit 2): every other run would too."""
 
 

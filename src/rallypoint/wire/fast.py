@@ -1,7 +1,7 @@
 """The fixed-layout fast path of the per-step messages: sensor, estimate, control, reference.
 
 Every step carries N sensors, N estimates, N controls (and references): the general codec
-(:mod:`rallypoint.wire.codec`: a msgpack map, unpacked to a dict, then a validating
+(:mod:`rallypoint.wire.general`: a msgpack map, unpacked to a dict, then a validating
 constructor) costs several µs per message in Python. These four travel instead as one
 ``struct`` record, decoded by one C call and validated once, here (docs/wire.md, "Fast
 layout"):
@@ -20,10 +20,11 @@ sensor ``<q d d`` (k, t, yr); reference ``<q d d`` (k, t, x0); control ``<I q d 
 (ẑ); shares (type 5, a law's shares that are not an estimate, docs/laws.md) ``<I q d B``
 (vehicle, k, t, n) then n float64, 1 ≤ n ≤ 255. A record is accepted only at its exact
 length, with a known version and type, k ≥ 0, vehicle ≥ 1 and every float finite; anything
-else is a :class:`DecodeError`. The general codec decodes these records too
-(:func:`rallypoint.wire.codec.decode` dispatches on byte 0; a shares record only through
-:func:`share_fields`), and the field decoders here accept the general encoding as well, so
-a receiver takes either (mixed versions of the software interoperate on these keys).
+else is a :class:`DecodeError`. :func:`rallypoint.wire.codec.decode` decodes these records
+too (it dispatches on byte 0; a shares record only through :func:`share_fields`), and the
+field decoders here accept the general encoding as well (:mod:`rallypoint.wire.general`,
+below this module), so a receiver takes either (mixed versions of the software
+interoperate on these keys).
 
 The id in a per-vehicle record is checked by the receiver against the id *bound at
 subscription time* (:func:`estimate_fields` takes it), never re-parsed from the key.
@@ -34,6 +35,7 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
+from rallypoint.wire.general import decode_map
 from rallypoint.wire.messages import (
     MAX_SMALL_ARRAY,
     ControlMsg,
@@ -283,7 +285,7 @@ def record_k(payload: Buffer) -> int | None:
 
 
 def message(payload: Buffer) -> Message:
-    """The message of a fast record (for the general codec's decode and cold paths)."""
+    """The message of a fast record (for :func:`rallypoint.wire.codec.decode` and cold paths)."""
     view = memoryview(payload).cast("B")
     typ = view[2] if view.nbytes >= 3 and view[0] == FAST_TAG else 0
     if view.nbytes >= 2 and view[0] == FAST_TAG and view[1] != FAST_VERSION:
@@ -311,9 +313,7 @@ def message(payload: Buffer) -> Message:
 
 
 def _general(payload: bytes, expect: type[Message]) -> Message:
-    from rallypoint.wire.codec import decode  # the general codec: cold (interop) path
-
-    return decode(payload, expect)
+    return decode_map(payload, expect)  # the general codec: cold (interop) path
 
 
 def sensor_fields(payload: bytes) -> tuple[int, float, float]:

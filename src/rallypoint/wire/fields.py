@@ -13,6 +13,19 @@ import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from rallypoint.model.errors import RallypointError
+
+__all__ = [
+    "MAX_DESIGN_DEPTH",
+    "MAX_EXTRA_KEY",
+    "MAX_SMALL_ARRAY",
+    "MAX_TEXT",
+    "MAX_VECTOR",
+    "Checker",
+    "DecodeError",
+    "describe",
+]
+
 MAX_VECTOR = 1_000_000
 """Most vehicles a :class:`TruthMsg` may carry."""
 MAX_SMALL_ARRAY = 1024
@@ -28,7 +41,7 @@ _INT64_MIN = -(2**63)
 _INT64_MAX = 2**63 - 1  # ints stay within int64 so clients in typed languages can hold them
 
 
-class DecodeError(ValueError):
+class DecodeError(ValueError, RallypointError):
     """A payload or field value is invalid; the message is one line naming what was wrong.
 
     ``reason`` is a short, stable category (``"size"``, ``"msgpack"``, ``"envelope"``,

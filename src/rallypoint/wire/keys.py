@@ -13,6 +13,8 @@ from enum import StrEnum
 
 from rallypoint.wire.messages import DecodeError
 
+__all__ = ["ROLES", "ROOT", "KeyKind", "Keys", "ParsedKey", "Role", "UnknownKey", "validate_fleet"]
+
 ROOT = "rallypoint"
 _FLEET_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _MAX_ID = 2**63 - 1

@@ -40,6 +40,32 @@ if TYPE_CHECKING:  # numpy is optional here: a vehicle process never loads it
     import numpy as np
     from numpy.typing import ArrayLike, NDArray
 
+__all__ = [
+    "MAX_DESIGN_DEPTH",
+    "MAX_EXTRA_KEY",
+    "MAX_SMALL_ARRAY",
+    "MAX_TEXT",
+    "MAX_VECTOR",
+    "MESSAGE_TYPES",
+    "SCHEMA_VERSION",
+    "CommandMsg",
+    "ControlMsg",
+    "DecodeError",
+    "DesignMsg",
+    "EstimateMsg",
+    "HealthMsg",
+    "LinkHealth",
+    "LostMsg",
+    "MembersMsg",
+    "Message",
+    "ReferenceMsg",
+    "SensorMsg",
+    "StartMsg",
+    "StopMsg",
+    "TruthMsg",
+    "describe",
+]
+
 
 SCHEMA_VERSION = 1
 """The value of every payload's ``"v"`` field; any change to a schema bumps it."""
