@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:  # the numpy side, for building a kernel from a law in tests and tools
     from rallypoint.model.sampled import SampledLaw
@@ -117,7 +117,7 @@ def _row(values: Sequence[float], n: int, what: str) -> Row:
     return out
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class VehicleKernel:
     """Vehicle i's sampled controller and observer (docs/algorithm.md §3 (4)–(5), §4, §6).
 
@@ -137,12 +137,12 @@ class VehicleKernel:
     Gamma_u: Row
     Gamma_eps: Row
     sample_period: float
-    #: the observer step and the control, unrolled for this kernel's numbers (_unrolled)
-    _fast: tuple[Callable[..., Est], Callable[..., float]] | None = field(
-        default=None, compare=False, repr=False
-    )
+
+    _fast: ClassVar[tuple[Callable[..., Est], Callable[..., float]]]  # per instance, below
 
     def __post_init__(self) -> None:
+        # The observer step and the control unrolled for these numbers (_unrolled): an
+        # attribute, not a field, so the kernel's fields stay its numbers (asdict, ==).
         object.__setattr__(self, "_fast", _unrolled(self))
 
     @staticmethod
@@ -224,12 +224,10 @@ class VehicleKernel:
 
     def control(self, v_hat: float, z_hat: Sequence[float], sx: float, sv: float) -> float:
         """u = −α_v v̂ + k_cx·sx + k_cv·sv + K_cd ẑ (docs/algorithm.md §3 (4), §4, §6 step 2)."""
-        assert self._fast is not None
         return self._fast[1](v_hat, z_hat, sx, sv)
 
     def observer_step(self, est: Sequence[float], u: float, eps: float) -> Est:
         """ê[k+1] = Φ ê[k] + Γ_u u[k] + Γ_ε ε[k] (docs/algorithm.md §6 step 3)."""
-        assert self._fast is not None
         return self._fast[0](est, u, eps)
 
     def predict(self, est: Sequence[float], u: float, steps: int) -> Est:
