@@ -229,7 +229,7 @@ def test_a_sweep_runs_the_user_law_and_its_shares_feel_the_loss(tmp_path: Path) 
     cmd = [sys.executable, "-m", "rallypoint.cli.main", "sweep", str(path), "--loss", "0,0.3"]
     cmd += ["--delay", "0", "--clock", "lockstep", "--quiet", "--out", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode in (0, 1), proc.stderr  # 1: no cell converges in 2 s (it can't)
+    assert proc.returncode == 0, proc.stderr  # a finished sweep, converged or not
     with (out / "sweep.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [float(r["loss"]) for r in rows] == [0.0, 0.3]
