@@ -7,10 +7,16 @@ import json
 import sys
 from typing import Any
 
-from rallypoint.cli.common import load_resolved, positive_float
+from rallypoint.cli.common import (
+    add_network_arguments,
+    load_resolved,
+    network_overrides,
+    positive_float,
+)
 from rallypoint.model.vehicle_loss import N_MINUS_1_AUTO_LIMIT
 from rallypoint.report.design_checks import design_checks
 from rallypoint.report.design_report import design_report, render_design
+from rallypoint.report.stop_report import DEFAULT_SAMPLES
 from rallypoint.report.summary import json_safe
 
 __all__ = ["add_parser", "run"]
@@ -40,14 +46,29 @@ def add_parser(sub: Any) -> None:
         help=f"compute the N-1 table (one row per lost vehicle) also for N > {N_MINUS_1_AUTO_LIMIT}"
         ", where it is skipped by default to keep design fast",
     )
+    p.add_argument(
+        "--stop-samples",
+        type=int,
+        default=DEFAULT_SAMPLES,
+        help="lockstep runs behind the stop point's distribution under random faults "
+        f"(default {DEFAULT_SAMPLES}; 0 skips it)",
+    )
+    add_network_arguments(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the design report; exit 0."""
-    res = load_resolved(args.config, {"timing.sample_period": args.sample_period})
+    if args.stop_samples < 0:
+        print("rallypoint design: error: --stop-samples: expected an int >= 0", file=sys.stderr)
+        return 2
+    overrides = {"timing.sample_period": args.sample_period, **network_overrides(args)}
+    res = load_resolved(args.config, overrides)
     rep = design_report(
-        res, with_delay_margin=not args.no_delay_margin, with_n_minus_1=args.n_minus_1 or None
+        res,
+        with_delay_margin=not args.no_delay_margin,
+        with_n_minus_1=args.n_minus_1 or None,
+        stop_samples=args.stop_samples,
     )
     print(json.dumps(json_safe(rep), indent=2) if args.json else render_design(rep))
     margins = None

@@ -17,6 +17,7 @@ from rallypoint.model.margins import (
     sampled_stability,
 )
 from rallypoint.model.vehicle_loss import N_MINUS_1_AUTO_LIMIT, n_minus_1
+from rallypoint.report.stop_report import DEFAULT_SAMPLES, policy_ranking, stop_distributions
 from rallypoint.runtime.impairment import periods
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.resolve import Resolved, fleet_facts
@@ -109,7 +110,11 @@ def n_minus_1_rows(res: Resolved) -> list[dict[str, Any]] | None:
 
 
 def design_report(
-    res: Resolved, *, with_delay_margin: bool = True, with_n_minus_1: bool | None = False
+    res: Resolved,
+    *,
+    with_delay_margin: bool = True,
+    with_n_minus_1: bool | None = False,
+    stop_samples: int = DEFAULT_SAMPLES,
 ) -> dict[str, Any]:
     """A JSON-able description of the design (the `rallypoint design --json` document).
 
@@ -184,7 +189,46 @@ def design_report(
         ),
         "n_minus_1": n_minus_1_rows(res) if want_n1 else None,
     }
+    report.update(_under_faults(res, margins, delay, samples=stop_samples))
     return report
+
+
+def _under_faults(
+    res: Resolved, margins: dict[str, int | None] | None, delay: int, *, samples: int
+) -> dict[str, Any]:
+    """The stop point's distribution under the configured random faults, per policy, and the
+    ranking (report/stop_report.py); nulls when there is nothing random to predict."""
+    dists = stop_distributions(res, samples=samples) if samples > 0 else None
+    if not dists:
+        return {"predicted_stop_distribution": None, "stop_distributions": None}
+    own = dists[res.scenario.network.staleness]
+    ranking = policy_ranking(dists, margins, delay)
+    return {
+        "predicted_stop_distribution": own.as_dict(),
+        "stop_distributions": {p: d.as_dict() for p, d in dists.items()},
+        "policy_ranking": ranking,
+        "recommended_policy": ranking[0]["policy"],
+        "impairment_text": impairment_text(res),
+    }
+
+
+def impairment_text(res: Resolved) -> str:
+    """A few words for the configured impairment (``30 % loss, 10 ms jitter``)."""
+    net = res.scenario.network
+    parts = []
+    if net.loss:
+        parts.append(f"{net.loss * 100:g} % loss")
+    if net.delay:
+        parts.append(f"{net.delay * 1e3:g} ms delay")
+    if net.jitter:
+        parts.append(f"{net.jitter * 1e3:g} ms jitter")
+    if net.duplicate:
+        parts.append(f"{net.duplicate * 100:g} % duplicates")
+    if net.reorder:
+        parts.append(f"{net.reorder * 100:g} % reordering")
+    if net.links or net.outages:
+        parts.append("per-link faults")
+    return ", ".join(parts) or "the configured faults"
 
 
 def plain(value: Any) -> Any:
@@ -384,8 +428,37 @@ def render_design(rep: dict[str, Any]) -> str:
     else:
         lines.append("  stop point  none: the conventional baseline drifts (paper §5.2)")
     lines += _delayed_lines(rep)
+    lines += _distribution_lines(rep)
     lines += n_minus_1_lines(rep)
     return "\n".join(lines)
+
+
+def _distribution_lines(rep: dict[str, Any]) -> list[str]:
+    """The stop point under the configured random faults, per policy, and the pick."""
+    dists = rep.get("stop_distributions")
+    if not dists:
+        return []
+    text = rep.get("impairment_text", "the configured faults")
+    lines = []
+    for p in ("hold", "predict", "aligned"):
+        d = dists.get(p)
+        if d is None:
+            continue
+        lines.append(
+            f"  under loss  stop under {text}, {p}: {d['mean']:.4f} ± {d['std']:.4f} (1σ), "
+            f"90 % in [{d['p05']:.4f}, {d['p95']:.4f}]; error {d['mean_error']:+.4f} "
+            f"({d['samples']} lockstep runs)"
+        )
+    ranking = rep.get("policy_ranking") or []
+    if ranking:
+        best = ranking[0]
+        order = " < ".join(f"{r['policy']} {r['rms_error']:.4f}" for r in ranking)
+        lines.append(
+            f"  policy      {best['policy']} recommended: rms stop error (bias² + variance) "
+            f"{order}"
+            + ("" if best["stable_at_configured_delay"] else " (none is stable at this delay)")
+        )
+    return lines
 
 
 def n_minus_1_lines(rep: dict[str, Any]) -> list[str]:
