@@ -60,6 +60,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_law_plugins.py": frozenset(
         {
             "test_the_user_law_over_zenoh_in_lockstep_equals_the_reference",
+            "test_each_example_law_over_zenoh_in_lockstep_equals_the_reference",
             "test_the_user_law_runs_in_realtime_over_zenoh",
             "test_a_law_that_fails_at_run_time_fails_the_run_in_one_line",
             "test_a_sweep_runs_the_user_law_and_its_shares_feel_the_loss",

@@ -170,3 +170,9 @@ def test_lockstep_never_stalls_when_the_transport_drops_messages(seed: int) -> N
     np.testing.assert_allclose(run.v, v_ref, rtol=0, atol=1e-9)
     resent = sum(v._part.resent for v in run.vehicles if v._part is not None)
     assert resent > 0
+
+
+def test_the_paper_law_as_a_plugin_stops_where_it_always_has() -> None:
+    # Issue 20: the stationary law behind the law interface changes no number (40 s, 10 ms).
+    run = _run(_resolved("paper-leaderless", 40.0))
+    assert run.summary["reached_agreement"] == pytest.approx(40.1857569632003, abs=1e-12)

@@ -241,6 +241,24 @@ def test_a_sweep_runs_the_user_law_and_its_shares_feel_the_loss(tmp_path: Path) 
     assert abs(spread[1] - spread[0]) > 1e-6  # lost shares changed the fleet's motion
 
 
+@pytest.mark.parametrize(
+    "example", ["examples/laws/pd-consensus.toml", "examples/laws/integral-consensus.toml"]
+)
+def test_each_example_law_over_zenoh_in_lockstep_equals_the_reference(
+    tmp_path: Path, example: str
+) -> None:
+    run = up(tmp_path, str(REPO / example), "--clock", "lockstep", "--duration", "2")
+    s = run.summary
+    assert s["died"] == [], run.stderr
+    sim = reference(_resolved(REPO / example, 2.0)).trajectory
+    truth = run.truth()
+    np.testing.assert_array_equal(truth["k"], np.arange(sim.x.shape[0]))
+    np.testing.assert_allclose(truth["x"], sim.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(truth["v"], sim.v, rtol=0, atol=1e-9)
+    assert s["rejects_total"] == 0 and set(s["exit_codes"].values()) == {0}
+    assert_no_children_left(s)
+
+
 def test_the_user_law_runs_in_realtime_over_zenoh(tmp_path: Path) -> None:
     path = flock_scenario(tmp_path, duration=2.0, clock="realtime")
     run = up_on_a_host_that_keeps_up(tmp_path, str(path), max_miss_rate=HOST_MISS_LIMIT)
