@@ -9,11 +9,9 @@ from pathlib import Path
 import pytest
 
 from rallypoint.fleet.network_plan import aligned_fields, history_size
-from rallypoint.runtime.mailbox import Stamped
-from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY, OwnHistory
+from rallypoint.model.stationary_law import MARGIN_PERIODS, MAX_HISTORY, OwnHistory
 from rallypoint.scenario import ConfigError, load_scenario
 from rallypoint.scenario.schema import LinkImpairment, NetworkSpec
-from rallypoint.wire.messages import EstimateMsg
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = REPO / "configs"
@@ -88,13 +86,30 @@ def test_lag_is_the_network_wide_worst_delay() -> None:
     }
 
 
-def test_pick_leaves_an_edge_out_until_its_stamp_exists() -> None:
-    stamped: list[tuple[float, float, float, int]] = []
-    OwnHistory.pick(stamped, 1.0, None)
-    assert stamped == []
-    msg = EstimateMsg(vehicle=2, k=3, t=0.03, x=1.5, v=-2.0, z=(0.0,), u=0.0)
-    OwnHistory.pick(stamped, 2.0, Stamped(3, msg, 0))
-    assert stamped == [(2.0, 1.5, -2.0, 3)]
+def test_aligned_leaves_every_edge_out_until_step_l_then_pairs_by_stamp() -> None:
+    from rallypoint.model.law import Heard, Inputs
+    from rallypoint.model.stationary_law import StationaryLaw, params_of, vehicles_of
+    from rallypoint.scenario.resolve import resolve
+
+    res = resolve(load_scenario(CONFIGS / "paper-leaderless.toml"))
+    law = StationaryLaw(params_of(res.law, "aligned", aligned_lag=3, aligned_history=8))
+    me = vehicles_of(res.topology, res.law, res.initial, leader=False)[0]
+    _, state = law.initial(me)
+    kern = law.kernel
+    share = (1.5, -2.0, 0.0, 0.0)
+    for k in range(3):  # before step L = 3 the consensus terms hold no edge at all
+        est = state.est
+        u, _, state = law.step(me, state, Inputs(k, 0.1, 0, [Heard(2, 1.0, share, 0)], None))
+        assert u == kern.control(est[1], est[2:], 0.0, 0.0)
+    own0 = state.own
+    assert own0 is not None
+    est = state.est
+    lagged = (0.5, 0.25, 0.0, 0.0)  # neighbour 2's share stamped 0 = k − L
+    heard = [Heard(2, 1.0, share, 0, lagged, 0)]
+    u, _, state = law.step(me, state, Inputs(3, 0.1, 0, heard, None))
+    x0, v0 = res.initial.observer[0][:2]  # own estimate stamped 0, paired with it
+    assert u == kern.control(est[1], est[2:], 1.0 * (x0 - 0.5), 1.0 * (v0 - 0.25))
+    assert law.counters(state) == {"predicted_uses": 0, "aligned_fallbacks": 0}
 
 
 def test_briefs_carry_the_history_only_for_aligned() -> None:

@@ -6,8 +6,8 @@ import math
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
+from rallypoint.model.stationary_law import MARGIN_PERIODS, MAX_HISTORY
 from rallypoint.runtime.impairment import LinkParams
-from rallypoint.runtime.own_history import MARGIN_PERIODS, MAX_HISTORY
 
 if TYPE_CHECKING:
     from rallypoint.scenario.schema import LinkImpairment, NetworkSpec, Scenario

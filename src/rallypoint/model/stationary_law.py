@@ -21,6 +21,17 @@ neighbour's share stamped at most k − L, :attr:`StationaryLaw.lag` = L; the in
 the newest). Without a reading yet (no sensor stamp at or before k) the observer runs open
 loop (ε = 0).
 
+Aligned, in more detail. Jitter makes the two ends of an edge hold different newest
+stamps, so the terms stop cancelling. Both ends therefore read the neighbour's estimate at or before one common stamp,
+k − L, with L the configured worst-case delay in periods (network-wide, so every vehicle uses
+the same L): under any delay bounded by L both ends use stamp k − L exactly. Every edge is
+left out of the consensus terms before step L, at both ends alike (a rule that does not depend
+on what arrived); after it, a neighbour with nothing at or before k − L (its messages lost)
+is paired at its newest stamp rather than left out, because a term present at one end only
+costs the whole relative position, a stamp mismatch only the relative velocity. For a fixed
+delay L is the delay itself, the newest stamp. Only a loss (or a delay beyond L) makes the
+ends differ.
+
 ``params`` (what a brief carries; :func:`params_of` builds them from a sampled law):
 ``kernel`` — VehicleKernel.build's fields (controller, g1, g2, alpha_v, k_cx, k_cv, K_cd,
 Phi, Gamma_u, Gamma_eps, sample_period); ``staleness`` — hold | predict | aligned;
@@ -42,6 +53,9 @@ if TYPE_CHECKING:  # the numpy side: only the launcher and tools build params fr
     from rallypoint.model.topology import Topology
 
 __all__ = [
+    "DEFAULT_HISTORY",
+    "MARGIN_PERIODS",
+    "MAX_HISTORY",
     "POLICIES",
     "ConventionalLaw",
     "OwnHistory",
@@ -52,8 +66,14 @@ __all__ = [
 ]
 
 POLICIES = ("hold", "predict", "aligned")
-#: own-history length when a brief gives none (the runtime's margin, fleet/network_plan.py)
-DEFAULT_HISTORY = 32
+#: Periods of own history kept beyond the configured delay and jitter: an unimpaired
+#: network's own latency, runs of lost messages (hold-last reaches one period further back
+#: per loss) and reordering (fleet/network_plan.py sizes each brief's history with it).
+MARGIN_PERIODS = 32
+#: Upper bound on the history (two floats and a stamp per period).
+MAX_HISTORY = 4096
+#: own-history length when a brief gives none
+DEFAULT_HISTORY = MARGIN_PERIODS
 
 
 class OwnHistory:

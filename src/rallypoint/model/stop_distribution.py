@@ -80,7 +80,7 @@ receives them), ``("sensor", 0, i)``, ``("control", i, 0)`` — the runtime's se
 JITTER_DISTRIBUTIONS = ("uniform", "normal", "exponential")
 #: jitter as a bound, for the aligned lag (the launcher's ``fleet/network_plan.py`` values)
 JITTER_SPAN = {"uniform": 1.0, "normal": 4.0, "exponential": 9.0}
-#: own history beyond the lag, and its cap (``runtime/own_history.py``)
+#: own history beyond the lag, and its cap (``model/stationary_law.py``)
 MARGIN_PERIODS = 32
 MAX_HISTORY = 4096
 

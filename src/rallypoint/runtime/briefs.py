@@ -201,7 +201,7 @@ class VehicleBrief:
     #: impaired input links ("estimate:<j>", "sensor") -> LinkParams fields; see network_plan
     impair: dict[str, dict[str, Any]] = field(default_factory=dict)
     staleness: str = "hold"  # "hold" | "predict" | "aligned"
-    aligned_history: int = 0  # aligned: stamps of own estimates kept (own_history.py)
+    aligned_history: int = 0  # aligned: stamps of own estimates kept (model/stationary_law.py)
     aligned_lag: int = 0  # aligned: consensus terms use neighbour stamps <= k - lag
     #: the law this vehicle runs: "module:Name" or "/abs/path.py:Name" (docs/laws.md)
     law_ref: str = ""
