@@ -21,16 +21,16 @@ neighbour's share stamped at most k − L, :attr:`StationaryLaw.lag` = L; the in
 the newest). Without a reading yet (no sensor stamp at or before k) the observer runs open
 loop (ε = 0).
 
-Aligned, in more detail. Jitter makes the two ends of an edge hold different newest
-stamps, so the terms stop cancelling. Both ends therefore read the neighbour's estimate at or before one common stamp,
-k − L, with L the configured worst-case delay in periods (network-wide, so every vehicle uses
-the same L): under any delay bounded by L both ends use stamp k − L exactly. Every edge is
-left out of the consensus terms before step L, at both ends alike (a rule that does not depend
-on what arrived); after it, a neighbour with nothing at or before k − L (its messages lost)
-is paired at its newest stamp rather than left out, because a term present at one end only
-costs the whole relative position, a stamp mismatch only the relative velocity. For a fixed
-delay L is the delay itself, the newest stamp. Only a loss (or a delay beyond L) makes the
-ends differ.
+Aligned, in more detail. Jitter makes the two ends of an edge hold different newest stamps,
+so the terms stop cancelling. Both ends therefore read the neighbour's estimate at or before
+one common stamp, k − L, with L the configured worst-case delay in periods (network-wide, so
+every vehicle uses the same L): under any delay bounded by L both ends use stamp k − L
+exactly. Every edge is left out of the consensus terms before step L, at both ends alike (a
+rule that does not depend on what arrived); after it, a neighbour with nothing at or before
+k − L (its messages lost) is paired at its newest stamp rather than left out, because a term
+present at one end only costs the whole relative position, a stamp mismatch only the
+relative velocity. For a fixed delay L is the delay itself, the newest stamp. Only a loss
+(or a delay beyond L) makes the ends differ.
 
 ``params`` (what a brief carries; :func:`params_of` builds them from a sampled law):
 ``kernel`` — VehicleKernel.build's fields (controller, g1, g2, alpha_v, k_cx, k_cv, K_cd,
