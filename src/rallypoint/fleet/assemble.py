@@ -13,8 +13,7 @@ import numpy as np
 
 from rallypoint.dashboard.facts import dashboard_facts
 from rallypoint.fleet import network_plan
-from rallypoint.model.stationary_law import params_of
-from rallypoint.plugin.law_loader import BUILTIN_LAWS, build_law
+from rallypoint.plugin.law_loader import build_law
 from rallypoint.runtime.briefs import (
     DashboardBrief,
     GainsSpec,
@@ -46,18 +45,8 @@ def run_value_bound(res: Resolved) -> float:
 
 
 def law_of(res: Resolved, staleness: str, aligned: dict[str, int]) -> tuple[str, dict[str, Any]]:
-    """The law every vehicle runs, as its brief names it: a user law's reference and its
-    ``[law]`` table, or a built-in law's class with the resolved sampled matrices."""
-    user_ref = getattr(res.scenario, "law_ref", None)
-    if user_ref:
-        return user_ref, dict(getattr(res.scenario, "law_params", {}))
-    params = params_of(
-        res.law,
-        staleness,
-        aligned_lag=aligned.get("aligned_lag", 0),
-        aligned_history=aligned.get("aligned_history", 0),
-    )
-    return BUILTIN_LAWS[res.scenario.controller], params
+    """The law every vehicle runs, as its brief names it (:meth:`Resolved.vehicle_law`)."""
+    return res.vehicle_law(staleness, aligned)
 
 
 def build_briefs(

@@ -24,7 +24,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rallypoint.model.design import Controller
 from rallypoint.model.fleet import FleetMatrices
 from rallypoint.model.sampled import zoh_blocks
 from rallypoint.runtime.briefs import PhysicsBrief, topology_of
@@ -56,6 +55,8 @@ __all__ = ["LEADER", "MEMBERS_REPEAT", "QUANTA", "PhysicsNode"]
 
 QUANTA = 64  # realtime actuation switch times are rounded to T_s / QUANTA
 LEADER = -1
+#: realtime: stamps per vehicle whose first control is kept, to spot a second sender
+RECENT_CONTROLS = 16
 #: steps after a loss on which the membership is published again (with its sensors), so a
 #: lost copy costs nobody the run; it is cumulative and idempotent
 MEMBERS_REPEAT = 20
@@ -88,10 +89,13 @@ class PhysicsNode:
         self.u = np.zeros(self.n)
         self.box: NewestMailbox[float] = NewestMailbox(depth=8)
         self.x0 = 0.0
-        self.leader_follower = self.law.design.controller is Controller.LEADER_FOLLOWER
         # realtime: per vehicle, (offset quanta within the current period, u) switches
         self.switches: list[list[tuple[int, float]]] = [[] for _ in range(self.n)]
         self.applied_k = np.full(self.n, -1)
+        #: realtime, per vehicle: the first control heard for each recent stamp
+        self._recent_u: list[dict[int, float]] = [{} for _ in range(self.n)]
+        #: realtime: vehicle i -> controls that differed from the first one of their stamp
+        self.control_conflicts: dict[int, int] = {}
         self.late_controls = 0
         #: steps the plant advanced with some vehicle's control for the step not in (lost or
         #: late: its last control held) — the physics' HealthMsg.missed_inputs
@@ -228,6 +232,12 @@ class PhysicsNode:
         and counted."""
         assert self._part is not None and self._clock is not None
         with self._part.lock:
+            recent = self._recent_u[i - 1]
+            first = recent.setdefault(k, u)
+            if first != u:  # a second, different control for one stamp: two senders on i's key
+                self.control_conflicts[i] = self.control_conflicts.get(i, 0) + 1
+            elif len(recent) > RECENT_CONTROLS:
+                del recent[next(iter(recent))]
             if k <= self.applied_k[i - 1]:
                 return  # older than what is in force
             self.applied_k[i - 1] = k
@@ -433,18 +443,27 @@ class PhysicsNode:
             start = await part.wait_start(timeout=120.0)
             ts = run.sample_period
             ok = True
-            if run.clock == "lockstep":
-                stats = self._stats = LoopStats(None)
+            stats = self._stats
+            try:
+                if run.clock == "lockstep":
+                    stats = self._stats = LoopStats(None)
+                    with part.lock:
+                        self._started = True
+                        self._lockstep_advance()
+                    ok = await lockstep_watch(part, self._finished, lambda: self.published)
+                else:
+                    clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
+                    self._clock = clock
+                    stats = LoopStats(clock)
+                    self._tables()
+                    await self._run_realtime(clock, stats, part)
+            except asyncio.CancelledError:
+                # Stopped before the end (the launcher, a signal): the counts still go out,
+                # a stalled fleet's conflicts and rejects among them (summary.json).
                 with part.lock:
-                    self._started = True
-                    self._lockstep_advance()
-                ok = await lockstep_watch(part, self._finished, lambda: self.published)
-            else:
-                clock = RealtimeClock(start.epoch_ns, ts, run.time_scale)
-                self._clock = clock
-                stats = LoopStats(clock)
-                self._tables()
-                await self._run_realtime(clock, stats, part)
+                    put_health(physics_health(self, stats, part))
+                await asyncio.sleep(0.2)
+                raise
             put_health(physics_health(self, stats, part))
             if run.clock == "lockstep" and ok:
                 await lockstep_linger(part)

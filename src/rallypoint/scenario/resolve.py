@@ -17,6 +17,7 @@ import math
 import numbers
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +37,9 @@ from rallypoint.model.metrics import Tolerances
 from rallypoint.model.profile import RallyProfile
 from rallypoint.model.reference import InitialState
 from rallypoint.model.sampled import Cancellation, SampledLaw
+from rallypoint.model.stationary_law import params_of
 from rallypoint.model.topology import Topology, TopologyError
+from rallypoint.plugin.law_loader import BUILTIN_LAWS
 from rallypoint.scenario.errors import ConfigError
 from rallypoint.scenario.law_section import build_user_law
 from rallypoint.scenario.schema import Scenario
@@ -84,6 +87,32 @@ class Resolved:
     tolerances: Tolerances
     user_law: Law | None = field(default=None, compare=False)
     user_prediction: float | None = None
+
+    @property
+    def has_stop_point(self) -> bool:
+        """Whether the fleet has a stop point of its own to predict and judge (the paper's
+        leaderless law, Lemma 1); a leader's rally point or a user law's predict is not it."""
+        return self.user_law is None and self.design.controller is Controller.LEADERLESS
+
+    def hears_leader(self, i: int) -> bool:
+        """Whether vehicle i (0-based) hears the leader's reference (b_i > 0 in a fleet with
+        a leader whose law uses absolute measurements)."""
+        return self.profile is not None and self.design.uses_absolute and self.topology.b[i] > 0
+
+    def vehicle_law(self, staleness: str, aligned: dict[str, int]) -> tuple[str, dict[str, Any]]:
+        """The law every vehicle's brief names: a user law's reference and its ``[law]``
+        table, or a built-in law's class with the resolved sampled matrices and the
+        staleness policy (``aligned``: the launcher's ``aligned_lag`` and
+        ``aligned_history``)."""
+        if self.user_law is not None and self.scenario.law_ref:
+            return self.scenario.law_ref, dict(self.scenario.law_params)
+        params = params_of(
+            self.law,
+            staleness,
+            aligned_lag=aligned.get("aligned_lag", 0),
+            aligned_history=aligned.get("aligned_history", 0),
+        )
+        return BUILTIN_LAWS[self.scenario.controller], params
 
     @property
     def law_name(self) -> str:
