@@ -57,6 +57,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_fleet_realtime.py": ALL,
     "test_fleet_router.py": ALL,
     "test_fleet_pack.py": ALL,
+    "test_fleet_packed_up.py": ALL,
     "test_law_plugins.py": frozenset(
         {
             "test_the_user_law_over_zenoh_in_lockstep_equals_the_reference",
@@ -108,6 +109,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
         {"test_a_process_found_stopped_when_its_token_goes_is_hung_at_once"}
     ),
     "test_fleet_aligned.py": ALL,
+    "test_fleet_conflicts.py": ALL,
     "test_fleet_secure.py": ALL,
     "test_fleet_netns.py": ALL,
     "test_security_zenoh.py": ALL,

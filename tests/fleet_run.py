@@ -98,10 +98,24 @@ def up_on_a_host_that_keeps_up(
     pytest.skip("; ".join(reasons))
 
 
+def _miss_rate(summary: dict[str, Any]) -> str:
+    rate = float(summary.get("deadline_miss_rate") or 0.0)
+    return f"the fleet missed {rate:.1%} of its steps"
+
+
 def skip_if_host_overloaded(summary: dict[str, Any]) -> None:
-    """Skip (never pass) a realtime test whose run's verdict is the host's, not rallypoint's."""
+    """Skip (never pass) a realtime test whose run's verdict is the host's, not rallypoint's
+    (the reason names the miss rate)."""
     if summary.get("verdict") == "host overloaded":
-        pytest.skip(str(summary.get("verdict_reason")))
+        pytest.skip(f"{summary.get('verdict_reason')} ({_miss_rate(summary)})")
+
+
+def skip_if_host_missed(summary: dict[str, Any], max_miss_rate: float) -> None:
+    """Skip (never pass) a realtime test whose run missed more than ``max_miss_rate`` of its
+    steps: what it did is the host's, whatever its verdict (the reason names the rate)."""
+    rate = float(summary.get("deadline_miss_rate") or 0.0)
+    if rate > max_miss_rate:
+        pytest.skip(f"{_miss_rate(summary)} (> {max_miss_rate:.0%})")
 
 
 def the_fault(summary: dict[str, Any], process: str) -> dict[str, Any]:

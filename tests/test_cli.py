@@ -403,7 +403,7 @@ def test_design_leader_follower(runs: Runs) -> None:
     assert rep["gains"]["k_cx"] == pytest.approx(-1.0, abs=1e-9)
     assert rep["gains"]["k_cv"] == pytest.approx(LF_K_CV, abs=1e-5)
     final = leader_final(LEADER_FOLLOWER)
-    assert final == 10.0  # high on [0, 30), low on [30, 60), high from 60; the run ends at 88
+    assert final == 10.0  # low on [0, 30), high on [30, 90); the run ends at 88
     assert rep["predicted_agreement"] == final
     assert rep["predicted_agreement_continuous"] is None
     assert rep["delay_margin_periods"] is None  # --no-delay-margin

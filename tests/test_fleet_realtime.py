@@ -18,6 +18,7 @@ import pytest
 from tests.fleet_run import (
     assert_no_children_left,
     interrupt,
+    skip_if_host_missed,
     skip_if_host_overloaded,
     up_on_a_host_that_keeps_up,
     wait_for_file,
@@ -25,6 +26,12 @@ from tests.fleet_run import (
 from tests.live_up import start_up
 
 pytestmark = pytest.mark.slow
+#: above this miss rate a realtime run is the host's (skipped, naming it), never judged:
+#: one step in 16 missed already moved paper-leaderless's stop point by 0.13 (stale
+#: neighbour estimates, §6); ring-20 at 50 Hz missed 0.01–0.04 % of its steps on a quiet
+#: host of this kind (docs/benchmarks.md)
+LIVE_COMMAND_MAX_MISS_RATE = 0.02
+RING_20_MAX_MISS_RATE = 0.02
 
 
 def test_realtime_paper_leaderless_stops_at_the_reference_point(tmp_path: Path) -> None:
@@ -87,12 +94,13 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["died"] == [], err
     skip_if_host_overloaded(s)  # the run diverged to ~1e6 on a host at load 30: not ours
+    skip_if_host_missed(s, LIVE_COMMAND_MAX_MISS_RATE)
     assert s["predicted_agreement"] == 25.0
+    # At rest on the commanded point, by the scenario's own criteria: the command lands
+    # 10–25 simulated s in and the fleet needs ~28 s after it (a 35 m jump), so the 80 s
+    # run leaves it 55 s or more: converged, exit 0, and nothing else passes.
     np.testing.assert_allclose(s["final_x"], 25.0, atol=0.05)
-    assert max(abs(v) for v in s["final_v"]) < 1e-2
-    # Settled at the new point (within 0.05, speeds under 1e-2); the strict 1e-3 speed
-    # criterion may still be a few seconds away, so the exit code may be 1 — but never 2.
-    assert s["died"] == [] and proc.returncode in (0, 1), err
+    assert s["converged"] and proc.returncode == 0, (proc.returncode, s["verdict_reason"])
     assert_no_children_left(s)
 
 
@@ -102,7 +110,13 @@ def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
     # 20 vehicle processes at 50 Hz need ~1.1 of this VM's 2 cores when the host runs at
     # full speed (docs/benchmarks.md); one attempt only, as the run takes two minutes.
     run = up_on_a_host_that_keeps_up(
-        tmp_path, "ring-20", "--no-dashboard", "--duration", "120", max_miss_rate=0.10, attempts=1
+        tmp_path,
+        "ring-20",
+        "--no-dashboard",
+        "--duration",
+        "120",
+        max_miss_rate=RING_20_MAX_MISS_RATE,
+        attempts=1,
     )
     s = run.summary
     print(
@@ -110,11 +124,11 @@ def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
         f"max |v| {s['final_max_speed']}, converged {s['converged']}"
     )
     assert s["vehicles"] == 20 and s["died"] == []
-    # At one common point and nearly at rest (the slowest mode is still decaying at the
-    # scenario's strict 1e-3 speed tolerance when the wall-clock run is loaded).
+    # At rest at one common point by the scenario's own criteria: the reference settles at
+    # ~73 s and is 27× inside the 1e-3 speed tolerance at 120 s, so a run the host kept time
+    # for converges (exit 0); one it did not was skipped above, naming its miss rate.
     assert s["final_spread"] < 0.05
-    assert s["final_max_speed"] < 5e-3
-    assert run.code in (0, 1)
+    assert s["converged"] and run.code == 0, (run.code, s["verdict_reason"])
     assert_no_children_left(s)
 
 

@@ -126,6 +126,10 @@ def test_the_physics_health_reports_its_measured_period_and_missed_inputs() -> N
     class _Counted(_Part):
         rejects = _Rejects()
         resent = 0
+        handler_errors = 0
+
+        def rejects_by_key(self) -> dict[str, int]:
+            return {}
 
     node = _physics()
     node.missed_inputs = 2

@@ -122,3 +122,17 @@ async def test_the_newest_sim_time_counts_truth_received_but_not_yet_handled() -
     assert watch.newest_k == 100 and len(watch.report.truth) == 101
     await asyncio.sleep(2 * DRAIN_S)  # the armed drain then finds nothing more to do
     assert len(watch.report.truth) == 101 and watch.report.rejects == 0
+
+
+async def test_the_launcher_counts_its_rejects_per_key_relative_to_the_fleet() -> None:
+    watch = _watch(3, steps=10)
+    watch.on_stamped("rallypoint/f/physics/truth", _truth(0, 2), 0)  # 2 vehicles of 3
+    watch.on_stamped("rallypoint/f/leader/reference", b"not msgpack", 0)
+    watch.on_health("rallypoint/f/vehicle/2/health", b"\xc1")
+    assert watch.report.rejects == 3
+    assert watch.report.rejects_by_key == {
+        "physics/truth": 1,
+        "leader/reference": 1,
+        "vehicle/2/health": 1,
+    }
+    assert watch.report.process_stats()["rejects_by_key"] == watch.report.rejects_by_key

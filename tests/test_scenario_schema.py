@@ -114,8 +114,10 @@ def test_paper_leader_follower_and_conventional_resolve_as_documented() -> None:
     # values are amplitudes of a_i sin(wt): z_i(0) = [0, a_i].
     assert lf.disturbance.initial == ((0.0, 7.0), (0.0, 5.5), (0.0, 6.0), (0.0, 2.0), (0.0, 4.0))
     assert lf.leader is not None and lf.leader.profile == "square"
-    assert profile_of(lf).value(0.0) == 10.0
-    assert profile_of(lf).value(lf.leader.half_period or 0.0) == -10.0
+    # low (-10) until start = 30 s, then high (+10) for a half period of 60 s
+    assert profile_of(lf).value(0.0) == -10.0
+    assert profile_of(lf).value(lf.leader.start or 0.0) == 10.0
+    assert profile_of(lf).value((lf.leader.start or 0.0) + (lf.leader.half_period or 0.0)) == -10.0
     conv = load_scenario(CONFIGS / "paper-conventional.toml")
     assert conv.controller == "conventional"
     assert conv.graph.absolute == ()

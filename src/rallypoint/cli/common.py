@@ -19,6 +19,7 @@ __all__ = [
     "gate",
     "load_resolved",
     "network_overrides",
+    "pack_size",
     "plan_of",
     "positive_float",
     "rerun_sink",
@@ -36,6 +37,21 @@ def positive_float(text: str) -> float:
     if not (val > 0 and val != float("inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return val
+
+
+def pack_size(text: str) -> int:
+    """argparse type of ``--pack``: an integer >= 1 (vehicles per process)."""
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer >= 1 (vehicles per process), got {text!r}"
+        ) from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer >= 1 (vehicles per process), got {text!r}"
+        )
+    return k
 
 
 def load_resolved(config: str, overrides: dict[str, Any]) -> Resolved:
@@ -123,6 +139,7 @@ def plan_of(args: argparse.Namespace) -> FleetPlan:
         listen=tuple(args.listen),
         topology=args.topology,
         runs_root=args.runs,
+        pack=getattr(args, "pack", None),
     )
 
 

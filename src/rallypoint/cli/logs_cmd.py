@@ -23,12 +23,18 @@ def add_parser(sub: Any) -> None:
         help="print a run's process logs (newest run by default; -f follows it)",
         description="Print the logs of a run under --runs: RUN is a run id, a unique prefix "
         "of one or a fleet name (default: the newest run). Every process's log with a header, "
-        "or one with --process (physics, leader, dashboard, vehicle-3). -f keeps printing "
+        "or one with --process (physics, leader, dashboard, vehicle-3, a pack vehicles-1-4; a "
+        "packed vehicle's is its pack's log). -f keeps printing "
         "new lines until the run ends. Exit 0, 1 if there is no run, 2 for an unknown run or "
         "process.",
     )
     p.add_argument("run_ref", nargs="?", metavar="RUN", help="run id, id prefix or fleet name")
-    p.add_argument("--process", "-p", help="one process: physics, leader, dashboard, vehicle-N")
+    p.add_argument(
+        "--process",
+        "-p",
+        help="one process: physics, leader, dashboard, vehicle-N (packed: its pack's log), "
+        "vehicles-A-B",
+    )
     p.add_argument("--follow", "-f", action="store_true", help="follow until the run ends")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where run dirs are")
     p.set_defaults(run=run)
@@ -80,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"rallypoint logs: {exc}", file=sys.stderr)
         return 1 if args.run_ref is None else 2
     logs = rec.logs
-    if args.process is not None and args.process not in logs:
+    process = rec.log_name(args.process) if args.process is not None else None
+    if args.process is not None and process is None:
         known = ", ".join(list(logs)[:8]) or "none yet"
         print(
             f"rallypoint logs: error: --process: no log {args.process!r} in run {rec.run_id} "
@@ -88,7 +95,14 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    names = [args.process] if args.process else None
+    if process is not None and process != args.process:
+        # Its pack's nodes write to one log; their lines are not all prefixed by vehicle.
+        print(
+            f"rallypoint logs: {args.process} runs in process {process}: its log, with the "
+            "lines of every vehicle it holds",
+            file=sys.stderr,
+        )
+    names = [process] if process else None
     offsets: dict[str, int] = {}
     if args.follow:
         print(f"rallypoint logs: run {rec.run_id}", file=sys.stderr)

@@ -17,10 +17,12 @@ def add_parser(sub: Any) -> None:
     """Register the sub-command."""
     p = sub.add_parser(
         "ps",
-        help="list the running fleets: run id, fleet, scenario, clock, start, pid, processes",
+        help="list the running fleets: run id, fleet, scenario, clock, start, pid, processes, "
+        "packs",
         description="List the runs under --runs whose launcher (`rallypoint up`) is still "
-        "running: run id, fleet name, scenario, clock, start time, the launcher's pid and "
-        "how many of the run's processes are alive. Exit 0 if one is listed, 1 if none is "
+        "running: run id, fleet name, scenario, clock, start time, the launcher's pid, "
+        "how many of the run's processes are alive and, packed (--pack), its pack processes "
+        "and their vehicles (vehicles-1-4). Exit 0 if one is listed, 1 if none is "
         "running.",
     )
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where run dirs are")
@@ -29,8 +31,15 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
+def _packs(packs: dict[str, list[int]]) -> str:
+    """``8x25``: 8 pack processes of up to 25 vehicles (``-``: a process per vehicle)."""
+    if not packs:
+        return "-"
+    return f"{len(packs)}x{max(len(ids) for ids in packs.values())}"
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
-    head = ("RUN", "FLEET", "SCENARIO", "CLOCK", "STARTED", "PID", "ALIVE", "STATE")
+    head = ("RUN", "FLEET", "SCENARIO", "CLOCK", "STARTED", "PID", "ALIVE", "STATE", "PACKS")
     body = [
         (
             r["run_id"],
@@ -41,6 +50,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
             str(r["pid"] or "-"),
             f"{r['processes_alive']}/{r['processes']}",
             "running" if r["running"] else "done",
+            _packs(r["packs"]),
         )
         for r in rows
     ]

@@ -14,6 +14,7 @@ from rallypoint.cli.common import (
     add_network_arguments,
     load_resolved,
     network_overrides,
+    pack_size,
     positive_float,
     rerun_sink,
     spawn_set,
@@ -62,6 +63,14 @@ def add_parser(sub: Any) -> None:
         "physics,vehicle-1,vehicle-2 only those (a list that begins with '-' starts from "
         "all: --spawn=-vehicle-3). The others are started by hand, e.g. on other hosts, "
         "and supervised by liveliness. Default: all",
+    )
+    p.add_argument(
+        "--pack",
+        type=pack_size,
+        metavar="K",
+        help="vehicles per OS process (override processes.vehicles_per_process): vehicles "
+        "1..K share one process and one Zenoh session, K+1..2K the next, ... Default: the "
+        "scenario's, 1 (a process per vehicle)",
     )
     p.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
     p.add_argument(
@@ -159,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         "timing.clock": args.clock,
         "timing.time_scale": args.time_scale,
         "supervision.vehicle": args.supervise,
+        "processes.vehicles_per_process": args.pack,
         **network_overrides(args),
     }
     sink, url = rerun_sink(args)

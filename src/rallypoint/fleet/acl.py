@@ -14,7 +14,9 @@ security`). Each process may publish exactly its own keys and hear exactly its i
 * the leader publishes ``leader/reference``; hears ``leader/command`` — and, in lockstep
   only, ``physics/truth``, which is its clock (it uses only the step index);
 * the dashboard hears everything and publishes nothing;
-* ``operator`` (``rallypoint command``) publishes ``leader/command`` only.
+* ``operator`` (``rallypoint command``) publishes ``leader/command`` only;
+* a pack process (``up --pack K``: ``vehicles-1-4``) may do exactly what its vehicles may,
+  together: the union of their grants, under one certificate.
 
 Every fleet process also hears ``run/start`` and ``run/stop`` and watches ``alive/**``.
 Nothing else passes: a put on another vehicle's key is dropped at the router, a
@@ -25,7 +27,7 @@ why the dashboard's ``<prefix>/**`` needs a rule of its own.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,6 +63,8 @@ class AccessPlan:
         lockstep: lockstep clock (the leader then hears the truth, its clock).
         launcher_is_router: False when the router is elsewhere and the launcher is one of
             its clients (it then needs an identity of its own).
+        packs: pack process name -> its vehicles (``--pack``): one identity each, granted
+            the union of its vehicles' grants.
     """
 
     fleet: str
@@ -69,6 +73,7 @@ class AccessPlan:
     leader: bool
     lockstep: bool
     launcher_is_router: bool = True
+    packs: Mapping[str, Sequence[int]] = field(default_factory=dict)
 
     def grants(self) -> dict[str, Grant]:
         """Identity (certificate common name) -> what it may do."""
@@ -101,6 +106,8 @@ class AccessPlan:
                 tokens=[k.alive("vehicle", i), k.ready("vehicle", i)],
                 watch=[k.alive_all],
             )
+        for name, ids in self.packs.items():
+            grants[name] = _union([grants[f"vehicle-{i}"] for i in ids])
         grants["dashboard"] = Grant(
             hear=[k.everything],
             tokens=[k.alive("dashboard"), k.ready("dashboard")],
@@ -115,6 +122,20 @@ class AccessPlan:
                 watch=[k.alive_all, k.ready_all],
             )
         return grants
+
+
+def _union(grants: Sequence[Grant]) -> Grant:
+    """One identity allowed everything each of ``grants`` allows (in order, once each)."""
+
+    def merged(lists: Iterable[list[str]]) -> list[str]:
+        return list(dict.fromkeys(key for keys in lists for key in keys))
+
+    return Grant(
+        publish=merged(g.publish for g in grants),
+        hear=merged(g.hear for g in grants),
+        tokens=merged(g.tokens for g in grants),
+        watch=merged(g.watch for g in grants),
+    )
 
 
 def _rule(rule_id: str, messages: list[str], flow: str, keys: list[str]) -> dict[str, Any]:

@@ -24,15 +24,32 @@ def _pcts(values: list[float]) -> dict[str, float]:
     return {"p50": percentile(ordered, 0.50), "p99": percentile(ordered, 0.99), "max": ordered[-1]}
 
 
+def _per_key(extra: dict[str, float | int], prefix: str) -> dict[str, int]:
+    """A health extra's ``<prefix><key>`` counters as ``{key: count}`` (``rejected:``,
+    ``conflicts:``)."""
+    return {key.removeprefix(prefix): int(n) for key, n in extra.items() if key.startswith(prefix)}
+
+
 def _physics(h: HealthMsg) -> dict[str, Any]:
-    """The physics' fields of summary.json: its health extra, loop timing and misses."""
-    return dict(h.extra) | {
+    """The physics' fields of summary.json: its health extra, loop timing and misses, and
+    its rejects and conflicts per key."""
+    flat = {k: v for k, v in h.extra.items() if not k.startswith(("rejected:", "conflicts:"))}
+    return flat | {
         "deadline_misses": h.late_steps,
         "period_p50_ms": h.period_p50 * 1e3,
         "period_p99_ms": h.period_p99 * 1e3,
         "period_max_ms": h.period_max * 1e3,
         "steps_with_missing_inputs": h.missed_inputs,
+        "rejects": h.rejects,
+        "rejected_by_key": _per_key(h.extra, "rejected:"),
+        "conflicts_by_key": _per_key(h.extra, "conflicts:"),
     }
+
+
+def _add(into: dict[str, int], counts: dict[str, int]) -> None:
+    for key, n in counts.items():
+        if n:
+            into[key] = into.get(key, 0) + n
 
 
 class FleetReport:
@@ -45,6 +62,8 @@ class FleetReport:
         self.health: dict[int, HealthMsg] = {}
         self.physics_health: HealthMsg | None = None
         self.rejects = 0
+        #: the launcher's rejects per key (relative to the fleet: ``physics/truth``)
+        self.rejects_by_key: dict[str, int] = {}
         #: second copies of truth[k] that differ from the first: a forger on the truth key
         self.truth_conflicts = 0
         #: vehicles dropped from the fleet (``continue``): no final health is waited for
@@ -205,11 +224,13 @@ class FleetReport:
                 "rss_mb": e.get("rss_mb"),
                 "pss_mb": e.get("pss_mb"),
                 "numpy_loaded": e.get("numpy_loaded"),
-                "rejected_by_key": {
-                    key.removeprefix("rejected:"): n
-                    for key, n in e.items()
-                    if key.startswith("rejected:")
-                },
+                "rejected_by_key": _per_key(e, "rejected:"),
+                "handler_errors": e.get("handler_errors"),
+                "law_failed_step": e.get("law_failed_step"),
+                "conflicts": e.get("conflicts"),
+                "conflicts_by_key": _per_key(e, "conflicts:"),
+                # where it stopped: the next step it would have run
+                "last_step": h.k,
             }
             periods.append(h.period_p99 * 1e3)
             # A step skipped because its period was over (an overloaded host) missed its
@@ -228,6 +249,14 @@ class FleetReport:
                 }
         ph = self.physics_health
         rejects = sum(h.rejects for h in self.health.values()) + (ph.rejects if ph else 0)
+        # Every process's rejects and conflicts, summed per key (the launcher's own too).
+        rejects_by_key: dict[str, int] = {}
+        conflicts_by_key: dict[str, int] = {}
+        for h in [*self.health.values(), *([ph] if ph else [])]:
+            _add(rejects_by_key, _per_key(h.extra, "rejected:"))
+            _add(conflicts_by_key, _per_key(h.extra, "conflicts:"))
+        _add(rejects_by_key, self.rejects_by_key)
+        _add(conflicts_by_key, {"physics/truth": self.truth_conflicts})
         network = self._network([*self.health.values(), *([ph] if ph else [])], links)
         return {
             "processes": {
@@ -240,6 +269,10 @@ class FleetReport:
             "deadline_miss_rate": misses / steps_total if steps_total else None,
             "vehicle_period_p99_ms": _pcts(periods),
             "rejects_total": rejects + self.rejects,
+            "rejects_by_key": dict(sorted(rejects_by_key.items())),
             "truth_conflicts": self.truth_conflicts,
             "launcher_rejects": self.rejects,
+            # two different payloads for one stamp of one key: a second sender on that key
+            "conflicts_by_key": dict(sorted(conflicts_by_key.items())),
+            "conflicts_total": sum(conflicts_by_key.values()),
         }

@@ -60,15 +60,34 @@ class GoingOn:
         """Why the fleet cannot go on without ``name`` (None: it can): its row of the N−1
         table (``design``'s, computed when the loss happens); after earlier losses, the
         same check on the graph they left."""
-        res, j = self.res, int(name.split("-")[1]) - 1
-        reduced, keep = without_vehicles(res.topology, [g - 1 for g in self.pending])
-        if j not in keep.tolist():
+        return self.why_not_all([int(name.split("-")[1])])
+
+    def why_not_all(self, vehicles: Sequence[int]) -> str | None:
+        """Why the fleet cannot go on without all of ``vehicles`` at once (a pack process
+        lost with its vehicles; None: it can). The check is the N−1 row of the last of them
+        on the graph the others — and every earlier loss — leave: the survivors' graph
+        G − lost is what is judged, not each loss on its own (without vehicle 4 alone
+        vehicle 5 is cut off; without 4 and 5 the rest may be whole)."""
+        res = self.res
+        new = [v for v in sorted(set(vehicles)) if v not in self.pending]
+        if not new:
             return None
+        *others, last = new
+        gone = sorted(self.pending | set(others))
+        reduced, keep = without_vehicles(res.topology, [g - 1 for g in gone])
         if reduced.n < 3:
             return "a lone survivor has no graph"
-        row = vehicle_loss(res.design, reduced, res.law, keep.tolist().index(j))
-        if not self.pending or row.refusal is None:
-            return row.refusal
+        ids = keep.tolist()
+        row = vehicle_loss(res.design, reduced, res.law, ids.index(last - 1))
+        if row.refusal is None:
+            return None
+        # cut_off counts in the reduced graph's ids: name the survivors by their own
+        row = replace(row, cut_off=tuple(int(ids[c - 1]) + 1 for c in row.cut_off))
+        why = row.refusal
+        if others:
+            why = f"without {', '.join(f'vehicle-{g}' for g in new)}: {why}"
+        if not self.pending:
+            return why
         lost = ", ".join(f"vehicle-{g}" for g in sorted(self.pending))
         return f"after {lost}, its loss is {row.verdict}"
 
@@ -194,13 +213,15 @@ def outages_of(
     for m in supervisor.members.values():
         if m.role != "vehicle" or m.restarts != 1 or not m.events:
             continue
-        event, j = m.events[0], int(m.name.split("-")[1])
-        health = report.health.get(j)
-        back = health.extra.get("first_step") if health is not None else None
-        if event.rejoined_at_s is None or event.sim_time_s is None or not back:
-            continue
-        scripted = [f.at for f in faults if f.process == m.name and f.action == "restart"]
+        event = m.events[0]
+        scripted = [f.at for f in faults if f.process in m.names and f.action == "restart"]
         lost_at = scripted[0] if event.action.endswith("(scripted)") and scripted else None
-        k = round((lost_at if lost_at is not None else event.sim_time_s) / sample_period)
-        out[j] = (k, int(back))
+        # a pack process: each of its vehicles was out, from the same step to its own join
+        for j in m.vehicles or (int(m.name.split("-")[1]),):
+            health = report.health.get(j)
+            back = health.extra.get("first_step") if health is not None else None
+            if event.rejoined_at_s is None or event.sim_time_s is None or not back:
+                continue
+            k = round((lost_at if lost_at is not None else event.sim_time_s) / sample_period)
+            out[j] = (k, int(back))
     return out

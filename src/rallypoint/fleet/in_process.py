@@ -95,6 +95,7 @@ async def run_in_process(
     timeout_s: float = 600.0,
     rogue: Rogue | None = None,
     kill: Mapping[int, int] | None = None,
+    fail_fast: bool = True,
 ) -> InProcessRun:
     """Run ``res`` as a lockstep fleet on a :class:`MemoryBus` with ``fault`` scripted on it.
 
@@ -108,6 +109,10 @@ async def run_in_process(
     physics to go on without it, as ``[supervision] vehicle = "continue"`` does. Raises
     ``ValueError`` for a realtime scenario and ``TimeoutError`` if the run is not over
     within ``timeout_s`` wall seconds.
+
+    A node that fails (exits non-zero, raises) raises ``RuntimeError`` here, unless
+    ``fail_fast`` is False: then, as ``rallypoint up``'s launcher does, the run is stopped,
+    the failure is its ``died`` (``physics exited with code 1``) and the summary judges it.
     """
     t0 = time.monotonic()
     ready_s = run_phase_s = 0.0
@@ -138,6 +143,7 @@ async def run_in_process(
     keys = Keys(fleet)
     reasons: dict[str, str] = {}
     tasks: dict[str, asyncio.Task[int]] = {}
+    died: list[str] = []
 
     def stopper(name: str) -> Any:
         def on_stop(why: str) -> None:
@@ -218,8 +224,10 @@ async def run_in_process(
                 if rogue is not None:
                     rogue_task = asyncio.ensure_future(rogue(bus.transport("rogue"), keys))
                 t_run = time.monotonic()
-                await _until(done.wait(), all_tasks, killed)
+                await _until(done.wait(), all_tasks, killed, None if fail_fast else died)
                 run_phase_s = time.monotonic() - t_run
+                if died:  # the launcher's way: stop the rest at once, read what they say
+                    put_stop.put(encode(StopMsg(died[0], run.run_token)))
                 await report.wait_final(run.n - len(killed), timeout=3.0)
                 # Lockstep nodes linger (re-sending their last messages) until the stop,
                 # which is repeated until all have left: it can be lost like any message.
@@ -242,7 +250,7 @@ async def run_in_process(
     wall = time.monotonic() - t0
 
     def summary_of() -> dict[str, Any]:
-        return _summary(res, run, report, codes, ready_s, run_phase_s, wall)
+        return _summary(res, run, report, codes, ready_s, run_phase_s, wall, died)
 
     ks = sorted(report.truth)
     return InProcessRun(
@@ -269,6 +277,7 @@ def _summary(
     ready_s: float,
     run_phase_s: float,
     wall: float,
+    died: list[str],
 ) -> dict[str, Any]:
     """summary.json's body and verdict as ``rallypoint up`` writes them (fleet/run_summary.py,
     report/verdict.py), from what this host saw."""
@@ -284,7 +293,7 @@ def _summary(
         ready_after_s=ready_s,
         wall_time_s=wall,
         run_phase_s=run_phase_s,
-        died=[],
+        died=died,
         exit_codes=codes,
         pids={},
         host="in-process",
@@ -333,10 +342,14 @@ class _Kill:
 
 
 async def _until(
-    wait: Coroutine[Any, Any, Any], tasks: list[asyncio.Task[int]], killed: set[str]
+    wait: Coroutine[Any, Any, Any],
+    tasks: list[asyncio.Task[int]],
+    killed: set[str],
+    died: list[str] | None = None,
 ) -> None:
     """Await ``wait``, unless a node fails first (a node may end cleanly before the last
-    truth arrives: a vehicle is done after its last step; a killed one is expected)."""
+    truth arrives: a vehicle is done after its last step; a killed one is expected): then
+    raise, or with ``died`` given, say there which nodes failed and how, and return."""
     waiter = asyncio.ensure_future(wait)
     pending = set(tasks)
     while not waiter.done():
@@ -350,6 +363,9 @@ async def _until(
         ]
         if failed and not waiter.done():
             waiter.cancel()
+            if died is not None:
+                died.extend(f"{t.get_name()} {_describe([t])}" for t in failed)
+                return
             raise RuntimeError(f"in-process fleet: a node failed ({_describe(failed)})")
 
 
@@ -366,7 +382,7 @@ def _describe(tasks: list[asyncio.Task[int]]) -> str:
         if t.cancelled():
             out.append("cancelled")
         elif t.exception() is not None:
-            out.append(repr(t.exception()))
+            out.append(f"raised {t.exception()!r}")
         else:
-            out.append(f"exit {t.result()}")
+            out.append(f"exited with code {t.result()}")
     return ", ".join(out)

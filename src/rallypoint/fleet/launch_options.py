@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import shutil
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -19,6 +20,7 @@ __all__ = [
     "LaunchResult",
     "Spawn",
     "SpawnError",
+    "pack_argv",
     "program_argv",
 ]
 
@@ -153,4 +155,13 @@ def program_argv(role: str, brief: Path) -> list[str]:
     """How to start one process: the installed package's entry point, with the current
     interpreter (never a path into a source tree, so an installed rallypoint works too)."""
     argv = [sys.executable, "-m", "rallypoint.fleet.programs", role, "--brief", str(brief)]
+    return [SETPRIV, "--pdeathsig", "TERM", "--", *argv] if SETPRIV else argv
+
+
+def pack_argv(briefs: Sequence[Path]) -> list[str]:
+    """How to start a pack process: several vehicles, one brief each, in one process
+    (:mod:`rallypoint.fleet.pack`), with the same parent-death signal as any child."""
+    argv = [sys.executable, "-m", "rallypoint.fleet.pack"]
+    for brief in briefs:
+        argv += ["--brief", str(brief)]
     return [SETPRIV, "--pdeathsig", "TERM", "--", *argv] if SETPRIV else argv

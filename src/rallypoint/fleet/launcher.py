@@ -2,10 +2,12 @@
 
 The launcher writes ``runs/<run-id>/`` (resolved config, design, one brief per process,
 logs), spawns the physics, the leader and N vehicles as OS processes with the current
-interpreter, waits until every one is ready (liveliness), publishes the shared epoch,
-follows the truth for the progress line and the summary, supervises every process
-(:mod:`rallypoint.fleet.supervisor`: exit codes and liveliness, the ``[supervision]``
-policy), and at the end lets its children exit on their own before it stops any by pid.
+interpreter (K vehicles to a process with ``[processes] vehicles_per_process`` or
+``--pack``: :mod:`rallypoint.fleet.packing`), waits until every one is ready (liveliness),
+publishes the shared epoch, follows the truth for the progress line and the summary,
+supervises every process (:mod:`rallypoint.fleet.supervisor`: exit codes and liveliness,
+the ``[supervision]`` policy), and at the end lets its children exit on their own before
+it stops any by pid.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ from rallypoint.fleet.launch_options import (
     FleetNameTakenError,
     LaunchOptions,
     LaunchResult,
+    pack_argv,
     program_argv,
 )
+from rallypoint.fleet.packing import owners, pack_vehicles, process_label
 from rallypoint.fleet.procs import ChildProcesses, first_of, wait_exited
 from rallypoint.fleet.programs import LAUNCHER_PID_ENV
 from rallypoint.fleet.run_summary import RunFacts, summary_body
@@ -104,9 +108,15 @@ class Launcher:
         self.serving: subprocess.Popen[bytes] | None = None
         #: ``continue``: which losses the fleet survives, and the survivors' summary
         self.going_on = GoingOn(res)
+        #: the processes holding several vehicles (``vehicles-1-4`` -> 1..4): the vehicles
+        #: this launcher spawns, packed in id order (fleet/packing.py); none for K = 1
+        spawned = [i for i in range(1, res.topology.n + 1) if f"vehicle-{i}" in opts.spawn]
+        k = self.scn.processes.vehicles_per_process
+        self.packs = {name: ids for name, ids in pack_vehicles(spawned, k).items() if len(ids) > 1}
+        self.pack_of = owners(self.packs)
         self.supervisor = Supervisor(
             self.scn.supervision,
-            survivable=self.going_on.why_not,
+            survivable=self._survivable,
             on_continue=self._go_on_without,
             out=opts.out if opts.progress else None,
             sim_time=lambda: self.watch.newest_sim_time() if self.watch is not None else None,
@@ -185,6 +195,57 @@ class Launcher:
             briefs[f"vehicle-{v.id}"] = write_brief(self.run_dir / f"vehicle-{v.id}.json", v)
         return briefs
 
+    def _pack_holding(self, name: str) -> str | None:
+        """The pack process holding ``vehicle-<i>`` (None: not packed, or not a vehicle)."""
+        if not name.startswith("vehicle-"):
+            return None
+        return self.pack_of.get(int(name.split("-")[1]))
+
+    def _processes(self, briefs: dict[str, Path]) -> list[str]:
+        """The run's processes in start order: a pack where its first vehicle's brief is."""
+        names: list[str] = []
+        for name in briefs:
+            owner = self._pack_holding(name)
+            if owner is None:
+                names.append(name)
+            elif owner not in names:
+                names.append(owner)
+        return names
+
+    def _say_where_faults_act(self) -> None:
+        """Once, at the start: a ``[[faults]]`` entry aimed at a packed vehicle acts on its
+        whole process (docs/runtime.md, "Hosts")."""
+        said: set[str] = set()
+        for f in self.scn.faults:
+            owner = self._pack_holding(f.process)
+            if owner is None or f.process in said:
+                continue
+            said.add(f.process)
+            self.opts.out.write(
+                f"rallypoint up: {f.process}'s faults act on its process "
+                f"{process_label(owner, self.packs[owner])}: all of them go together\n"
+            )
+        self.opts.out.flush()
+
+    def _packs_summary(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """summary.json's ``processes.packs``: each pack process, its vehicles, its pid and
+        exit code, and the process's CPU and memory (what each of its vehicles reports —
+        they share the process — read once, from its first vehicle)."""
+        pids, codes = summary.get("pids", {}), summary.get("exit_codes", {})
+        vehicles = summary.get("processes", {}).get("vehicles", {})
+        out: dict[str, Any] = {}
+        for name, ids in self.packs.items():
+            first = vehicles.get(str(ids[0]), {})
+            out[name] = {
+                "vehicles": list(ids),
+                "pid": pids.get(name),
+                "exit_code": codes.get(name),
+                "cpu_s": first.get("cpu_s"),
+                "rss_mb": first.get("rss_mb"),
+                "pss_mb": first.get("pss_mb"),
+            }
+        return out
+
     def _dashboard_brief(self, run: RunInfo, report: dict[str, Any]) -> DashboardBrief:
         rs, o = self.scn.rerun, self.opts
         return build_dashboard_brief(
@@ -246,11 +307,21 @@ class Launcher:
                 f"holds {key}): choose another --fleet"
             )
 
+    def _vehicles_of(self, name: str) -> tuple[int, ...]:
+        """The vehicles process ``name`` holds: a pack's, or the one of ``vehicle-<i>``."""
+        return self.packs.get(name) or (int(name.split("-")[1]),)
+
+    def _survivable(self, name: str) -> str | None:
+        """``continue``: why the fleet cannot go on without process ``name`` — all of its
+        vehicles at once (None: it can)."""
+        return self.going_on.why_not_all(self._vehicles_of(name))
+
     def _go_on_without(self, member: Member) -> None:
-        """``continue``: tell the physics; a process still running (hung) is killed by pid."""
-        vehicle = int(member.name.split("-")[1])
-        self.going_on.lose(vehicle)
-        self.report.expect_without(vehicle)
+        """``continue``: tell the physics of each vehicle the process held; a process still
+        running (hung) is killed by pid."""
+        for vehicle in self._vehicles_of(member.name):
+            self.going_on.lose(vehicle)
+            self.report.expect_without(vehicle)
         proc = member.proc
         if proc is not None and proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
@@ -319,12 +390,13 @@ class Launcher:
                 self.secure.scrub()  # no private key outlives the run on disk
 
     async def _run(self) -> LaunchResult:
-        plan = plan_zenoh(self.res, self.opts, self.fleet)
+        plan = plan_zenoh(self.res, self.opts, self.fleet, self.packs)
         self.security, self.topology_used = plan.security, plan.topology_used
         self.secure = plan.secure
         mine, child_zenoh = plan.mine, plan.child
         briefs = self._prepare(child_zenoh)
         security = self.secure.run_json() if self.secure else {"security": self.security}
+        packed = {"packs": {n: list(ids) for n, ids in self.packs.items()}} if self.packs else {}
         (self.run_dir / "run.json").write_text(
             json.dumps(
                 {
@@ -332,6 +404,7 @@ class Launcher:
                     "connect": plan.seeds,
                     **launcher_fields(self.scn),
                     **security,
+                    **packed,
                 }
             )
         )
@@ -378,16 +451,23 @@ class Launcher:
                 def spawn(name: str) -> None:
                     member = sup.members.get(name)
                     incarnation = str(member.restarts if member is not None else 0)
+                    ids = self.packs.get(name, ())
+                    argv = (
+                        pack_argv([briefs[f"vehicle-{i}"] for i in ids])
+                        if ids
+                        else program_argv(name.split("-")[0], briefs[name])
+                    )
                     proc = children.spawn(
-                        program_argv(name.split("-")[0], briefs[name]),
+                        argv,
                         self.run_dir / "logs" / f"{name}.log",
                         env={**env, INCARNATION_ENV: incarnation},
                     )
                     self.names[proc.pid] = name
-                    sup.add(name, proc)
+                    sup.add(name, proc, ids)
 
-                for name in briefs:
-                    if name in self.opts.spawn:  # a role, or this one process (--spawn)
+                self._say_where_faults_act()
+                for name in self._processes(briefs):
+                    if name in self.packs or name in self.opts.spawn:  # --spawn, --pack
                         spawn(name)
                     else:
                         sup.add(name)  # started by hand: supervised by liveliness
@@ -414,7 +494,11 @@ class Launcher:
                     )
                     start_payload.append(msg)
                     sup.epoch_mono = time.monotonic() + lead_s
-                    sup.say(f"all {len(expected)} processes ready after {ready_s:.1f} s: start")
+                    what = f"{len(expected)} processes"
+                    if self.packs:  # a pack's vehicles are nodes of one process
+                        procs = len(expected) - sum(len(ids) - 1 for ids in self.packs.values())
+                        what = f"{len(expected)} nodes, {procs} processes"
+                    sup.say(f"all {what} ready after {ready_s:.1f} s: start")
                     for _ in range(3):
                         put_start.put(msg)
                         await asyncio.sleep(0.02)
@@ -472,6 +556,8 @@ class Launcher:
         )
         if outages:
             summary.update(restart_fields(self.res, outages, max(1, self.run_info.steps // 2000)))
+        if self.packs:
+            summary["processes"]["packs"] = self._packs_summary(summary)
         summary["dashboard"] = self._dashboard_report()
         write_json(self.run_dir / "summary.json", summary)
         self.report.save_truth(self.run_dir / "truth.npz")

@@ -7,7 +7,12 @@ and log lines (:class:`~rallypoint.runtime.shared_transport.SharedTransport`); t
 the process's session, its Zenoh thread pools and its links to the fleet, which is what a
 process per vehicle pays N times over (docs/runtime.md, "Hosts"). The briefs must be
 vehicles of one run. The process exits with the worst of its vehicles' exit codes; a stop
-(the launcher's, SIGINT or SIGTERM) stops them all.
+(the launcher's, SIGINT or SIGTERM) stops them all, and so does one vehicle that fails
+(its law or a handler raised): the process then exits 1 at once, as one vehicle's process
+would, instead of running on with a vehicle whose token is gone (which the launcher would
+have to read as a hang). ``rallypoint up --pack K`` starts these processes itself
+(:mod:`rallypoint.fleet.packing`); a ``[[faults]]`` kill, exit or hang a vehicle does to
+itself acts on the whole process.
 """
 
 from __future__ import annotations
@@ -61,29 +66,44 @@ async def run_pack(briefs: Sequence[VehicleBrief]) -> int:
 
         return stop
 
+    def code_of(i: int, task: asyncio.Task[int]) -> int:
+        if task.cancelled():
+            return exit_code_for(reasons.get(i))
+        if task.exception() is not None:
+            return 1
+        return task.result()
+
+    def stop_all(why: str) -> None:
+        for i, task in tasks.items():
+            reasons.setdefault(i, why)
+            task.cancel()
+
+    def on_done(i: int) -> Callable[[asyncio.Task[int]], None]:
+        def done(task: asyncio.Task[int]) -> None:
+            code = code_of(i, task)
+            if code not in (0, 130) and any(not t.done() for t in tasks.values()):
+                print(
+                    f"rallypoint pack: vehicle {i} ended with code {code}: stopping the others",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                stop_all(f"vehicle {i} of this process ended with code {code}")
+
+        return done
+
     async with ZenohNode(briefs[0].run.zenoh_settings()) as node:
         for b in briefs:
             vehicle = VehicleNode(b, stopper(b.id), SharedTransport(node))
             tasks[b.id] = asyncio.ensure_future(vehicle.run_async())
-
-        def stop_all(why: str) -> None:
-            for i, task in tasks.items():
-                reasons.setdefault(i, why)
-                task.cancel()
+            tasks[b.id].add_done_callback(on_done(b.id))
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop_all, sig.name)
         await asyncio.gather(*tasks.values(), return_exceptions=True)
-    codes = []
     for i, task in tasks.items():
-        if task.cancelled():
-            codes.append(exit_code_for(reasons.get(i)))
-        elif task.exception() is not None:
+        if not task.cancelled() and task.exception() is not None:
             print(f"rallypoint pack: vehicle {i}: {task.exception()!r}", file=sys.stderr)
-            codes.append(1)
-        else:
-            codes.append(task.result())
-    return max(codes)
+    return max(code_of(i, task) for i, task in tasks.items())
 
 
 def main(argv: Sequence[str] | None = None) -> int:

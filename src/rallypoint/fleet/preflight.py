@@ -5,15 +5,18 @@ What a fleet needs is estimated from measured figures (docs/benchmarks.md) and c
 with what :class:`~rallypoint.fleet.machine.Machine` reports: memory, threads under the
 process limit, open files, realtime CPU, free ports, a writable run directory with room.
 A FAIL means the run cannot work (it would exhaust memory, limits or a port is taken);
-a warn that it may not do what was meant. The maths checks (T_s, delay, duration) are
-:mod:`rallypoint.report.design_checks`.
+a warn that it may not do what was meant. The vehicles' cost follows the packing chosen
+(``[processes] vehicles_per_process`` / ``--pack K``): a process's own overhead — its Python,
+its Zenoh session and threads, its links — counts once per process, the rest per vehicle;
+and when the fleet does not fit as asked, the smallest packing that would is suggested.
+The maths checks (T_s, delay, duration) are :mod:`rallypoint.report.design_checks`.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +31,7 @@ __all__ = [
     "BASE_FDS",
     "CPU_DASHBOARD",
     "CPU_LAUNCHER",
+    "CPU_PACKED_VEHICLE",
     "CPU_PHYSICS",
     "CPU_ROUTER_PER_VEHICLE",
     "CPU_VEHICLE",
@@ -38,6 +42,7 @@ __all__ = [
     "LAUNCHER_BYTES",
     "LAUNCHER_BYTES_PER_SAMPLE",
     "LEADER_BYTES",
+    "PACKED_VEHICLE_BYTES",
     "PHYSICS_BYTES",
     "RATE_REF_HZ",
     "REFERENCE_BYTES_PER_SAMPLE",
@@ -47,6 +52,8 @@ __all__ = [
     "Demand",
     "FleetPlan",
     "demand",
+    "pack_of",
+    "pack_suggestion",
     "port_checks",
     "preflight",
     "resource_checks",
@@ -60,6 +67,13 @@ MiB = 1 << 20
 #: Measured per vehicle: 52 MB RSS of which most is shared (zenoh, libpython, numpy), so
 #: the fleet's real footprint is the PSS, 22.6–26 MB (docs/benchmarks.md).
 VEHICLE_BYTES = 26 * MiB
+#: A pack process (``--pack K``) is a vehicle process (VEHICLE_BYTES: its interpreter,
+#: libraries, one Zenoh session, its first vehicle) with K − 1 more vehicle nodes, each this
+#: much (kernel, mailbox, subscriptions, loop statistics). Measured, paper-leaderless in
+#: lockstep: a pack of 5 had RSS 40.5 MB (PSS 23.2) where each of 5 single vehicle
+#: processes had 40.8 MB (PSS 20.4): the nodes are lost in the noise; 2 MiB leaves room
+#: for their loop statistics, which grow with the steps (~11 MB at 100 000, for any vehicle).
+PACKED_VEHICLE_BYTES = 2 * MiB
 LEADER_BYTES = 26 * MiB
 #: The physics and the launcher import scipy as well; per-vehicle state on top is small.
 PHYSICS_BYTES = 60 * MiB
@@ -86,6 +100,11 @@ DISK_BYTES_PER_SAMPLE = 24  # truth.npz
 #: at 100.
 RATE_REF_HZ = 50.0
 CPU_VEHICLE = 0.05
+#: A pack process at 50 Hz: CPU_VEHICLE (the process, its session and its first vehicle)
+#: and this per further vehicle. Measured, paper-leaderless realtime 5 s at 100 Hz on the
+#: shared 2-core VM (load 4–12): a pack of 5 used 1.12 s of CPU where one vehicle process
+#: used 0.82 s, i.e. ~0.7 % of a core at 50 Hz per extra vehicle; rounded up.
+CPU_PACKED_VEHICLE = 0.01
 CPU_PHYSICS = (0.06, 0.004)  # base, per vehicle
 CPU_DASHBOARD = (0.03, 0.0031)
 CPU_ROUTER_PER_VEHICLE = 0.0025
@@ -111,6 +130,8 @@ class FleetPlan:
     concurrent: int = 1
     #: the delay check (a sweep crosses the margin on purpose)
     check_delay: bool = True
+    #: vehicles per process (``--pack``); None: the scenario's ``[processes]``
+    pack: int | None = None
 
 
 @dataclass
@@ -124,6 +145,9 @@ class Demand:
     fds_per_process: int = 0
     disk_bytes: int = 0
     realtime: bool = True
+    #: vehicles spawned, and how many share a process (1: a process each)
+    vehicles: int = 0
+    pack: int = 1
 
     @property
     def total_processes(self) -> int:
@@ -151,6 +175,22 @@ def topology_of(res: Resolved, plan: FleetPlan) -> str:
     return plan.topology
 
 
+def pack_of(res: Resolved, plan: FleetPlan) -> int:
+    """Vehicles per process: ``--pack``, else the scenario's ``[processes]``."""
+    return plan.pack if plan.pack is not None else res.scenario.processes.vehicles_per_process
+
+
+def _vehicle_processes(vehicles: int, pack: int) -> tuple[int, int, int]:
+    """(processes of one vehicle, pack processes, vehicles in packs) for ``vehicles`` packed
+    ``pack`` to a process in id order (the last process may hold fewer)."""
+    if pack <= 1 or vehicles <= 1:
+        return vehicles, 0, 0
+    full, rest = divmod(vehicles, pack)
+    if rest == 1:  # a process of one vehicle is an ordinary vehicle process
+        return 1, full, vehicles - 1
+    return 0, full + (1 if rest else 0), vehicles
+
+
 def demand(res: Resolved, plan: FleetPlan) -> Demand:
     """The fleet's processes, memory, threads, file descriptors, disk and realtime CPU."""
     scn, n = res.scenario, res.topology.n
@@ -158,8 +198,12 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
     steps = t.steps
     k = max(1, plan.concurrent)
     dash = with_dashboard(res, plan)
+    vehicles = plan.spawn.count("vehicle", n)
+    pack = max(1, min(pack_of(res, plan), max(1, vehicles)))
+    singles, packs, packed = _vehicle_processes(vehicles, pack)
     procs = {
-        "vehicle": plan.spawn.count("vehicle", n),
+        "vehicle": singles,
+        "pack": packs,
         "physics": plan.spawn.count("physics"),
         "leader": plan.spawn.count("leader") if res.profile is not None else 0,
         "dashboard": 1 if dash else 0,
@@ -167,7 +211,7 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
     record_every = max(1, steps // REFERENCE_RECORDS)
     records = len(range(0, steps, record_every)) + 1
     memory = {
-        "vehicles": procs["vehicle"] * VEHICLE_BYTES,
+        "vehicles": (singles + packs) * VEHICLE_BYTES + (packed - packs) * PACKED_VEHICLE_BYTES,
         "physics": procs["physics"] * PHYSICS_BYTES,
         "leader": procs["leader"] * LEADER_BYTES,
         "dashboard": procs["dashboard"] * DASHBOARD_BYTES,
@@ -177,7 +221,8 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
     topo = topology_of(res, plan)
     rate = (1.0 / t.sample_period) * t.time_scale / RATE_REF_HZ
     cpu = (
-        CPU_VEHICLE * (procs["vehicle"] + procs["leader"])
+        CPU_VEHICLE * (singles + packs + procs["leader"])
+        + CPU_PACKED_VEHICLE * (packed - packs)
         + procs["physics"] * (CPU_PHYSICS[0] + CPU_PHYSICS[1] * n)
         + procs["dashboard"] * (CPU_DASHBOARD[0] + CPU_DASHBOARD[1] * n)
         + CPU_LAUNCHER[0]
@@ -185,6 +230,7 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
         + (CPU_ROUTER_PER_VEHICLE * n if topo == "router" else 0.0)
     ) * rate
     nprocs = sum(procs.values())
+    files = vehicles + nprocs - singles - packs  # a brief per vehicle, a log per process
     # Meshed, every process links to every other; routed, the launcher holds all links.
     links = nprocs + 1 if topo == "mesh" else (nprocs if topo == "router" else 2)
     return Demand(
@@ -193,8 +239,10 @@ def demand(res: Resolved, plan: FleetPlan) -> Demand:
         cpu_cores=cpu * k,
         threads=(nprocs + 1) * THREADS_PER_PROCESS * k,
         fds_per_process=BASE_FDS + links,
-        disk_bytes=k * (nprocs * DISK_BYTES_PER_PROCESS + DISK_BYTES_PER_SAMPLE * n * steps),
+        disk_bytes=k * (files * DISK_BYTES_PER_PROCESS + DISK_BYTES_PER_SAMPLE * n * steps),
         realtime=t.clock == "realtime",
+        vehicles=vehicles,
+        pack=pack,
     )
 
 
@@ -204,10 +252,23 @@ def _gib(b: float) -> str:
     return f"{b / MiB:.0f} MiB" if b >= MiB else f"{b / 1024:.0f} KiB"
 
 
+def _packed(d: Demand) -> str:
+    """``; 200 vehicles in 8 processes (--pack 25)`` when packed, else nothing."""
+    if d.pack <= 1:
+        return ""
+    procs = d.processes.get("vehicle", 0) + d.processes.get("pack", 0)
+    return f"; {d.vehicles} vehicles in {procs} processes (--pack {d.pack})"
+
+
 def _memory_check(d: Demand, m: Machine) -> Check:
     need = d.total_memory
-    parts = ", ".join(f"{k} {_gib(v)}" for k, v in d.memory.items() if v)
-    data: dict[str, Any] = {"needed_bytes": need, "available_bytes": m.mem_available, **d.memory}
+    parts = ", ".join(f"{k} {_gib(v)}" for k, v in d.memory.items() if v) + _packed(d)
+    data: dict[str, Any] = {
+        "needed_bytes": need,
+        "available_bytes": m.mem_available,
+        "pack": d.pack,
+        **d.memory,
+    }
     if m.mem_available is None:
         return Check("memory", "ok", f"needs ~{_gib(need)} ({parts}); available unknown", data)
     text = f"needs ~{_gib(need)} ({parts}), MemAvailable {_gib(m.mem_available)}"
@@ -219,7 +280,11 @@ def _memory_check(d: Demand, m: Machine) -> Check:
 
 
 def _process_check(d: Demand, m: Machine) -> Check:
-    procs = ", ".join(f"{v} {k}" for k, v in d.processes.items() if v)
+    procs = ", ".join(
+        f"{v} packs of {d.pack} vehicles" if k == "pack" else f"{v} {k}"
+        for k, v in d.processes.items()
+        if v
+    )
     data: dict[str, Any] = {
         "processes": d.total_processes,
         "threads": d.threads,
@@ -261,15 +326,77 @@ def _cpu_check(d: Demand, m: Machine) -> Check:
     return Check("cpu", "ok", text, data)
 
 
-def resource_checks(res: Resolved, plan: FleetPlan, machine: Machine) -> list[Check]:
-    """Memory, processes, open files and CPU against ``machine``."""
+def _checks_of(d: Demand, m: Machine) -> list[Check]:
+    return [_memory_check(d, m), _process_check(d, m), _files_check(d, m), _cpu_check(d, m)]
+
+
+def _fits(checks: list[Check]) -> bool:
+    """Memory, processes and open files ok, and realtime CPU within the cores."""
+    return all(c.status == "ok" for c in checks)
+
+
+def _candidates(vehicles: int, above: int) -> list[int]:
+    """Packings worth suggesting, smallest first: round numbers, then every vehicle in one."""
+    nice = [2, 3, 4, 5, 8, 10, 16, 20, 25, 32, 50, 64, 100, 128, 200, 250, 500]
+    nice += [1000 * 2**i for i in range(20)]
+    return sorted({k for k in nice if above < k < vehicles} | {vehicles} - {above})
+
+
+def pack_suggestion(res: Resolved, plan: FleetPlan, machine: Machine) -> tuple[int, Demand] | None:
+    """The smallest packing above the one asked for whose memory, processes, open files
+    and realtime CPU all fit ``machine`` (with its demand); None if none does."""
     d = demand(res, plan)
-    return [
-        _memory_check(d, machine),
-        _process_check(d, machine),
-        _files_check(d, machine),
-        _cpu_check(d, machine),
-    ]
+    if d.vehicles < 2:
+        return None
+    for k in _candidates(d.vehicles, d.pack):
+        trial = demand(res, replace(plan, pack=k))
+        if _fits(_checks_of(trial, machine)):
+            return k, trial
+    return None
+
+
+def _suggest(checks: list[Check], res: Resolved, plan: FleetPlan, m: Machine) -> list[Check]:
+    """To every resource check that is not ok, the packing that would fit (or that none does)."""
+    bad = [c for c in checks if c.status != "ok"]
+    if not bad or m.mem_available is None:
+        return checks
+    found = pack_suggestion(res, plan, m)
+    if found is None:
+        tip = "; no packing fits this machine either"
+    else:
+        k, trial = found
+        procs = trial.processes.get("vehicle", 0) + trial.processes.get("pack", 0)
+        tip = (
+            f"; --pack {k} fits: ~{_gib(trial.total_memory)}, "
+            f"{procs} vehicle processes, ~{trial.cpu_cores:.2f} cores"
+        )
+    out = []
+    for c in checks:
+        if c.status != "ok":
+            data = {**c.data, "suggested_pack": found[0] if found else None}
+            c = Check(c.name, c.status, c.message + tip, data)
+        out.append(c)
+    return out
+
+
+def resource_checks(res: Resolved, plan: FleetPlan, machine: Machine) -> list[Check]:
+    """Memory, processes, open files and CPU against ``machine``; a packing that fits
+    suggested on every one that does not (and a FAIL for more vehicles per process than
+    the fleet has)."""
+    d = demand(res, plan)
+    checks = _suggest(_checks_of(d, machine), res, plan, machine)
+    asked = pack_of(res, plan)
+    if asked > res.topology.n:
+        n = res.topology.n
+        checks.append(
+            Check(
+                "packing",
+                "FAIL",
+                f"--pack {asked}: expected at most {n} vehicles per process (the fleet has {n})",
+                {"pack": asked, "vehicles": n},
+            )
+        )
+    return checks
 
 
 _ENDPOINT = re.compile(r"^(?:tcp|udp|tls|quic|ws)/(\[[^\]]+\]|[^:/]+):(\d+)")

@@ -16,6 +16,7 @@ from rallypoint.model.metrics import assess
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import delayed_stop_points, fixed_delay
 from rallypoint.report.summary import outcome_fields
+from rallypoint.report.verdict import cause_of
 from rallypoint.runtime.briefs import RunInfo
 from rallypoint.scenario.resolve import Resolved
 
@@ -97,7 +98,7 @@ def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
         "run_phase_s": facts.run_phase_s,
         "zenoh_topology": facts.zenoh_topology,
         "security": facts.security,
-        "cause": facts.died[0] if facts.died else None,
+        "cause": None,  # below, once every process's counts are in
         "sim_speed": (scn.timing.duration / facts.run_phase_s if facts.run_phase_s else None),
     }
     if traj is not None and traj.t.size:
@@ -113,4 +114,7 @@ def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
         stops = delayed_stop_points(res, delay, (policy,)) or {}
         body["predicted_agreement_delayed"] = stops.get(policy)
     body.update(facts.report.process_stats())
+    # The first process lost (a lockstep stall: its step, and the rejects and conflicts that
+    # explain it), and any conflict of the run: a second sender on an open fleet.
+    body["cause"] = cause_of(body)
     return body

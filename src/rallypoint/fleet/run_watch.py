@@ -33,7 +33,7 @@ import numpy as np
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.runtime.bridge import call_in_loop
 from rallypoint.runtime.trust import check_stamp, check_values
-from rallypoint.wire.codec import decode
+from rallypoint.wire.codec import MAX_REJECT_KEYS, decode
 from rallypoint.wire.messages import DecodeError, HealthMsg, ReferenceMsg, TruthMsg
 
 __all__ = ["DRAIN_S", "Batched", "RunWatch"]
@@ -123,10 +123,17 @@ class RunWatch:
             self._stamped.drain()
         return self.sim_time
 
-    def _reject(self) -> None:
+    def _reject(self, key: str) -> None:
         self.report.rejects += 1
+        by_key = self.report.rejects_by_key
+        # keys relative to the fleet, as every process names them (``physics/truth``); a
+        # wildcard subscription hears keys a sender chooses: at most MAX_REJECT_KEYS of them
+        name = key.split("/", 2)[-1] if key.startswith("rallypoint/") else key
+        if name not in by_key and len(by_key) >= MAX_REJECT_KEYS:
+            name = "other"
+        by_key[name] = by_key.get(name, 0) + 1
 
-    def on_truth(self, _key: str, payload: bytes, received_ns: int = 0) -> None:
+    def on_truth(self, key: str, payload: bytes, received_ns: int = 0) -> None:
         """truth[k]: record it; the last step's ends the run (``received_ns``: when it was
         received, time.monotonic_ns; 0 for now)."""
         try:
@@ -136,7 +143,7 @@ class RunWatch:
             if len(msg.x) != self.report.n:
                 raise DecodeError(f"TruthMsg: expected {self.report.n} vehicles, got {len(msg.x)}")
         except DecodeError:
-            self._reject()
+            self._reject(key)
             return
         self.report.add_truth(msg)
         self.newest_k = max(self.newest_k, msg.k)
@@ -162,18 +169,18 @@ class RunWatch:
         try:
             msg = decode(payload, HealthMsg)
         except DecodeError:
-            self._reject()
+            self._reject(key)
             return
         self.report.add_health(msg, physics=key == self.physics_health_key)
 
-    def on_reference(self, _key: str, payload: bytes) -> None:
+    def on_reference(self, key: str, payload: bytes) -> None:
         """The leader's rally point (the one in force at the end is the prediction)."""
         try:
             msg = decode(payload, ReferenceMsg)
             check_stamp("ReferenceMsg", msg.k, self.newest_k + 1)
             check_values("ReferenceMsg.x0", (msg.x0,), self.value_bound)
         except DecodeError:
-            self._reject()
+            self._reject(key)
             return
         self.report.add_reference(msg)
 

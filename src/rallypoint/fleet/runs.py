@@ -2,7 +2,9 @@
 
 A run is the folder ``up`` writes (``runs/<run-id>/``). Its ``run.json`` names the fleet,
 the Zenoh endpoints, the launcher's pid and start time; a run is *running* while that pid
-is alive (and is a rallypoint process) and ``summary.json`` has not been written.
+is alive (and is a rallypoint process) and ``summary.json`` has not been written. A packed
+run's ``run.json`` also maps each pack process to its vehicles (``"packs": {"vehicles-1-4":
+[1, 2, 3, 4]}``), so a vehicle's log is found in its pack's.
 """
 
 from __future__ import annotations
@@ -128,6 +130,31 @@ class RunRecord:
             return None
 
     @property
+    def packs(self) -> dict[str, list[int]]:
+        """Pack process name -> its vehicles (run.json; empty for a process per vehicle)."""
+        raw = self.info.get("packs")
+        if not isinstance(raw, dict):
+            return {}
+        return {
+            str(name): [int(i) for i in ids if isinstance(i, int)]
+            for name, ids in raw.items()
+            if isinstance(ids, list)
+        }
+
+    def log_name(self, process: str) -> str | None:
+        """The log that holds ``process``'s lines: its own, or (``vehicle-3``, packed) its
+        pack's (``vehicles-3-4``); None if the run has neither."""
+        logs = self.logs
+        if process in logs:
+            return process
+        role, _, index = process.partition("-")
+        if role == "vehicle" and index.isdigit():
+            for name, ids in self.packs.items():
+                if int(index) in ids and name in logs:
+                    return name
+        return None
+
+    @property
     def logs(self) -> dict[str, Path]:
         """Process name (``physics``, ``vehicle-3``) -> its log file, in spawn order."""
         folder = self.path / "logs"
@@ -146,8 +173,9 @@ class RunRecord:
 
 def _log_order(stem: str) -> tuple[int, int, str]:
     role, _, num = stem.partition("-")
-    rank = {"dashboard": 0, "physics": 1, "leader": 2, "vehicle": 3}.get(role, 4)
-    return rank, int(num) if num.isdigit() else 0, stem
+    rank = {"dashboard": 0, "physics": 1, "leader": 2, "vehicle": 3, "vehicles": 3}.get(role, 4)
+    first = num.split("-")[0].split("_")[0] if role == "vehicles" else num  # a pack's first
+    return rank, int(first) if first.isdigit() else 0, stem
 
 
 def _children_of(run_dir: Path) -> Iterator[int]:
@@ -244,6 +272,7 @@ def ps_rows(runs: list[RunRecord]) -> list[dict[str, Any]]:
                 "running": r.running,
                 "processes_alive": alive,
                 "processes": spawned,
+                "packs": r.packs,
                 "path": str(r.path),
             }
         )

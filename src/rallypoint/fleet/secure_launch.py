@@ -16,7 +16,7 @@ import dataclasses
 import ipaddress
 import json
 import shutil
-from collections.abc import Container, Iterable, Sequence
+from collections.abc import Container, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,8 +105,11 @@ class SecureFleet:
         self.listen = tuple(listen)
         self.timeout_s = connect_timeout_s
         self.ca = FleetCA(plan.fleet)
-        # A dashboard identity even when none is spawned: one may be started by hand.
-        names = identity_names(n, leader=plan.leader, dashboard=True)
+        # A dashboard identity even when none is spawned: one may be started by hand. A pack
+        # process has one identity of its own (its name), granted its vehicles' keys.
+        names = [*identity_names(n, leader=plan.leader, dashboard=True), *plan.packs]
+        #: a packed vehicle's id -> the identity its process presents
+        self.pack_of = {i: name for name, ids in plan.packs.items() for i in ids}
         self.router = self.ca.credentials("router", router_hosts(self.listen))
         self.clients = {name: self.ca.credentials(name) for name in [*names, "operator"]}
         self.ca.forget()  # every identity of the run exists now; nobody can mint another
@@ -127,8 +130,10 @@ class SecureFleet:
         return {**base, "mode": "client", "listen": [], "connect": self.connect}
 
     def arm(self, brief: Brief) -> Brief:
-        """``brief`` with its process's certificate and key in its Zenoh settings."""
-        creds = self.clients[identity_of(brief)]
+        """``brief`` with its process's certificate and key in its Zenoh settings (a packed
+        vehicle's: its pack's, which the pack's session is opened with)."""
+        packed = self.pack_of.get(brief.id) if isinstance(brief, VehicleBrief) else None
+        creds = self.clients[packed or identity_of(brief)]
         zenoh = dict(brief.run.zenoh)
         zenoh["extra"] = {**zenoh.get("extra", {}), **creds.client_extra(self.timeout_s)}
         return dataclasses.replace(brief, run=dataclasses.replace(brief.run, zenoh=zenoh))
@@ -194,7 +199,13 @@ class SecureFleet:
                 )
 
 
-def access_plan(res: Resolved, fleet: str, *, launcher_is_router: bool = True) -> AccessPlan:
+def access_plan(
+    res: Resolved,
+    fleet: str,
+    *,
+    launcher_is_router: bool = True,
+    packs: Mapping[str, Sequence[int]] | None = None,
+) -> AccessPlan:
     """The facts of a resolved scenario the router's ACL is cut from."""
     from rallypoint.model.design import Controller
 
@@ -207,18 +218,24 @@ def access_plan(res: Resolved, fleet: str, *, launcher_is_router: bool = True) -
         leader=res.profile is not None,
         lockstep=res.scenario.timing.clock == "lockstep",
         launcher_is_router=launcher_is_router,
+        packs=dict(packs or {}),
     )
 
 
 def secure_fleet(
-    res: Resolved, fleet: str, listen: Sequence[str], user_listen: bool
+    res: Resolved,
+    fleet: str,
+    listen: Sequence[str],
+    user_listen: bool,
+    packs: Mapping[str, Sequence[int]] | None = None,
 ) -> SecureFleet:
     """The :class:`SecureFleet` of a resolved scenario (``listen``: the launcher's endpoints;
-    the default loopback one becomes TLS, one the user gave must already be ``tls/``)."""
+    the default loopback one becomes TLS, one the user gave must already be ``tls/``;
+    ``packs``: the pack processes, an identity each)."""
     if not user_listen:
         listen = [e.replace("tcp/", "tls/", 1) for e in listen]
     return SecureFleet(
-        access_plan(res, fleet),
+        access_plan(res, fleet, packs=packs),
         listen,
         n=res.topology.n,
         connect_timeout_s=res.scenario.security.connect_timeout,

@@ -22,6 +22,12 @@ Policy (``[supervision]``, docs/runtime.md "Supervision"):
 
 Every event is a :class:`FaultEvent` in summary.json's ``faults`` timeline and a line on the
 console as it happens (``vehicle-3 killed by SIGKILL at t=10.02 s: restarting in 0.5 s``).
+
+A member is a *process*: with ``--pack K`` one member holds K vehicles (``vehicles-1-4``,
+:mod:`rallypoint.fleet.packing`). Each of its vehicles still holds its own tokens; the
+member is alive and ready when all of them are, lost (and, still running after the grace,
+hung) when any of them goes, and every decision — fail, go on without, respawn — is about
+all of its vehicles at once. A ``[[faults]]`` entry aimed at one of them acts on the process.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from rallypoint.fleet.packing import process_label
 from rallypoint.runtime.participant import EXIT_LAUNCHER_LOST
 from rallypoint.scenario.schema import ProcessFault, SupervisionSpec
 
@@ -71,6 +78,8 @@ class FaultEvent:
     #: CLOCK_MONOTONIC seconds at detection: comparable with other processes on this host
     detected_monotonic: float = 0.0
     rejoined_at_s: float | None = None
+    #: a pack's vehicles, all lost with it (summary.json has the key only for a pack)
+    vehicles: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -88,6 +97,21 @@ class Member:
     lost_reported: bool = False
     restart_due: float | None = None  # monotonic time of a scheduled respawn
     events: list[FaultEvent] = field(default_factory=list)
+    #: a pack's vehicles (``vehicles-1-4``: 1..4); () for every other process
+    vehicles: tuple[int, ...] = ()
+    #: a pack: its vehicles whose alive / ready tokens are there now (``vehicle-3``)
+    tokens: set[str] = field(default_factory=set)
+    readies: set[str] = field(default_factory=set)
+
+    @property
+    def label(self) -> str:
+        """``vehicles-3-4 (vehicle-3, vehicle-4)`` for a pack, the name otherwise."""
+        return process_label(self.name, self.vehicles)
+
+    @property
+    def names(self) -> set[str]:
+        """The process's name and, for a pack, each of its vehicles' (``vehicle-3``)."""
+        return {self.name, *(f"vehicle-{i}" for i in self.vehicles)}
 
 
 class Supervisor:
@@ -117,6 +141,8 @@ class Supervisor:
         self.script = [ScriptedFault(f) for f in faults]
         self.hang_scale = hang_scale
         self.members: dict[str, Member] = {}
+        #: a packed vehicle (``vehicle-3``) -> the name of the process holding it
+        self.owner: dict[str, str] = {}
         self.events: list[FaultEvent] = []
         #: set when a failure ends the run: the cause, for summary.json's ``died``
         self.failure: str | None = None
@@ -136,18 +162,35 @@ class Supervisor:
 
     # --- members -------------------------------------------------------------------------
 
-    def add(self, name: str, proc: subprocess.Popen[bytes] | None = None) -> Member:
-        """Expect ``name`` (spawned as ``proc``, or by hand if None)."""
+    def add(
+        self,
+        name: str,
+        proc: subprocess.Popen[bytes] | None = None,
+        vehicles: tuple[int, ...] = (),
+    ) -> Member:
+        """Expect ``name`` (spawned as ``proc``, or by hand if None); ``vehicles``: the
+        vehicles a pack process holds."""
         member = self.members.get(name)
         if member is None:
-            member = self.members[name] = Member(name, name.split("-")[0])
+            role = "vehicle" if vehicles else name.split("-")[0]
+            member = self.members[name] = Member(name, role, vehicles=vehicles)
+            for i in vehicles:
+                self.owner[f"vehicle-{i}"] = name
         member.proc = proc
         # A respawned process starts with a clean slate: should it die before its token
         # ever appears, it must still be noticed (and respawned or failed).
         member.lost_at, member.lost_reported, member.alive = None, False, False
+        member.tokens, member.readies = set(), set()
         if proc is not None:
-            self.say(f"started {name} (pid {proc.pid})")
+            held = f": {', '.join(f'vehicle-{i}' for i in vehicles)}" if vehicles else ""
+            self.say(f"started {name} (pid {proc.pid}){held}")
         return member
+
+    def member_of(self, name: str | None) -> Member | None:
+        """The member a process or vehicle name belongs to (a packed vehicle: its pack)."""
+        if name is None:
+            return None
+        return self.members.get(self.owner.get(name, name))
 
     @staticmethod
     def name_of(key: str) -> str | None:
@@ -162,35 +205,46 @@ class Supervisor:
 
     def on_alive(self, key: str) -> None:
         name = self.name_of(key)
-        member = self.members.get(name or "")
-        if member is not None:
-            member.alive, member.lost_at, member.lost_reported = True, None, False
+        member = self.member_of(name)
+        if member is None:
+            return
+        if member.vehicles:  # a pack is alive when every one of its vehicles is
+            member.tokens.add(name or "")
+            if len(member.tokens) < len(member.vehicles):
+                return
+        member.alive, member.lost_at, member.lost_reported = True, None, False
 
     def on_ready(self, key: str) -> Member | None:
         """A ready token appeared; returns the member if it is a restarted one rejoining."""
         name = self.name_of(key)
-        member = self.members.get(name or "")
+        member = self.member_of(name)
         if member is None:
             return None
+        if member.vehicles:  # ready when every one of its vehicles is
+            member.readies.add(name or "")
+            if len(member.readies) < len(member.vehicles):
+                return None
         member.ready = True
-        self.say(f"{member.name} ready")
+        self.say(f"{member.label} ready")
         if member.down and member.restarts > 0:
             member.down = False
             if member.events:
                 member.events[-1].rejoined_at_s = self._since_start()
-            self.say(f"{member.name} rejoined at {self._when()}")
+            self.say(f"{member.label} rejoined at {self._when()}")
             return member
         return None
 
     def on_lost(self, key: str) -> None:
         name = self.name_of(key)
-        member = self.members.get(name or "")
+        member = self.member_of(name)
         if member is None:
             return
+        member.tokens.discard(name or "")
         member.alive = False  # kept true to the tokens even once the run is over
         if self.closing or member.down:
             return
-        member.lost_at = time.monotonic()
+        if member.lost_at is None or not member.vehicles:  # a pack: its first token gone
+            member.lost_at = time.monotonic()
         if member.proc is None:  # started by hand: liveliness is all we will ever know
             self._failed(member, "liveliness lost", "liveliness")
         elif member.proc.poll() is None and _stopped(member.proc.pid):
@@ -266,10 +320,11 @@ class Supervisor:
             sim_time_s=self.sim_time(),
             action="wait (lockstep: no deadline to miss)",
             detected_monotonic=time.monotonic(),
+            vehicles=list(member.vehicles),
         )
         member.events.append(event)
         self.events.append(event)
-        self.say(f"{member.name} {event.what} at {self._when()}: {event.action}")
+        self.say(f"{member.label} {event.what} at {self._when()}: {event.action}")
 
     def _failed(self, member: Member, what: str, by: str) -> None:
         if member.lost_reported:
@@ -295,10 +350,11 @@ class Supervisor:
             sim_time_s=self.sim_time(),
             action=action,
             detected_monotonic=time.monotonic(),
+            vehicles=list(member.vehicles),
         )
         member.events.append(event)
         self.events.append(event)
-        self.say(f"{member.name} {what} at {self._when()}: {action}")
+        self.say(f"{member.label} {what} at {self._when()}: {action}")
         if action.startswith("restart"):
             member.restarts += 1
             delay = self.policy.backoff * 2 ** (member.restarts - 1)
@@ -307,7 +363,7 @@ class Supervisor:
             if self.on_continue is not None:
                 self.on_continue(member)
         elif action != "continue" and self.failure is None:
-            self.failure = f"{member.name} {what} (detected by {by})"
+            self.failure = f"{member.label} {what} (detected by {by})"
             self.failure_is_host = host
 
     def _decide(self, member: Member) -> str:
@@ -315,7 +371,7 @@ class Supervisor:
             return "continue"
         if member.proc is not None and member.proc.poll() == EXIT_LAUNCHER_LOST:
             return "stop the run (host overloaded: a respawn would lose us again)"
-        scripted = self._take(member.name, "restart")
+        scripted = self._take(member.names, "restart")
         if scripted is not None:
             return f"restart in {self.policy.backoff * 2**member.restarts:g} s (scripted)"
         if member.role != "vehicle" or self.epoch_mono is None:
@@ -354,14 +410,20 @@ class Supervisor:
             self.out.flush()
 
     def timeline(self) -> list[dict[str, Any]]:
-        """The fault timeline for summary.json."""
-        return [asdict(e) for e in self.events]
+        """The fault timeline for summary.json (``vehicles`` only for a pack's events)."""
+        out = []
+        for e in self.events:
+            row = asdict(e)
+            if not e.vehicles:
+                del row["vehicles"]
+            out.append(row)
+        return out
 
     # --- scripted faults ([[faults]]) ----------------------------------------------------
 
-    def _take(self, name: str, action: str) -> ScriptedFault | None:
+    def _take(self, names: set[str], action: str) -> ScriptedFault | None:
         for s in self.script:
-            if s.fault.process == name and s.fault.action == action and not s.seen:
+            if s.fault.process in names and s.fault.action == action and not s.seen:
                 s.seen = True
                 return s
         return None
@@ -371,7 +433,7 @@ class Supervisor:
         for s in self.script:
             if s.fault.action != "hang" or s.resumed:
                 continue
-            member = self.members.get(s.fault.process)
+            member = self.member_of(s.fault.process)  # a packed vehicle's: its process
             if member is None or member.proc is None or member.proc.poll() is not None:
                 continue
             if s.stopped_at is None:
@@ -381,7 +443,7 @@ class Supervisor:
             if now - s.stopped_at >= s.fault.hold * self.hang_scale:
                 os.kill(member.proc.pid, signal.SIGCONT)
                 s.resumed = True
-                self.say(f"{member.name} resumed after its scripted hang of {s.fault.hold:g} s")
+                self.say(f"{member.label} resumed after its scripted hang of {s.fault.hold:g} s")
 
     def scripted(self) -> list[dict[str, Any]]:
         """``[[faults]]`` and whether each was seen to happen, for summary.json."""
@@ -393,7 +455,9 @@ class Supervisor:
                 "for": s.fault.hold,
                 "happened": s.seen
                 or any(
-                    e.process == s.fault.process and e.sim_time_s is not None for e in self.events
+                    e.process == self.owner.get(s.fault.process, s.fault.process)
+                    and e.sim_time_s is not None
+                    for e in self.events
                 ),
             }
             for s in self.script

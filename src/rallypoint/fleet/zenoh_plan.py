@@ -11,6 +11,7 @@ the graph (:mod:`rallypoint.fleet.secure_launch`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -70,8 +71,14 @@ class ZenohPlan:
     secure: SecureFleet | None  # the run's CA, credentials and ACL under mTLS
 
 
-def plan_zenoh(res: Resolved, opts: LaunchOptions, fleet: str) -> ZenohPlan:
-    """The launcher's own Zenoh settings and the ones its children get (module docstring)."""
+def plan_zenoh(
+    res: Resolved,
+    opts: LaunchOptions,
+    fleet: str,
+    packs: Mapping[str, Sequence[int]] | None = None,
+) -> ZenohPlan:
+    """The launcher's own Zenoh settings and the ones its children get (module docstring);
+    ``packs``: the pack processes (``--pack``), a certificate each under mTLS."""
     scn = res.scenario
     z = scn.zenoh
     lease = run_lease(scn)
@@ -128,7 +135,7 @@ def plan_zenoh(res: Resolved, opts: LaunchOptions, fleet: str) -> ZenohPlan:
         timeout = scn.security.connect_timeout
         plan.mine = external_router(mine, connect, opts.credentials, bool(opts.spawn), timeout)
     elif security == "mtls":
-        plan.secure = secure = secure_fleet(res, fleet, listen, user_listen)
+        plan.secure = secure = secure_fleet(res, fleet, listen, user_listen, packs)
         plan.seeds = secure.connect
         plan.mine, plan.child = secure.router_settings(mine), secure.child_zenoh(child)
     return plan

@@ -1,5 +1,6 @@
 """Pre-flight checks that need only the maths: T_s, network delay against the delay margin,
-and whether the run is long enough to settle.
+and whether the run is long enough to settle (after the reference's last move, with a
+leader: a rally point that jumps at 60 s of an 88 s run leaves 28 s, not 88).
 
 Each check is a :class:`Check` (ok / warn / FAIL with the numbers); the fleet-level checks
 (memory, processes, ports, run directory) are in :mod:`rallypoint.fleet.preflight`, and both
@@ -27,6 +28,7 @@ from rallypoint.scenario.schema import STALENESS, LinkImpairment
 
 __all__ = [
     "JITTER_WORST",
+    "MARGIN_MAX_N",
     "MIN_TIME_CONSTANTS",
     "NOT_FOR_USER_LAW",
     "QUICK_DELAY_PERIODS",
@@ -39,6 +41,7 @@ __all__ = [
     "duration_check",
     "failed",
     "forced",
+    "last_move_s",
     "margin_function",
     "sample_period_check",
     "settling_estimate",
@@ -116,6 +119,17 @@ def sample_period_check(res: Resolved, limit: float | None = None) -> Check:
 
 
 # --- delay against the delay margin -------------------------------------------------------
+
+
+#: the largest fleet whose delay margin is computed (model.margins.delay_margin_periods)
+MARGIN_MAX_N = 200
+
+
+def _applies(policy: str, controller: Controller) -> bool:
+    """Whether a staleness policy is one the controller can run: ``aligned`` re-pairs the
+    pairwise terms, and the leader term has no pair (a leader-follower scenario with it is
+    refused at load), so it is not listed beside a leader-follower run's own policy."""
+    return not (policy == "aligned" and controller is Controller.LEADER_FOLLOWER)
 
 
 def _worst_delay(link: LinkImpairment) -> float:
@@ -205,7 +219,8 @@ def delay_checks(
         return [user_law_checks(res)[1]]
     own = res.scenario.network.staleness
     if policies is None:
-        policies = (own,) if quick else (own, *(p for p in STALENESS if p != own))
+        others = (p for p in STALENESS if p != own and _applies(p, res.design.controller))
+        policies = (own,) if quick else (own, *others)
     margins = dict(margins or {})
     ts = res.law.sample_period
     worst = worst_delay_s(res)
@@ -237,7 +252,12 @@ def delay_checks(
         margin = margins[policy]
         data["margin_periods"] = margin
         if margin is None:
-            out.append(Check(name, "ok", f"{text}; margin not computed (N > 200)", data))
+            why = (
+                f"N = {res.topology.n} > {MARGIN_MAX_N}"
+                if res.topology.n > MARGIN_MAX_N
+                else f"not defined for {res.design.controller.value}"
+            )
+            out.append(Check(name, "ok", f"{text}; margin not computed ({why})", data))
             continue
         within = need <= margin
         msg = f"{text}, margin {_periods(margin)} ({margin * ts * 1e3:g} ms)"
@@ -255,12 +275,50 @@ def delay_checks(
 # --- duration against settling ------------------------------------------------------------
 
 
+def last_move_s(res: Resolved) -> float:
+    """When the reference last moves within the run: the time of the leader's last step
+    that changes the rally point at or before ``timing.duration`` (0.0 without a leader, or
+    with a rally point that never moves). A live ``rallypoint command`` is not foreseen."""
+    profile = res.profile
+    if profile is None:
+        return 0.0
+    duration = res.scenario.timing.duration
+    last, level = 0.0, profile.steps[0][1]
+    for t, x0 in profile.steps[1:]:
+        if t > duration + 1e-9:
+            break
+        if x0 != level:
+            last, level = t, x0
+    return last
+
+
+def _amplitude(res: Resolved) -> float:
+    """The largest distance the fleet must close: its initial spread, and with a leader the
+    farthest vehicle from the first rally point and the largest jump of the rally point
+    within the run."""
+    x = [float(a) for a in res.initial.x]
+    amp = max(x) - min(x) if x else 0.0
+    profile = res.profile
+    if profile is not None:
+        duration = res.scenario.timing.duration
+        x0 = profile.steps[0][1]
+        amp = max([amp, *(abs(a - x0) for a in x)])
+        for t, level in profile.steps[1:]:
+            if t > duration + 1e-9:
+                break
+            amp = max(amp, abs(level - x0))
+            x0 = level
+    return amp
+
+
 def settling_estimate(res: Resolved) -> dict[str, float] | None:
     """How long the slowest sampled mode takes to settle, or None (no stationary state).
 
     The slowest mode's radius r gives the time constant τ = T_s / −ln r. The run needs
-    ln(initial spread / criteria.spread) time constants for the spread to fall within the
-    criteria, and at least :data:`MIN_TIME_CONSTANTS`.
+    ln(amplitude / criteria.spread) time constants for the spread to fall within the
+    criteria, and at least :data:`MIN_TIME_CONSTANTS`; the amplitude is the initial spread,
+    and with a leader also the farthest vehicle from the first rally point and the largest
+    jump of the rally point (:func:`_amplitude`).
     """
     if res.user_law is not None or res.design.controller is Controller.CONVENTIONAL:
         return None
@@ -270,14 +328,14 @@ def settling_estimate(res: Resolved) -> dict[str, float] | None:
     if not 0.0 < r < 1.0:
         return None
     tau = ts / -math.log(r)
-    x = res.initial.x
-    spread0 = float(x.max() - x.min()) if x.size else 0.0
+    amplitude = _amplitude(res)
     tol = res.scenario.criteria.spread
-    constants = max(MIN_TIME_CONSTANTS, math.log(spread0 / tol) if spread0 > tol else 0.0)
+    constants = max(MIN_TIME_CONSTANTS, math.log(amplitude / tol) if amplitude > tol else 0.0)
     return {
         "slowest_radius": r,
         "time_constant_s": tau,
         "time_constants": constants,
+        "amplitude": amplitude,
         "settling_s": constants * tau + res.scenario.criteria.settle_window,
     }
 
@@ -288,7 +346,9 @@ def _radius(r: float) -> str:
 
 
 def duration_check(res: Resolved) -> Check:
-    """``timing.duration`` against the settling estimate of :func:`settling_estimate`."""
+    """The time the run leaves after the reference's last move (all of ``timing.duration``
+    without one) against the settling estimate of :func:`settling_estimate`: a warning when
+    shorter (the run may end before the fleet is at rest on the last rally point)."""
     if res.user_law is not None:
         return user_law_checks(res)[2]
     duration = res.scenario.timing.duration
@@ -300,14 +360,19 @@ def duration_check(res: Resolved) -> Check:
             f"{duration:g} s; no stationary state to wait for",
             {"duration": duration},
         )
-    data = {"duration": duration, **est}
+    moved = last_move_s(res)
+    left = duration - moved
+    data = {"duration": duration, "last_move_s": moved, "time_after_last_move_s": left, **est}
+    after = f", the rally point last moves at {moved:g} s ({left:g} s before the end)"
     text = (
-        f"timing.duration = {duration:g} s, settling ≈ {est['settling_s']:.3g} s "
-        f"({est['time_constants']:.1f} × τ = {est['time_constant_s']:.3g} s of the slowest "
-        f"sampled mode, |z| = {_radius(est['slowest_radius'])})"
+        f"timing.duration = {duration:g} s{after if moved > 0 else ''}, settling ≈ "
+        f"{est['settling_s']:.3g} s ({est['time_constants']:.1f} × τ = "
+        f"{est['time_constant_s']:.3g} s of the slowest sampled mode, "
+        f"|z| = {_radius(est['slowest_radius'])})"
     )
-    if duration < est["settling_s"]:
-        return Check("duration", "warn", text + ": too short to settle", data)
+    if left < est["settling_s"]:
+        why = " after the rally point's last move" if moved > 0 else ""
+        return Check("duration", "warn", f"{text}: too short to settle{why}", data)
     return Check("duration", "ok", text, data)
 
 

@@ -409,8 +409,10 @@ def render_design(rep: dict[str, Any]) -> str:
         lines.append("  delay       margin not computed (N > 200 or conventional)")
     else:
         ms = dm * rep["sample_period"] * 1e3
-        others = ", ".join(
-            f"{p} {m}" for p, m in (rep.get("delay_margins") or {}).items() if p != "hold"
+        others = ", ".join(  # a policy the controller cannot run has no margin: left out
+            f"{p} {m}"
+            for p, m in (rep.get("delay_margins") or {}).items()
+            if p != "hold" and m is not None
         )
         lines.append(
             f"  delay       margin {dm} periods ({ms:g} ms) of neighbour-estimate age (hold-last)"

@@ -75,6 +75,7 @@ class LeaderNode:
             start = await part.wait_start(timeout=120.0)
             if run.clock == "lockstep":
                 put(ReferenceMsg(k=0, t=0.0, x0=self.x0(0)))
+                sent = 0  # the newest stamp published
                 while not part.stopped.is_set():
                     try:
                         k = await asyncio.wait_for(self._tick.get(), run.lockstep_resend_s)
@@ -83,6 +84,12 @@ class LeaderNode:
                         continue
                     if k >= run.steps:
                         break
+                    if k + 1 <= sent:
+                        # a truth heard again (re-sent on a quiet fleet): reference k+1 is
+                        # out already, and computed now it could differ (a command came
+                        # since): one stamp, one value, or the receivers count a conflict
+                        continue
+                    sent = k + 1
                     script.check(k + 1)
                     put(ReferenceMsg(k=k + 1, t=(k + 1) * ts, x0=self.x0(k + 1)))
             else:

@@ -1,4 +1,5 @@
-"""A vehicle's health report: loop timing, per-link counters, rejects per key, memory.
+"""A vehicle's health report: loop timing, per-link counters, rejects and conflicts per key,
+memory.
 
 Built from a :class:`~rallypoint.runtime.vehicle_node.VehicleNode`'s state with its lock
 held, periodically (the recent past) and once at the end (the whole run).
@@ -23,10 +24,21 @@ from rallypoint.wire.messages import MAX_EXTRA_KEY, HealthMsg, LinkHealth
 if TYPE_CHECKING:
     from rallypoint.runtime.vehicle_node import VehicleNode
 
-__all__ = ["HEALTH_WINDOW", "SENSOR", "vehicle_health"]
+__all__ = ["HEALTH_WINDOW", "SENSOR", "source_key", "vehicle_health"]
 
 SENSOR = 0  # the mailbox's source id of the sensor (vehicle_node.SENSOR)
+LEADER = -1  # the mailbox's source id of the leader's reference (vehicle_node.LEADER)
 HEALTH_WINDOW = 250  # steps the periodic health percentiles cover
+
+
+def source_key(vehicle: int, source: int) -> str:
+    """The key (relative to the fleet, as ``rejected:<key>`` names it) that input ``source``
+    of ``vehicle`` arrives on: its sensor, neighbour j's estimate, the leader's reference."""
+    if source == SENSOR:
+        return f"vehicle/{vehicle}/sensor"
+    if source == LEADER:
+        return "leader/reference"
+    return f"vehicle/{source}/estimate"
 
 
 def _pct(values: deque[float], q: float, recent: int | None = None) -> float:
@@ -61,6 +73,13 @@ def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
             )
         )
     sc = self.box.counters(SENSOR)
+    # Two different payloads for one stamp of one key (a second sender): per input key.
+    # Realtime counts them in the mailbox, lockstep in the input's link.
+    conflicts = {
+        source_key(self.spec.id, src): self.box.counters(src).conflicts
+        + (self.links[src].conflicts if src in self.links else 0)
+        for src in self.sources
+    }
     rejects = self._part.rejects.total if self._part is not None else 0
     extra: dict[str, float | int] = {
         "final": int(final),
@@ -80,8 +99,8 @@ def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
         "window_steps": _window(self.ages.values(), recent),
         **self.seat.counters(),
         "resent": self._part.resent if self._part is not None else 0,
-        "conflicts": sum(self.box.counters(s).conflicts for s in self.sources)
-        + sum(link.conflicts for link in self.links.values()),
+        "handler_errors": self._part.handler_errors if self._part is not None else 0,
+        "conflicts": sum(conflicts.values()),
         "skipped_steps": self.skipped_steps,
         "first_step": self.first_step,
         **{f"dropped_since:{j}": k for j, k in self.dropped.items()},
@@ -91,6 +110,9 @@ def vehicle_health(self: VehicleNode, *, final: bool) -> HealthMsg:
     for key, n in (self._part.rejects_by_key() if self._part is not None else {}).items():
         name = f"rejected:{key}"[:MAX_EXTRA_KEY]
         extra[name] = int(extra.get(name, 0)) + n
+    for key, n in conflicts.items():
+        if n:
+            extra[f"conflicts:{key}"[:MAX_EXTRA_KEY]] = n
     for src, imp in self.imp.items():
         name = "sensor" if src == SENSOR else f"{src}->{self.spec.id}"
         for key, val in imp.counters.as_dict().items():

@@ -425,21 +425,29 @@ class VehicleNode:
                     self.skipped_steps = 0
                 self._advance()
             ok = True
-            if run.clock == "lockstep":
-                watch = lockstep_watch(
-                    part, self._finished, lambda: -1 if self.next_k is None else self.next_k
-                )
-                ok = await first_done(watch, self._finished.wait(), part.stopped.wait())
-            else:
-                while not (self._finished.is_set() or part.stopped.is_set()):
-                    await first_done(
-                        self._finished.wait(),
-                        part.stopped.wait(),
-                        asyncio.sleep(HEALTH_EVERY_S),
+            try:
+                if run.clock == "lockstep":
+                    watch = lockstep_watch(
+                        part, self._finished, lambda: -1 if self.next_k is None else self.next_k
                     )
-                    with part.lock:
-                        self._check_overdue()
-                        put_health(vehicle_health(self, final=False))
+                    ok = await first_done(watch, self._finished.wait(), part.stopped.wait())
+                else:
+                    while not (self._finished.is_set() or part.stopped.is_set()):
+                        await first_done(
+                            self._finished.wait(),
+                            part.stopped.wait(),
+                            asyncio.sleep(HEALTH_EVERY_S),
+                        )
+                        with part.lock:
+                            self._check_overdue()
+                            put_health(vehicle_health(self, final=False))
+            except asyncio.CancelledError:
+                # Stopped before the end (the launcher, a signal): the counts still go out,
+                # a stalled fleet's conflicts and rejects among them (summary.json).
+                with part.lock:
+                    put_health(vehicle_health(self, final=True))
+                await asyncio.sleep(0.2)
+                raise
             ok = ok and self.seat.failure is None
             with part.lock:
                 self.next_k = run.steps if self.next_k is None else self.next_k

@@ -25,6 +25,7 @@ from rallypoint.scenario.law_section import (
     parse_controller,
     parse_law,
 )
+from rallypoint.scenario.processes import parse_processes
 from rallypoint.scenario.schema import Scenario
 from rallypoint.scenario.sections import (
     parse_criteria,
@@ -64,6 +65,7 @@ _TOP = (
     "faults",
     "security",
     "law",
+    "processes",
 )
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -186,6 +188,7 @@ def _build(
         clock=timing.clock,
     )
     security = parse_security(top)
+    processes = parse_processes(top, graph.n)
     top.done()
     if law_ref is not None:  # load and build it now: a bad law fails before anything runs
         build_user_law(source, law_ref, law_params)
@@ -210,6 +213,7 @@ def _build(
         supervision=supervision,
         faults=faults,
         security=security,
+        processes=processes,
         law_ref=law_ref,
         law_params=law_params,
     )
@@ -277,6 +281,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         rerun=asdict(s.rerun),
         supervision=asdict(s.supervision),
         security=asdict(s.security),
+        processes=asdict(s.processes),
     )
     if s.faults:
         out["faults"] = [

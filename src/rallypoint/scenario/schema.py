@@ -40,6 +40,7 @@ __all__ = [
     "NetworkSpec",
     "Outage",
     "ProcessFault",
+    "ProcessesSpec",
     "RerunSpec",
     "Scenario",
     "SecuritySpec",
@@ -283,6 +284,18 @@ class SupervisionSpec:
 
 
 @dataclass(frozen=True)
+class ProcessesSpec:
+    """``[processes]``: how the vehicles are spread over OS processes (scenario/processes.py).
+
+    ``vehicles_per_process`` K: vehicles 1..K run in the first process, K+1..2K in the
+    next, …, each pack on one Zenoh session (docs/runtime.md, "Hosts"); 1 is a process per
+    vehicle.
+    """
+
+    vehicles_per_process: int = 1
+
+
+@dataclass(frozen=True)
 class SecuritySpec:
     """``[security]``: who may join the fleet's Zenoh network (docs/runtime.md, "Security").
 
@@ -327,6 +340,7 @@ class Scenario:
     supervision: SupervisionSpec = field(default_factory=lambda: SupervisionSpec())
     faults: tuple[ProcessFault, ...] = ()
     security: SecuritySpec = field(default_factory=lambda: SecuritySpec())
+    processes: ProcessesSpec = field(default_factory=lambda: ProcessesSpec())
     law_ref: str | None = None
     law_params: dict[str, Any] = field(default_factory=dict, hash=False)
 
