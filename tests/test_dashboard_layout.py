@@ -85,7 +85,7 @@ def test_simulate_writes_reference_rrd_unless_told_not_to(tmp_path: Path) -> Non
     for out, extra in (("a", []), ("b", ["--no-rerun"])):
         # 2 s is too short to converge: exit 1, but the outputs are written
         proc = subprocess.run([*base, "--out", str(tmp_path / out), *extra], capture_output=True)
-        assert proc.returncode in (0, 1), proc.stderr
+        assert proc.returncode == 1, proc.stderr
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["recording"] == "reference.rrd"
     rec = Recording(tmp_path / "a" / "reference.rrd")

@@ -55,6 +55,7 @@ from rallypoint.sweep.margin import FixedMargin, Margin
 from rallypoint.sweep.outputs import HEATMAP_FILES, heatmap_files, write_heatmaps
 from rallypoint.sweep.results import CSV_COLUMNS, RunOutcome, aggregate, record_from_outcome
 from rallypoint.sweep.run import UpRunner
+from rallypoint.sweep.stop_figure import STOP_FIGURE
 
 REPO = Path(__file__).resolve().parents[1]
 LEADERLESS = REPO / "configs" / "paper-leaderless.toml"
@@ -129,6 +130,8 @@ def test_format_delay_round_trips() -> None:
         ["--staleness", "hold,bogus"],
         ["--staleness", "hold,hold"],
         ["--staleness", ""],
+        ["--stop-samples", "-1"],
+        ["--stop-samples", "many"],
     ],
 )
 def test_bad_flags_one_line_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
@@ -880,12 +883,27 @@ def test_real_sweep_2x2(tmp_path: Path) -> None:
             assert abs(measured - p) <= 5 * math.sqrt(p * (1 - p) / n), r
         # Lockstep delays are whole periods: the configured one, to within a period.
         assert abs(float(r["mean_delay_s"]) - float(r["delay_s"])) <= T_S + 1e-9, r
-    for name in ("sweep.json", *HEATMAP_FILES):
+        # Issue 24: the 30 % cells are predicted; a lockstep run ends exactly where the
+        # model's run of its seed does, and is judged against the cell's 90 % interval.
+        if p == 0:
+            assert r["predicted_stop_p05"] == r["stop_in_interval"] == "", r
+        else:
+            reached, same = float(r["reached_agreement"]), float(r["model_stop_same_seed"])
+            assert abs(reached - same) <= 1e-9, r
+            lo, hi = float(r["predicted_stop_p05"]), float(r["predicted_stop_p95"])
+            assert lo < float(r["predicted_stop_mean"]) < hi, r
+            assert r["stop_in_interval"] == ("true" if lo <= reached <= hi else "false"), r
+        # 8 s is shorter than settling (22 s; longer under 50 ms): said so, not "not converged"
+        assert r["status"] == "not settled in time", r
+        assert "settling under this delay" in r["status_reason"], r
+    for name in ("sweep.json", STOP_FIGURE, *HEATMAP_FILES):
         assert (out / name).is_file(), name
-    for name in HEATMAP_FILES:
+    for name in (STOP_FIGURE, *HEATMAP_FILES):
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["complete"] is True and len(doc["cells"]) == 4
+    assert doc["calibration"]["runs"] == 2 and doc["stop_prediction"]["cells_predicted"] == 2
+    assert "stop calibration:" in proc.stdout
     assert isinstance(doc["delay_margin_periods"], int)
     assert doc["delay_margin_s"] == pytest.approx(doc["delay_margin_periods"] * T_S)
     fleets = {json.loads(p.read_text())["fleet"] for p in out.glob("runs/*/*/summary.json")}

@@ -6,6 +6,11 @@ Every (loss, delay, seed) is a real fleet: ``rallypoint up`` in a subprocess wit
 over seeds and the predicted delay margin of ``rallypoint design``) and three heatmaps.
 ``--staleness hold,predict,aligned`` makes the policy an axis too (every run gets
 ``--staleness P``): three heatmaps per policy, each with that policy's own margin.
+Before the first run, every cell whose impairment is random gets its stop point's predicted
+distribution (``--stop-samples`` lockstep runs of the model, sweep/prediction.py); each run
+is judged against its cell's 90 % interval, ``stop_calibration.png`` draws them, and the
+calibration (the share of runs inside) is printed and in sweep.json. A run that did not
+converge says whether it diverged, did not settle in time, or neither.
 Exit 0 when the grid completed (whether or not every cell converged), 1 on Ctrl-C (the
 finished runs are kept), 2 for bad input.
 """
@@ -38,7 +43,10 @@ from rallypoint.sweep.grid import (
 from rallypoint.sweep.loop import SweepResult, run_sweep
 from rallypoint.sweep.margin import DesignProbe
 from rallypoint.sweep.outputs import write_heatmaps
+from rallypoint.sweep.prediction import PREDICTION_SAMPLES, SweepModel
+from rallypoint.sweep.results import calibration
 from rallypoint.sweep.run import UpRunner
+from rallypoint.sweep.stop_figure import write_stop_figure
 
 __all__ = ["CHILD_ENV", "DEFAULT_DELAY", "DEFAULT_LOSS", "add_parser", "run"]
 
@@ -66,6 +74,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
     if val < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return val
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if val < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
     return val
 
 
@@ -132,6 +150,13 @@ def add_parser(sub: Any) -> None:
         default=600.0,
         help="wall seconds before one run is stopped and counted as failed (default 600)",
     )
+    p.add_argument(
+        "--stop-samples",
+        type=_nonnegative_int,
+        default=PREDICTION_SAMPLES,
+        help="lockstep runs of the model per random cell for the predicted stop distribution "
+        f"(default {PREDICTION_SAMPLES}; 0: no prediction)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true", help="run even if a pre-flight check FAILs")
     p.set_defaults(run=run)
@@ -159,7 +184,7 @@ def _table(result: SweepResult, swept: bool) -> str:
     head = f"{'policy':>8} " if swept else ""
     lines = [
         f"{head}{'loss':>6} {'delay':>8} {'conv':>6} {'settling s':>10} {'spread':>9} "
-        f"{'|stop err|':>10} {'meas. loss':>10} {'meas. delay':>11}"
+        f"{'|stop err|':>10} {'meas. loss':>10} {'meas. delay':>11} {'in 90 %':>9}"
     ]
 
     def f(x: float | None, fmt: str) -> str:
@@ -168,12 +193,14 @@ def _table(result: SweepResult, swept: bool) -> str:
     for c in result.cells:
         if not c.runs:
             continue
+        inside = f"{c.stop_inside}/{c.stop_judged}" if c.stop_judged else "-"
+        why = f"  {c.status_reason}" if c.status_reason else ""
         lines.append(
             (f"{c.staleness:>8} " if swept else "")
             + f"{c.loss:>6g} {format_delay(c.delay_s):>8} {f'{c.converged}/{c.runs}':>6} "
             f"{f(c.settling_time_mean, '.2f'):>10} {f(c.final_spread_mean, '.2e'):>9} "
             f"{f(c.stop_error_abs_mean, '.2e'):>10} {f(c.measured_loss_mean, '.4f'):>10} "
-            f"{f(c.mean_delay_s_mean, '.4f'):>11}"
+            f"{f(c.mean_delay_s_mean, '.4f'):>11} {inside:>9}{why}"
         )
     return "\n".join(lines)
 
@@ -228,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
         f"{args.clock}, {args.jobs} at once, into {out}",
         file=sys.stderr,
     )
+    model = SweepModel(str(args.config), meta, samples=args.stop_samples)
     with _sigterm_as_interrupt():
         probe = DesignProbe(str(args.config), out, env={**os.environ, **env})
         result = run_sweep(
@@ -236,8 +264,12 @@ def run(args: argparse.Namespace) -> int:
             out,
             margin_source=probe,
             progress=None if args.quiet else sys.stderr,
+            model=model,
         )
         pngs = write_heatmaps(out, meta, result.cells, result.margin)
+        stop_png = write_stop_figure(out, meta, result.records, model)
+        if stop_png is not None:
+            pngs.append(stop_png)
     if result.abort_error is not None:
         print(f"rallypoint sweep: error: {result.abort_error}", file=sys.stderr)
         return 2
@@ -251,6 +283,13 @@ def run(args: argparse.Namespace) -> int:
             )
         elif own is not None and own.error:
             print(f"predicted delay margin ({policy}): unknown ({own.error})")
+    if model.distributions():
+        for policy in meta.policy_axis if meta.policies is not None else []:
+            print(f"stop calibration ({policy}): {calibration(result.records, policy).line()}")
+        print(
+            f"stop calibration: {calibration(result.records).line()}; predicted from "
+            f"{model.samples} lockstep runs per random cell in {model.seconds:.1f} s"
+        )
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, " + ", ".join(p.name for p in pngs))
     if result.interrupted:
         print(

@@ -1,27 +1,63 @@
-"""What the dashboard shows about a scenario besides the live data: graph, frame, design."""
+"""What the dashboard shows about a scenario besides the live data: graph, frame, design,
+and the predicted stop point with, under random faults, its predicted 90 % interval."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from rallypoint.model.design import Controller
+from rallypoint.model.errors import RallypointError
 from rallypoint.model.reference import SimResult
+from rallypoint.report.stop_report import stop_distributions
 from rallypoint.scenario.reference_run import reference_run
 from rallypoint.scenario.resolve import Resolved
 
-__all__ = ["dashboard_facts"]
+__all__ = ["INTERVAL_SAMPLES", "dashboard_facts", "stop_interval"]
+
+INTERVAL_SAMPLES = 100
+"""Lockstep runs of the model for the stop interval when no design report brings one."""
+
+
+def stop_interval(
+    res: Resolved, report: dict[str, Any] | None = None, *, samples: int = INTERVAL_SAMPLES
+) -> dict[str, Any] | None:
+    """The stop point's predicted distribution under the scenario's random faults, for the
+    scenario's own staleness policy (``StopDistribution.as_dict()``: ``p05``, ``p95``, ...),
+    or None (no random faults, no stop point, or a distribution that is not finite).
+
+    From the design report when it carries one (``predicted_stop_distribution``: the
+    launcher computes it for every run anyway); otherwise :func:`stop_distributions` with
+    ``samples`` lockstep runs (run seeds from the scenario's seed on).
+    """
+    if report is not None and "predicted_stop_distribution" in report:
+        found = report["predicted_stop_distribution"]
+    else:
+        own = res.scenario.network.staleness
+        try:
+            dists = stop_distributions(res, samples=samples, policies=(own,))
+        except (RallypointError, ValueError, FloatingPointError):
+            dists = None
+        found = dists[own].as_dict() if dists else None
+    if not isinstance(found, dict):
+        return None
+    p05, p95 = found.get("p05"), found.get("p95")
+    ok = all(isinstance(v, int | float) and math.isfinite(v) for v in (p05, p95))
+    return found if ok else None
 
 
 def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict[str, Any]:
     """The display facts of a scenario (the fields of :class:`DashboardBrief` after run info).
 
     ``report`` is the launcher's design report, if computed; it adds the sampled stability
-    and delay margins to the design facts. A user law (``res.user_law`` set) has no paper
-    gains: the facts name the law, its reference, shares and parameters (and what its
-    ``design`` hook said, from ``report``), and its stop point is its own ``predict``'s
-    (None, shown as "no prediction", without one).
+    and delay margins to the design facts, and brings the stop point's predicted
+    distribution under random faults (:func:`stop_interval`, computed here without it):
+    ``stop_interval`` [p05, p95], which the road frame also holds. A user law
+    (``res.user_law`` set) has no paper gains: the facts name the law, its reference,
+    shares and parameters (and what its ``design`` hook said, from ``report``), and its
+    stop point is its own ``predict``'s (None, shown as "no prediction", without one).
     """
     topo, des = res.topology, res.design
     user = getattr(res, "user_law", None) is not None
@@ -36,6 +72,9 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
         predicted = None
     if res.profile is not None:
         xs += [float(x) for _, x in res.profile.steps]
+    dist = stop_interval(res, report) if predicted is not None else None
+    interval = [float(dist["p05"]), float(dist["p95"])] if dist is not None else None
+    xs += interval or []
     xs += _envelope(res)
     lo, hi = min(xs), max(xs)
     if hi - lo < 1e-9:
@@ -62,6 +101,12 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
             value = report.get(key)
             if value is not None:
                 design[key.replace("_", " ")] = value
+    if dist is not None and interval is not None:
+        design["stop point, 90 % interval"] = (
+            f"[{interval[0]:.6g}, {interval[1]:.6g}] under the configured random faults "
+            f"({dist.get('policy')}, mean {float(dist['mean']):.6g}, "
+            f"{dist.get('samples')} lockstep runs)"
+        )
     return {
         "edges": [(i + 1, j + 1, float(w)) for i, j, w in topo.edges],
         "absolute": [i + 1 for i, b in enumerate(topo.b) if b > 0],
@@ -70,6 +115,7 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
         "predicted_stop": predicted,
         "x_range": [lo, hi],
         "design": design,
+        "stop_interval": interval,
     }
 
 

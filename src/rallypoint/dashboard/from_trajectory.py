@@ -46,6 +46,9 @@ def facts_of(res: Resolved, *, live: bool = False) -> LayoutFacts:
         x_range=(f["x_range"][0], f["x_range"][1]),
         title=res.scenario.name,
         design=f["design"],
+        stop_interval=(f["stop_interval"][0], f["stop_interval"][1])
+        if f["stop_interval"] is not None
+        else None,
     )
 
 

@@ -111,7 +111,15 @@ def facts_from_brief(spec: DashboardBrief) -> LayoutFacts:
         x_range=(spec.x_range[0], spec.x_range[1]) if spec.x_range else None,
         title=spec.title,
         design=dict(spec.design),
+        stop_interval=_interval(spec.stop_interval),
     )
+
+
+def _interval(value: list[float] | None) -> tuple[float, float] | None:
+    """A brief's [p05, p95] as the layout's pair (None: none, or not a pair)."""
+    if value is None or len(value) != 2:
+        return None
+    return float(value[0]), float(value[1])
 
 
 class DashboardIngest:

@@ -63,6 +63,7 @@ __all__ = [
     "ROAD_RALLY",
     "ROAD_RULER",
     "ROAD_STOP",
+    "ROAD_STOP_BAND",
     "ROAD_STOP_LABEL",
     "ROAD_TOP_ROW",
     "ROAD_VEHICLES",
@@ -71,6 +72,8 @@ __all__ = [
     "SPREAD",
     "STEP",
     "STOP",
+    "STOP_BAND",
+    "STOP_BAND_COLOR",
     "STOP_COLOR",
     "STOP_ROW",
     "UNKNOWN",
@@ -109,6 +112,7 @@ ROAD_LABELS = "/road/labels"  # Points2D ×N, invisible anchors above the vehicl
 ROAD_GRID = "/road/grid"  # LineStrips2D, static: a faint vertical line at every ruler value
 ROAD_RULER = "/road/ruler"  # Points2D, static: the ruler's values under the last lane
 ROAD_STOP_LABEL = "/road/stop_label"  # Points2D, static: the stop point's value under its line
+ROAD_STOP_BAND = "/road/stop_interval"  # LineStrips2D, static: p05 and p95 of the stop point
 
 POS_TRUE = "/vehicles/position/true"
 POS_EST = "/vehicles/position/estimate"
@@ -120,6 +124,7 @@ CONTROL = "/vehicles/control"  # u_i
 
 RALLY = "/reference/rally_point"  # x_0[k] (leader-follower)
 STOP = "/reference/stop_point"  # predicted stop point, drawn dashed
+STOP_BAND = "/reference/stop_interval"  # Scalars ×2: p05, p95 of the stop under random faults
 
 SPREAD = "/fleet/spread"  # max x - min x
 MAX_SPEED = "/fleet/max_speed"  # max |v|
@@ -179,6 +184,7 @@ BAD = (229, 57, 53, 255)
 UNKNOWN = (150, 150, 150, 160)
 DONE_COLOR = (120, 144, 156, 255)
 STOP_COLOR = (255, 255, 255, 200)
+STOP_BAND_COLOR = (100, 181, 246, 230)
 RALLY_COLOR = (255, 213, 79, 255)
 LABEL_INK = (235, 235, 235, 255)
 
@@ -218,7 +224,9 @@ class LayoutFacts:
     """Everything the layout needs, none of it the truth (no initial states, no amplitudes).
 
     ``edges`` are undirected 1-based pairs; ``x_range`` frames the road view (the launcher
-    derives it from the scenario); ``design`` is a flat map of design facts shown as text.
+    derives it from the scenario); ``design`` is a flat map of design facts shown as text;
+    ``stop_interval`` (p05, p95) is the stop point's predicted 90 % interval under the
+    scenario's random faults (None without them), drawn beside the stop point.
     """
 
     n: int
@@ -234,6 +242,7 @@ class LayoutFacts:
     x_range: tuple[float, float] | None = None
     title: str = "rallypoint"
     design: dict[str, Any] = field(default_factory=dict)
+    stop_interval: tuple[float, float] | None = None
 
     @property
     def links(self) -> tuple[tuple[int, int], ...]:
@@ -286,6 +295,8 @@ def entity_paths(facts: LayoutFacts, *, live: bool = True) -> list[str]:
         paths += [RALLY, ROAD_RALLY]
     if facts.predicted_stop is not None:
         paths += [STOP, ROAD_STOP, ROAD_STOP_LABEL]
+        if facts.stop_interval is not None:
+            paths += [STOP_BAND, ROAD_STOP_BAND]
     if live:
         paths += [*NETWORK_SERIES, PHYSICS_MISSES, *DASHBOARD_SERIES]
         paths += [
@@ -337,6 +348,9 @@ def design_markdown(facts: LayoutFacts) -> str:
         "sample period": f"{facts.sample_period * 1e3:g} ms",
         "predicted stop point": stop_text(facts),
     }
+    if facts.stop_interval is not None and "stop point, 90 % interval" not in facts.design:
+        lo, hi = facts.stop_interval
+        base["stop point, 90 % interval"] = f"[{lo:.6g}, {hi:.6g}]"
     for key, value in {**base, **facts.design}.items():
         shown = f"{value:.6g}" if isinstance(value, float) else str(value)
         lines.append(f"| {key} | {shown} |")
@@ -377,6 +391,9 @@ def log_static(rec: rr.RecordingStream, facts: LayoutFacts, *, live: bool = True
             ),
             static=True,
         )
+        if facts.stop_interval is not None:
+            band = np.array([STOP_BAND_COLOR] * 2, dtype=np.uint8)
+            _series(rec, STOP_BAND, ["stop point, 5 %", "stop point, 95 %"], band, 1.0)
     if live:
         links = [f"{s}→{d}" for s, d in facts.links]
         lc = vehicle_colors(max(len(links), 1))[: len(links)]
@@ -435,15 +452,18 @@ def blueprint(facts: LayoutFacts, *, live: bool = True) -> rrb.Blueprint:
         )
     road = rrb.Spatial2DView(
         origin=ROAD,
-        name="Road: vehicles (•) and estimates (·) along x, links by health, stop point (┆)",
+        name="Road: vehicles (•) and estimates (·) along x, links by health, stop point (┆)"
+        + (" and its 90 % interval (│ │)" if facts.stop_interval is not None else ""),
         visual_bounds=bounds,
         background=(18, 20, 24, 255),
     )
     pos_contents = [f"{POS_TRUE}", f"{POS_EST}", STOP] + ([RALLY] if facts.has_leader else [])
+    band = facts.stop_interval is not None and facts.predicted_stop is not None
     position = rrb.TimeSeriesView(
         origin="/",
-        contents=pos_contents,
-        name="Position x (true ━, estimate ─, stop point ┈)",
+        contents=pos_contents + ([STOP_BAND] if band else []),
+        name="Position x (true ━, estimate ─, stop point ┈"
+        + (", its 90 % interval ─)" if band else ")"),
         plot_legend=legend,
     )
     velocity = rrb.TimeSeriesView(

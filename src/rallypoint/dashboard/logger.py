@@ -116,6 +116,11 @@ class DashboardLogger:
         # the stop point is marked every so many steps: dots that read as a dashed line
         span = facts.steps if facts.steps > 0 else round(60.0 / self.ts)
         self._stop_every = max(1, span // 120)
+        self._band = (
+            np.asarray(facts.stop_interval, dtype=np.float64).reshape(1, 2)
+            if facts.stop_interval is not None
+            else None
+        )
 
     # --- set-up ---------------------------------------------------------------------------
 
@@ -201,6 +206,8 @@ class DashboardLogger:
             marks = k[k % self._stop_every == 0]
             if marks.size:
                 self._add(layout.STOP, marks, np.full((marks.size, 1), self.facts.predicted_stop))
+                if self._band is not None:  # p05, p95: one two-instance row per mark
+                    self._add(layout.STOP_BAND, marks, np.tile(self._band, (marks.size, 1)))
         est = self._est
         for j, kk in enumerate(k.tolist()):
             self._truth[kk] = (X[j], V[j], D[j])

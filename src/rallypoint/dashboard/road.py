@@ -6,6 +6,9 @@ last lane. Labels are drawn centred on their point, so a vehicle's number sits o
 invisible anchor a little above the vehicle (``layout.LABEL_LIFT`` lanes), never on the point or
 its estimate. Rows below the last lane (``layout.RULER_ROW``, ``STOP_ROW``, in lane
 spacings): the ruler's values, then the predicted stop point's value under its line.
+Under random faults the stop point's predicted 90 % interval is two thin solid lines at
+its 5 % and 95 % points beside the dashed stop line (one static entity, whatever N is),
+and the stop point's label gives the interval too.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from numpy.typing import NDArray
 from rallypoint.dashboard import layout
 from rallypoint.dashboard.layout import LayoutFacts
 
-__all__ = ["log_road_static", "nice_ticks"]
+__all__ = ["interval_text", "log_road_static", "nice_ticks"]
 
 GRID_COLOR = (255, 255, 255, 22)
 RULER_COLOR = (225, 225, 225, 255)
@@ -43,6 +46,14 @@ def nice_ticks(lo: float, hi: float, target: int = 12) -> NDArray[np.float64]:
 
 def _label(value: float) -> str:
     return f"{value:g}"
+
+
+def interval_text(lo: float, hi: float) -> str:
+    """``[40.051, 40.333]``: enough decimals that the interval's width shows two digits."""
+    width = hi - lo
+    decimals = 2 - math.floor(math.log10(width)) if width > 0 and math.isfinite(width) else 4
+    decimals = min(max(decimals, 0), 9)
+    return f"[{lo:.{decimals}f}, {hi:.{decimals}f}]"
 
 
 def log_road_static(rec: rr.RecordingStream, facts: LayoutFacts) -> None:
@@ -102,11 +113,27 @@ def log_road_static(rec: rr.RecordingStream, facts: LayoutFacts) -> None:
             ),
             static=True,
         )
+        label = f"stop point {stop:.4g}"
+        if facts.stop_interval is not None:
+            lo_x, hi_x = facts.stop_interval
+            rec.log(
+                layout.ROAD_STOP_BAND,
+                rr.LineStrips2D(
+                    [np.array([[x, top], [x, last + 0.35 * s]]) for x in (lo_x, hi_x)],
+                    colors=[layout.STOP_BAND_COLOR],
+                    radii=rr.Radius.ui_points(0.75),
+                    labels=["stop point, 5 %", "stop point, 95 %"],
+                    show_labels=False,
+                    draw_order=0.9,
+                ),
+                static=True,
+            )
+            label += f", 90 % in {interval_text(lo_x, hi_x)}"
         rec.log(
             layout.ROAD_STOP_LABEL,
             rr.Points2D(
                 [[stop, last + layout.STOP_ROW * s]],
-                labels=[f"stop point {stop:.4g}"],
+                labels=[label],
                 colors=[layout.STOP_COLOR],
                 radii=rr.Radius.ui_points(0.0),
                 show_labels=True,

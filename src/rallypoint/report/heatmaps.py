@@ -10,6 +10,12 @@ the largest (or below the smallest) swept delay is not drawn as a line at all, s
 place on the axis would claim a value it does not have; an arrow off the edge of the grid
 and a sentence under it (gid ``"delay-margin"`` too) give its value instead.
 
+The margin's caption under the grid (the legend of the line, or that sentence) is broken
+into lines at its clauses and centred on the figure, not on the axes (which the colourbar
+pushes left); should a line still be wider than the figure (a 1 × 1 or 2 × 2 grid is only
+six inches wide), its font shrinks until it fits (:func:`caption_artists` are the captions;
+the tests check that every text of the figure lies inside it).
+
 Only the object-oriented matplotlib API is used (``Figure`` + ``FigureCanvasAgg``).
 """
 
@@ -26,11 +32,15 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Colormap, LogNorm, Normalize
 from matplotlib.figure import Figure
+from matplotlib.legend import Legend
+from matplotlib.text import Text
+from matplotlib.transforms import blended_transform_factory
 from numpy.typing import NDArray
 
 __all__ = [
     "MARGIN_GID",
     "HeatmapSpec",
+    "caption_artists",
     "colorbar_label",
     "delay_label",
     "margin_position",
@@ -43,6 +53,9 @@ MARGIN_GID = "delay-margin"
 MARGIN_COLOR = "crimson"
 DPI = 110
 _LOG_FLOOR = 1e-16
+CAPTION_SIZE = 9
+#: the smallest font a caption shrinks to so that it fits the figure's width
+MIN_CAPTION_SIZE = 6
 
 FloatGrid = NDArray[np.float64]
 
@@ -165,7 +178,6 @@ def _draw_margin(
             color=MARGIN_COLOR,
             linestyle="--",
             linewidth=2.0,
-            label=label + ", interpolated between the swept delays",
         )
         line.set_gid(MARGIN_GID)
         ax.text(
@@ -179,7 +191,18 @@ def _draw_margin(
             color=MARGIN_COLOR,
             bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "edgecolor": "none"},
         )
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False, fontsize=9)
+        # Under the grid, centred on the figure: one line for the margin, one for "where".
+        line.set_label(label + ",\ninterpolated between the swept delays")
+        fig = ax.get_figure()
+        assert isinstance(fig, Figure)
+        legend = ax.legend(
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.16),
+            bbox_transform=blended_transform_factory(fig.transFigure, ax.transAxes),
+            frameon=False,
+            fontsize=CAPTION_SIZE,
+        )
+        legend.set_gid(MARGIN_GID)
         return
     above = side > 0
     if above:
@@ -214,14 +237,16 @@ def _draw_margin(
         color=MARGIN_COLOR,
         annotation_clip=False,
     )
+    fig = ax.get_figure()
+    assert isinstance(fig, Figure)
     msg = ax.text(
         0.5,
         -0.2,
-        f"{'↑' if above else '↓'} {label}: beyond the grid, {where};\n{verdict}",
-        transform=ax.transAxes,
+        f"{'↑' if above else '↓'} {label}:\nbeyond the grid, {where};\n{verdict}",
+        transform=blended_transform_factory(fig.transFigure, ax.transAxes),
         ha="center",
         va="top",
-        fontsize=9,
+        fontsize=CAPTION_SIZE,
         color=MARGIN_COLOR,
     )
     msg.set_gid(MARGIN_GID)
@@ -279,7 +304,36 @@ def plot_heatmap(
         spec.title + (f"\n{subtitle}" if subtitle else ""), fontsize=11, pad=22 if lifted else 6
     )
     fig.tight_layout()
+    if _fit_captions(fig):
+        fig.tight_layout()
     return fig
+
+
+def caption_artists(fig: Figure) -> list[Text | Legend]:
+    """The margin's captions under the grid: the line's legend or the off-grid sentence."""
+    found: list[Text | Legend] = []
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        if legend is not None and legend.get_gid() == MARGIN_GID:
+            found.append(legend)
+        found += [t for t in ax.texts if t.get_gid() == MARGIN_GID]
+    return found
+
+
+def _fit_captions(fig: Figure) -> bool:
+    """Shrink every caption wider than the figure until it fits; True if one was shrunk."""
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    width = fig.bbox.width
+    shrunk = False
+    for artist in caption_artists(fig):
+        texts = artist.get_texts() if isinstance(artist, Legend) else [artist]
+        size: float = CAPTION_SIZE
+        while artist.get_window_extent(renderer).width > 0.98 * width and size > MIN_CAPTION_SIZE:
+            size -= 0.5
+            for t in texts:
+                t.set_fontsize(size)
+            shrunk = True
+    return shrunk
 
 
 def save_figure(fig: Figure, path: Path) -> Path:

@@ -256,6 +256,9 @@ class DashboardBrief:
     #: shares records the estimate keys then carry; empty: the estimate layout (x, v, u, ẑ),
     #: the built-in laws' (and a brief written before user laws)
     shares: list[str] = field(default_factory=list)
+    #: [p05, p95]: the predicted 90 % interval of the stop point under the scenario's random
+    #: faults (design's predicted_stop_distribution); None without random faults or stop point
+    stop_interval: list[float] | None = None
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,9 @@
 :mod:`~rallypoint.sweep.grid` (the axes and runs), :mod:`~rallypoint.sweep.run` (the runner
 protocol and ``rallypoint up`` in a subprocess), :mod:`~rallypoint.sweep.loop` (running
 the grid a few at a time), :mod:`~rallypoint.sweep.results`,
-:mod:`~rallypoint.sweep.margin`, :mod:`~rallypoint.sweep.outputs` and
+:mod:`~rallypoint.sweep.margin`, :mod:`~rallypoint.sweep.prediction` (what the model says
+about each cell: the stop point's distribution, settling under the delay),
+:mod:`~rallypoint.sweep.outputs`, :mod:`~rallypoint.sweep.stop_figure` and
 :mod:`~rallypoint.sweep.progress`. The command line is ``rallypoint.cli.sweep_cmd``.
 """
 

@@ -7,6 +7,13 @@ stopped by its pid through the runner (:mod:`rallypoint.sweep.run`).
 After every finished run ``sweep.csv`` and ``sweep.json`` are rewritten atomically
 (:mod:`rallypoint.sweep.outputs`), so an interrupted sweep keeps every run that
 finished. The runner is a protocol: the tests drive the same loop with a fake one.
+
+With a :class:`~rallypoint.sweep.prediction.SweepModel` the stop distribution of every
+random cell is predicted before the first run starts (so it competes with no realtime
+fleet for the CPU), each run is judged against its cell's 90 % interval as it finishes,
+and at the end a run that did not converge is told apart (:func:`judge`): diverged (its
+delay beyond the policy's margin), not settled in time (settling under its delay longer
+than the duration), or not converged.
 """
 
 from __future__ import annotations
@@ -15,19 +22,29 @@ import contextlib
 import signal
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from rallypoint.model.errors import RallypointError
 from rallypoint.sweep.grid import RunSpec, SweepMeta, format_delay
 from rallypoint.sweep.margin import Margin, MarginSource
 from rallypoint.sweep.outputs import grid_order, write_outputs
+from rallypoint.sweep.prediction import SweepModel
 from rallypoint.sweep.progress import Progress
-from rallypoint.sweep.results import CellStats, RunRecord, aggregate, record_from_outcome
+from rallypoint.sweep.results import (
+    DIVERGED,
+    Calibration,
+    CellStats,
+    RunOutcome,
+    RunRecord,
+    aggregate,
+    calibration,
+    record_from_outcome,
+)
 from rallypoint.sweep.run import RunHandle, Runner
 
-__all__ = ["SweepAbortError", "SweepResult", "run_sweep"]
+__all__ = ["SweepAbortError", "SweepResult", "judge", "run_sweep", "spec_of"]
 
 
 @dataclass
@@ -41,6 +58,8 @@ class SweepResult:
     interrupted: bool
     wall_time_s: float
     abort_error: str | None = None
+    #: the share of runs inside their predicted 90 % interval (all policies)
+    calibration: Calibration | None = None
 
 
 class SweepAbortError(RallypointError):
@@ -69,12 +88,14 @@ def run_sweep(
     progress: TextIO | None = None,
     poll_s: float = 0.05,
     on_record: Callable[[RunRecord], None] | None = None,
+    model: SweepModel | None = None,
 ) -> SweepResult:
     """Run the grid with up to ``meta.jobs`` runs at once; files are rewritten as runs finish.
 
     Ctrl-C (KeyboardInterrupt in this thread) stops every running child by pid, keeps the
     finished runs, and returns with ``interrupted=True``. A run that `up` rejects as bad
-    input (exit 2) stops the sweep the same way with ``abort_error`` set.
+    input (exit 2) stops the sweep the same way with ``abort_error`` set. ``model``: the
+    predictions every run is judged against (module docstring).
     """
     t0 = time.monotonic()
     specs = meta.specs()
@@ -98,13 +119,21 @@ def run_sweep(
             interrupted=interrupted,
             wall_time_s=time.monotonic() - t0,
             error=abort,
+            model=model,
         )
+
+    def record(spec: RunSpec, out: RunOutcome) -> RunRecord:
+        stop = model.stop(spec) if model is not None else None
+        return record_from_outcome(spec, out, out_dir, default_policy=meta.staleness, stop=stop)
 
     def cells_done() -> int:
         return sum(1 for v in cell_left.values() if v == 0)
 
     try:
         flush()
+        if model is not None:
+            _predict(model, progress)
+            flush()
         while pending or running:
             while pending and len(running) < max(1, meta.jobs):
                 spec = pending.pop()
@@ -126,7 +155,7 @@ def run_sweep(
                     raise SweepAbortError(abort)
                 if out.interrupted:
                     raise KeyboardInterrupt
-                rec = record_from_outcome(spec, out, out_dir, default_policy=meta.staleness)
+                rec = record(spec, out)
                 records.append(rec)
                 cell_left[spec.cell] -= 1
                 if on_record is not None:
@@ -150,9 +179,7 @@ def run_sweep(
                 # A run that had already finished on its own before the stop is kept.
                 out = handle.poll()
                 if out is not None and not out.interrupted and out.exit_code != 2:
-                    records.append(
-                        record_from_outcome(spec, out, out_dir, default_policy=meta.staleness)
-                    )
+                    records.append(record(spec, out))
                     cell_left[spec.cell] -= 1
             running.clear()
             if margin is None:
@@ -164,6 +191,9 @@ def run_sweep(
         bar.update(cells_done(), len(records), len(running))
         bar.close()
     complete = not interrupted and abort is None
+    if model is not None:
+        # After a Ctrl-C only what needs no eigenproblem (the margin): stop promptly.
+        records[:] = [judge(r, meta, model, margin, settle=not interrupted) for r in records]
     flush(complete=complete)
     cells = aggregate(records, meta.losses, meta.delays_s, meta.policy_axis)
     return SweepResult(
@@ -174,4 +204,76 @@ def run_sweep(
         interrupted=interrupted,
         wall_time_s=time.monotonic() - t0,
         abort_error=abort,
+        calibration=calibration(records),
     )
+
+
+def _predict(model: SweepModel, progress: TextIO | None) -> None:
+    """The model's stop distributions, saying so on ``progress``."""
+    if model.samples == 0:
+        return
+    if progress is not None:
+        progress.write(
+            f"predicting the stop distribution of every random cell ({model.samples} "
+            "lockstep runs each) ...\n"
+        )
+        progress.flush()
+    got = model.predict()
+    if progress is not None:
+        progress.write(f"predicted {got} cell{'s' if got != 1 else ''} in {model.seconds:.1f} s\n")
+        progress.flush()
+
+
+def spec_of(meta: SweepMeta, rec: RunRecord) -> RunSpec:
+    """A run's spec back from its row (enough to find its cell's scenario)."""
+    li, di = meta.losses.index(rec.loss), meta.delays_s.index(rec.delay_s)
+    swept = meta.policies is not None
+    pi = meta.policy_axis.index(rec.staleness) if rec.staleness in meta.policy_axis else 0
+    policy = rec.staleness if swept else None
+    return RunSpec(0, rec.loss, rec.delay_s, rec.seed, li, di, policy, pi)
+
+
+def judge(
+    rec: RunRecord,
+    meta: SweepMeta,
+    model: SweepModel,
+    margin: Margin | None,
+    *,
+    settle: bool = True,
+) -> RunRecord:
+    """A finished run told apart by the model, once the delay margin is known.
+
+    Beyond its policy's delay margin there is no stop point to predict (the run is not
+    judged against an interval, ``stop_in_interval`` None) and a run that did not converge
+    "diverged"; within it, a run that did not converge is "not settled in time" when the
+    settling estimate under its delay exceeds the duration (the model's :class:`Settling
+    <rallypoint.sweep.prediction.Settling>`), else it stays "not converged" (as it does
+    without ``settle``: the estimate is not computed).
+    """
+    unconverged = not rec.converged and rec.status == "not converged"
+    if rec.status == "failed" or not (unconverged or rec.stop_in_interval is not None):
+        return rec  # nothing to tell apart
+    try:
+        spec = spec_of(meta, rec)
+        periods = model.delay_periods(spec)
+        own = margin.for_policy(rec.staleness).periods if margin is not None else None
+        changes: dict[str, Any] = {}
+        beyond = own is not None and periods > own
+        if beyond and rec.stop_in_interval is not None:
+            changes["stop_in_interval"] = None
+        if unconverged:
+            if beyond:
+                changes["status"] = DIVERGED
+                changes["status_reason"] = (
+                    f"beyond the delay margin: {periods} periods > {own} ({rec.staleness})"
+                )
+            elif settle:
+                settling = model.settling(spec)
+                verdict = settling.verdict() if settling is not None else None
+                if settling is not None:
+                    changes["settling_estimate_s"] = settling.settling_s
+                if verdict is not None:
+                    changes["status"], changes["status_reason"] = verdict
+    except (RallypointError, ValueError):
+        return rec
+    return replace(rec, **changes) if changes else rec

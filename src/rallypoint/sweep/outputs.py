@@ -1,9 +1,12 @@
-"""The files a sweep writes: ``sweep.csv``, ``sweep.json`` and the heatmaps.
+"""The files a sweep writes: ``sweep.csv``, ``sweep.json``, the heatmaps and the stop figure.
 
 :func:`write_outputs` (re)writes ``sweep.csv`` (one row per finished run) and
-``sweep.json`` (the same plus the per-cell aggregates and the predicted delay margin)
-atomically, so an interrupted sweep keeps every run that finished; :func:`write_heatmaps`
-draws the three heatmaps once the sweep has ended.
+``sweep.json`` (the same plus the per-cell aggregates, the predicted delay margin, each
+random cell's predicted stop distribution and the calibration: the share of runs inside
+their predicted 90 % interval) atomically, so an interrupted sweep keeps every run that
+finished; :func:`write_heatmaps` draws the three heatmaps once the sweep has ended, and
+:func:`rallypoint.sweep.stop_figure.write_stop_figure` each cell's measured stop errors
+against its predicted interval.
 """
 
 from __future__ import annotations
@@ -17,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.report.summary import json_safe, write_json
-from rallypoint.sweep.grid import SweepMeta
+from rallypoint.sweep.grid import SweepMeta, format_delay
 from rallypoint.sweep.margin import Margin
-from rallypoint.sweep.results import CSV_COLUMNS, CellStats, RunRecord, aggregate
+from rallypoint.sweep.prediction import SweepModel
+from rallypoint.sweep.results import CSV_COLUMNS, CellStats, RunRecord, aggregate, calibration
 
 __all__ = ["HEATMAP_FILES", "grid_order", "heatmap_files", "write_heatmaps", "write_outputs"]
 
@@ -62,8 +66,12 @@ def write_outputs(
     interrupted: bool,
     wall_time_s: float,
     error: str | None = None,
+    model: SweepModel | None = None,
 ) -> list[CellStats]:
-    """(Re)write sweep.csv (one row per finished run, grid order) and sweep.json."""
+    """(Re)write sweep.csv (one row per finished run, grid order) and sweep.json.
+
+    ``model``: the predictions (each cell's ``stop_distribution``, how they were made and
+    what they cost, under ``stop_prediction``)."""
     ordered = sorted(records, key=lambda r: grid_order(meta, r))
     cells = aggregate(ordered, meta.losses, meta.delays_s, meta.policy_axis)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -88,11 +96,35 @@ def write_outputs(
         "runs_expected": meta.run_count(),
         "runs_finished": len(ordered),
         "wall_time_s": round(wall_time_s, 3),
+        "stop_prediction": _prediction_doc(model),
+        "calibration": {
+            **calibration(ordered).as_dict(),
+            "by_policy": {p: calibration(ordered, p).as_dict() for p in meta.policy_axis},
+        },
         "runs": [asdict(r) for r in ordered],
-        "cells": [asdict(c) for c in cells],
+        "cells": [{**asdict(c), "stop_distribution": _distribution_doc(model, c)} for c in cells],
     }
     write_json(out_dir / "sweep.json", json_safe(doc))
     return cells
+
+
+def _prediction_doc(model: SweepModel | None) -> dict[str, Any] | None:
+    if model is None:
+        return None
+    return {
+        "samples": model.samples,
+        "first_seed": model.first_seed,
+        "cells_predicted": len(model.distributions()),
+        "seconds": round(model.seconds, 3),
+        "errors": {
+            f"{p} loss={x:g} delay={format_delay(d)}": e for (p, x, d), e in model.errors.items()
+        },
+    }
+
+
+def _distribution_doc(model: SweepModel | None, c: CellStats) -> dict[str, object] | None:
+    dist = model.distribution((c.staleness, c.loss, c.delay_s)) if model is not None else None
+    return dist.as_dict() if dist is not None else None
 
 
 # ---------------------------------------------------------------- heatmaps
@@ -155,15 +187,31 @@ def _policy_heatmaps(
     def cell(di: int, li: int) -> CellStats | None:
         return grid.get((di, li))
 
+    def why(c: CellStats) -> list[str]:
+        # Why runs did not converge, where the model can tell (sweep/prediction.py).
+        lines = []
+        if c.diverged:
+            lines.append(f"{c.diverged} diverged")
+        if c.not_settled_in_time:
+            est = c.settling_estimate_s
+            lines.append("not settled in time")
+            if est is not None:
+                lines.append(f"(settling ≈ {est:.3g} s)")
+        return lines
+
     def conv_text(v: float, di: int, li: int) -> str:
         c = cell(di, li)
-        return f"{c.converged}/{c.runs}" if c is not None and c.runs else "–"
+        if c is None or not c.runs:
+            return "–"
+        return "\n".join([f"{c.converged}/{c.runs}", *why(c)])
 
     def settle_text(v: float, di: int, li: int) -> str:
         c = cell(di, li)
         if c is None or not c.runs:
             return "–"
-        return f"{v:.1f} s" if math.isfinite(v) else "no settling"
+        if math.isfinite(v):
+            return f"{v:.1f} s"
+        return "\n".join(why(c)) or "no settling"
 
     def stop_text(v: float, di: int, li: int) -> str:
         return f"{v:.1e}" if math.isfinite(v) else "–"

@@ -1,8 +1,10 @@
 """What the runs of a sweep report and what the sweep makes of it.
 
 :class:`RunOutcome` is what a runner reports for a finished run; :class:`RunRecord` is its
-row of ``sweep.csv`` (:func:`record_from_outcome`); :class:`CellStats` are the per-cell
-aggregates over seeds (:func:`aggregate`), one per (policy, loss, delay).
+row of ``sweep.csv`` (:func:`record_from_outcome`), with its cell's predicted stop
+distribution and whether the run stopped inside its 90 % interval; :class:`CellStats` are
+the per-cell aggregates over seeds (:func:`aggregate`), one per (policy, loss, delay);
+:func:`calibration` the share of runs inside their interval.
 """
 
 from __future__ import annotations
@@ -14,13 +16,18 @@ from pathlib import Path
 from typing import Any
 
 from rallypoint.sweep.grid import RunSpec
+from rallypoint.sweep.prediction import DIVERGED, NOT_SETTLED, StopPrediction
 
 __all__ = [
     "CSV_COLUMNS",
+    "DIVERGED",
+    "NOT_SETTLED",
+    "Calibration",
     "CellStats",
     "RunOutcome",
     "RunRecord",
     "aggregate",
+    "calibration",
     "finite_or_none",
     "record_from_outcome",
 ]
@@ -51,7 +58,9 @@ class RunRecord:
     loss: float
     delay_s: float
     seed: int
-    status: str  # "converged", "not converged" or "failed" (no summary)
+    #: "converged"; "not converged", "not settled in time" (the duration is shorter than
+    #: settling under this delay) or "diverged" (beyond the delay margin); "failed" (no summary)
+    status: str
     converged: bool
     settling_time: float | None
     final_spread: float | None
@@ -69,6 +78,24 @@ class RunRecord:
     #: went on without (``continue``): from summary.json's ``faults`` and ``lost_vehicles``
     process_faults: int | None = None
     vehicles_lost: int | None = None
+    #: the fleet's mean position at the end of the run (summary.json's reached_agreement)
+    reached_agreement: float | None = None
+    #: the stop point's predicted distribution for this run's cell under its random faults
+    #: (:mod:`rallypoint.sweep.prediction`): mean, standard deviation, 5 % and 95 % points;
+    #: None where the cell's impairment is not random or the fleet has no stop point
+    predicted_stop_mean: float | None = None
+    predicted_stop_std: float | None = None
+    predicted_stop_p05: float | None = None
+    predicted_stop_p95: float | None = None
+    #: reached_agreement within [p05, p95]; None without a prediction or a reached point
+    stop_in_interval: bool | None = None
+    #: the model's stop for this very seed: where a lockstep run of it ends (a realtime run
+    #: only roughly)
+    model_stop_same_seed: float | None = None
+    #: why a run that did not converge did not (status "not settled in time" / "diverged")
+    status_reason: str | None = None
+    #: the settling estimate under this cell's delay, where it was needed (s)
+    settling_estimate_s: float | None = None
 
 
 CSV_COLUMNS = tuple(f.name for f in fields(RunRecord))
@@ -86,11 +113,18 @@ def _int(x: Any) -> int | None:
 
 
 def record_from_outcome(
-    spec: RunSpec, out: RunOutcome, root: Path | None = None, *, default_policy: str = "hold"
+    spec: RunSpec,
+    out: RunOutcome,
+    root: Path | None = None,
+    *,
+    default_policy: str = "hold",
+    stop: StopPrediction | None = None,
 ) -> RunRecord:
     """The row for a finished run; ``run_dir`` relative to ``root`` when it is inside it.
 
-    ``default_policy`` (the scenario's) is recorded for a run whose policy is not swept.
+    ``default_policy`` (the scenario's) is recorded for a run whose policy is not swept;
+    ``stop`` is the predicted stop distribution of the run's cell (and the model's stop for
+    its seed), whose interval the reached point is judged against.
     """
     s = out.summary or {}
     net = s.get("network")
@@ -107,6 +141,8 @@ def record_from_outcome(
             run_dir = str(out.run_dir.relative_to(root)) if root is not None else str(out.run_dir)
         except ValueError:
             run_dir = str(out.run_dir)
+    reached = finite_or_none(s.get("reached_agreement"))
+    dist = stop.distribution if stop is not None else None
     return RunRecord(
         staleness=spec.policy if spec.policy is not None else default_policy,
         loss=spec.loss,
@@ -128,6 +164,13 @@ def record_from_outcome(
         error=out.error,
         process_faults=len(s["faults"]) if isinstance(s.get("faults"), list) else None,
         vehicles_lost=len(s["lost_vehicles"]) if isinstance(s.get("lost_vehicles"), dict) else None,
+        reached_agreement=reached,
+        predicted_stop_mean=dist.mean if dist is not None else None,
+        predicted_stop_std=dist.std if dist is not None else None,
+        predicted_stop_p05=dist.p05 if dist is not None else None,
+        predicted_stop_p95=dist.p95 if dist is not None else None,
+        stop_in_interval=stop.inside(reached) if stop is not None and reached is not None else None,
+        model_stop_same_seed=stop.same_seed if stop is not None else None,
     )
 
 
@@ -154,11 +197,29 @@ class CellStats:
     measured_loss_mean: float | None
     mean_delay_s_mean: float | None
     seeds: list[int] = field(default_factory=list)
+    #: the cell's predicted stop distribution (its first run's; None without one)
+    predicted_stop_mean: float | None = None
+    predicted_stop_std: float | None = None
+    predicted_stop_p05: float | None = None
+    predicted_stop_p95: float | None = None
+    #: runs judged against that interval, and how many ended inside it
+    stop_judged: int = 0
+    stop_inside: int = 0
+    #: runs that did not settle within the duration / diverged, and the first one's reason
+    not_settled_in_time: int = 0
+    diverged: int = 0
+    status_reason: str | None = None
+    #: the settling estimate under the cell's delay, where one was needed (s)
+    settling_estimate_s: float | None = None
 
 
 def _mean(xs: Iterable[float | None]) -> float | None:
     vals = [x for x in xs if x is not None]
     return sum(vals) / len(vals) if vals else None
+
+
+def _first(xs: Iterable[float | None]) -> float | None:
+    return next((x for x in xs if x is not None), None)
 
 
 def _max(xs: Iterable[float | None]) -> float | None:
@@ -191,6 +252,9 @@ def aggregate(
         ok = [r for r in recs if r.status != "failed"]
         conv = [r for r in recs if r.converged]
         stop = [abs(r.stop_error) if r.stop_error is not None else None for r in ok]
+        judged = [r for r in ok if r.stop_in_interval is not None]
+        pred = next((r for r in ok if r.predicted_stop_p05 is not None), None)
+        reasons = [r.status_reason for r in recs if r.status_reason]
         out.append(
             CellStats(
                 staleness=policy,
@@ -209,6 +273,72 @@ def aggregate(
                 measured_loss_mean=_mean(r.measured_loss for r in ok),
                 mean_delay_s_mean=_mean(r.mean_delay_s for r in ok),
                 seeds=[r.seed for r in recs],
+                predicted_stop_mean=pred.predicted_stop_mean if pred else None,
+                predicted_stop_std=pred.predicted_stop_std if pred else None,
+                predicted_stop_p05=pred.predicted_stop_p05 if pred else None,
+                predicted_stop_p95=pred.predicted_stop_p95 if pred else None,
+                stop_judged=len(judged),
+                stop_inside=sum(1 for r in judged if r.stop_in_interval),
+                not_settled_in_time=sum(1 for r in recs if r.status == NOT_SETTLED),
+                diverged=sum(1 for r in recs if r.status == DIVERGED),
+                status_reason=reasons[0] if reasons else None,
+                settling_estimate_s=_first(r.settling_estimate_s for r in recs),
             )
         )
     return out
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How many runs ended inside their predicted 90 % interval (nominal: 90 %).
+
+    The binomial spread assumes independent runs. Runs of one seed in different cells are
+    not: a seed draws the same fault streams in every cell (the same uniforms, compared
+    with each cell's loss), so across cells the outcomes are correlated; the seeds of one
+    cell are independent.
+    """
+
+    runs: int
+    inside: int
+    nominal: float = 0.9
+
+    @property
+    def share(self) -> float | None:
+        """inside / runs, None without a judged run."""
+        return self.inside / self.runs if self.runs else None
+
+    @property
+    def expected_sd(self) -> float:
+        """The binomial standard deviation of ``inside`` at the nominal rate."""
+        return math.sqrt(self.runs * self.nominal * (1.0 - self.nominal))
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON: runs, inside, share, nominal and the binomial spread of ``inside``."""
+        return {
+            "runs": self.runs,
+            "inside": self.inside,
+            "share": self.share,
+            "nominal": self.nominal,
+            "expected_inside": self.nominal * self.runs,
+            "expected_inside_sd": self.expected_sd,
+        }
+
+    def line(self) -> str:
+        """``7 of 8 runs (88 %) inside their predicted 90 % interval (expected 7.2 ± 0.8)``."""
+        if not self.runs:
+            return "no run had a predicted interval"
+        return (
+            f"{self.inside} of {self.runs} run{'s' if self.runs != 1 else ''} "
+            f"({100.0 * self.inside / self.runs:.0f} %) inside their predicted 90 % interval "
+            f"(expected {self.nominal * self.runs:.1f} ± {self.expected_sd:.1f})"
+        )
+
+
+def calibration(records: Iterable[RunRecord], policy: str | None = None) -> Calibration:
+    """The share of runs (of ``policy``, or all) whose stop is inside their 90 % interval."""
+    judged = [
+        r
+        for r in records
+        if r.stop_in_interval is not None and (policy is None or r.staleness == policy)
+    ]
+    return Calibration(len(judged), sum(1 for r in judged if r.stop_in_interval))
