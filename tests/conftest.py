@@ -57,6 +57,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_fleet_realtime.py": ALL,
     "test_fleet_router.py": ALL,
     "test_fleet_pack.py": ALL,
+    "test_stop_distribution_run.py": ALL,
     "test_fleet_packed_up.py": ALL,
     "test_law_plugins.py": frozenset(
         {

@@ -77,3 +77,13 @@ def test_bad_impairment_is_one_line_and_exit_2(
     err = capsys.readouterr().err
     assert code == 2 and what in err and "Traceback" not in err
     assert len([line for line in err.splitlines() if "error" in line]) == 1
+
+
+def test_check_prints_the_runs_stop_distribution(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["check", PAPER, "--loss", "0.3", "--clock", "lockstep", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    d = doc["predicted_stop_distribution"]
+    assert code == 0 and d["policy"] == "hold" and d["samples"] == 100
+    assert d["mean_error"] < -0.2  # hold under 30 % loss stops short (the table above)
+    main(["check", PAPER, "--clock", "lockstep", "--json"])
+    assert json.loads(capsys.readouterr().out)["predicted_stop_distribution"] is None

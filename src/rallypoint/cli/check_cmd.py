@@ -16,8 +16,12 @@ from typing import Any
 from rallypoint.cli import up_cmd
 from rallypoint.cli.common import gate, load_resolved, network_overrides, plan_of, up_gate
 from rallypoint.fleet.launch_options import Spawn
+from rallypoint.fleet.launcher import RUN_STOP_MAX_N, RUN_STOP_SAMPLES
 from rallypoint.fleet.preflight import FleetPlan, preflight
+from rallypoint.model.stop_distribution import StopDistribution
 from rallypoint.report.design_checks import failed, forced
+from rallypoint.report.design_report import impairment_text
+from rallypoint.report.stop_report import distribution_line, stop_distributions
 from rallypoint.report.summary import json_safe
 from rallypoint.scenario.resolve import Resolved
 
@@ -84,6 +88,16 @@ def sweep_gate(res: Resolved, runs_root: Path, jobs: int, *, force: bool) -> boo
     return gate(preflight(res, plan, quick=True), "rallypoint sweep", force=force)
 
 
+def _stop_distribution(res: Resolved) -> StopDistribution | None:
+    """The run's policy's stop distribution under its random faults, as `up` predicts it
+    (the same samples, the same size limit); None when there is none to predict."""
+    if res.topology.n > RUN_STOP_MAX_N:
+        return None
+    policy = res.scenario.network.staleness
+    dists = stop_distributions(res, samples=RUN_STOP_SAMPLES, policies=(policy,))
+    return dists[policy] if dists else None
+
+
 def run(args: argparse.Namespace) -> int:
     """Print the checks; exit 0, or 2 if one FAILs (unless --force)."""
     res = load_resolved(args.config, up_overrides(args))
@@ -91,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.force:
         checks = forced(checks)
     code = 2 if failed(checks) else 0
+    dist = _stop_distribution(res)
     if args.json:
         doc = {
             "scenario": res.scenario.name,
@@ -98,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             "controller": res.scenario.controller,
             "ok": code == 0,
             "checks": [c.to_json() for c in checks],
+            "predicted_stop_distribution": dist.as_dict() if dist is not None else None,
         }
         print(json.dumps(json_safe(doc), indent=2))
     else:
@@ -108,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
         )
         for c in checks:
             print(c.line())
+        if dist is not None:
+            print(f"info   stop        {distribution_line(impairment_text(res), dist)}")
     if code:
         names = ", ".join(c.name for c in failed(checks))
         print(f"rallypoint check: FAIL ({names}); --force to run anyway", file=sys.stderr)

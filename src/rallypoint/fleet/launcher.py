@@ -66,6 +66,11 @@ from rallypoint.wire.messages import (
 
 __all__ = ["CHILD_ENV", "CLEAN_EXIT_S", "FAILED_FINAL_S", "FAILED_GRACE_S", "Launcher"]
 
+#: Monte Carlo samples of the stop distribution a run's summary carries (report/stop_report.py)
+RUN_STOP_SAMPLES = 100
+#: largest fleet whose run predicts its stop distribution (grid-100 would add ~12 s to start)
+RUN_STOP_MAX_N = 50
+
 #: children exit on their own this long after the last step before they are signalled
 CLEAN_EXIT_S = 3.0
 #: a failed run waits this long for final health still in flight (a dead process sends none)
@@ -178,9 +183,18 @@ class Launcher:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         write_brief = self.secure.write_brief if self.secure else _write_brief
         (self.run_dir / "config.toml").write_text(scenario_to_toml(self.scn))
-        # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's.
-        report = design_report(self.res, with_delay_margin=False)
+        # The delay-margin search (~1 s of CPU) is `rallypoint design`'s job, not every run's;
+        # so is ranking the policies. The run's own policy's stop distribution under random
+        # faults is the summary's and the dashboard's (~0.3 s for the paper's five vehicles
+        # at 100 samples; skipped above RUN_STOP_MAX_N vehicles, where it costs seconds).
+        report = design_report(
+            self.res,
+            with_delay_margin=False,
+            stop_samples=RUN_STOP_SAMPLES if self.res.topology.n <= RUN_STOP_MAX_N else 0,
+            stop_policies=(self.scn.network.staleness,),
+        )
         self.max_stable_period: float | None = report.get("max_stable_sample_period")
+        self.stop_distribution: dict[str, Any] | None = report.get("predicted_stop_distribution")
         write_json(self.run_dir / "design.json", report)
         physics, vehicles, leader = build_briefs(self.res, run)
         briefs: dict[str, Path] = {}
@@ -377,6 +391,7 @@ class Launcher:
             failure_is_host=sup.failure_is_host,
             worst_stall_s=sup.worst_gap_s,
             scripted=sup.scripted(),
+            stop_distribution=self.stop_distribution,
             zenoh_topology=self.topology_used,
             security=self.security,
         )

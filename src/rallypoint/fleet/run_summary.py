@@ -23,6 +23,21 @@ from rallypoint.scenario.resolve import Resolved
 __all__ = ["RunFacts", "summary_body"]
 
 
+def _against_distribution(dist: dict[str, Any] | None, reached: float | None) -> dict[str, Any]:
+    """``predicted_stop_distribution`` and the run's own z-score against it: how many
+    standard deviations the stop point is from the predicted mean (issue 24; 0 spread: None)."""
+    if dist is None:
+        return {"predicted_stop_distribution": None, "stop_z_score": None}
+    std = float(dist.get("std") or 0.0)
+    z = None
+    if reached is not None and std > 0:
+        z = (float(reached) - float(dist["mean"])) / std
+    inside = None
+    if reached is not None:
+        inside = float(dist["p05"]) <= float(reached) <= float(dist["p95"])
+    return {"predicted_stop_distribution": dist, "stop_z_score": z, "stop_in_interval": inside}
+
+
 @dataclass
 class RunFacts:
     """What a host knows of a finished run: the inputs of :func:`summary_body`."""
@@ -50,6 +65,8 @@ class RunFacts:
     security: str = "none"
     #: "processes" (rallypoint up) or "in-process" (the one-process host)
     host: str = "processes"
+    #: the stop point's distribution under the run's random faults (design report's), or None
+    stop_distribution: dict[str, Any] | None = None
 
 
 def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
@@ -113,6 +130,7 @@ def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
         policy = res.scenario.network.staleness
         stops = delayed_stop_points(res, delay, (policy,)) or {}
         body["predicted_agreement_delayed"] = stops.get(policy)
+    body.update(_against_distribution(facts.stop_distribution, body.get("reached_agreement")))
     body.update(facts.report.process_stats())
     # The first process lost (a lockstep stall: its step, and the rejects and conflicts that
     # explain it), and any conflict of the run: a second sender on an open fleet.

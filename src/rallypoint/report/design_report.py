@@ -115,6 +115,7 @@ def design_report(
     with_delay_margin: bool = True,
     with_n_minus_1: bool | None = False,
     stop_samples: int = DEFAULT_SAMPLES,
+    stop_policies: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """A JSON-able description of the design (the `rallypoint design --json` document).
 
@@ -189,16 +190,23 @@ def design_report(
         ),
         "n_minus_1": n_minus_1_rows(res) if want_n1 else None,
     }
-    report.update(_under_faults(res, margins, delay, samples=stop_samples))
+    report.update(_under_faults(res, margins, delay, samples=stop_samples, only=stop_policies))
     return report
 
 
 def _under_faults(
-    res: Resolved, margins: dict[str, int | None] | None, delay: int, *, samples: int
+    res: Resolved,
+    margins: dict[str, int | None] | None,
+    delay: int,
+    *,
+    samples: int,
+    only: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
-    """The stop point's distribution under the configured random faults, per policy, and the
-    ranking (report/stop_report.py); nulls when there is nothing random to predict."""
-    dists = stop_distributions(res, samples=samples) if samples > 0 else None
+    """The stop point's distribution under the configured random faults, per policy (all
+    three, or ``only`` these), and the ranking (report/stop_report.py); nulls when there is
+    nothing random to predict."""
+    policies = only or ("hold", "predict", "aligned")
+    dists = stop_distributions(res, samples=samples, policies=policies) if samples > 0 else None
     if not dists:
         return {"predicted_stop_distribution": None, "stop_distributions": None}
     own = dists[res.scenario.network.staleness]
