@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from rallypoint.model.design import Controller
 from rallypoint.model.errors import RallypointError
 from rallypoint.model.reference import SimResult
 from rallypoint.report.stop_report import stop_distributions
@@ -61,10 +60,8 @@ def dashboard_facts(res: Resolved, report: dict[str, Any] | None = None) -> dict
     """
     topo, des = res.topology, res.design
     user = getattr(res, "user_law", None) is not None
-    if user:
-        predicted = res.predicted_stop  # the law's own predict, leader or not
-    else:
-        predicted = res.predicted_stop if des.controller is Controller.LEADERLESS else None
+    # a user law's own predict (leader or not), the paper's leaderless stop point, else none
+    predicted = res.predicted_stop if user or res.has_stop_point else None
     xs = [float(a) for a in res.initial.x]
     if predicted is not None and np.isfinite(predicted):
         xs.append(float(predicted))

@@ -27,7 +27,6 @@ import numpy as np
 
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.supervisor import Supervisor
-from rallypoint.model.design import Controller
 from rallypoint.model.reference import SimResult, simulate_sampled
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.model.vehicle_loss import stop_after_losses, vehicle_loss, without_vehicles
@@ -157,7 +156,7 @@ class GoingOn:
         res = self.res
         keep = self.survivors(res.topology.n)
         stop = None
-        if res.user_law is None and res.design.controller is Controller.LEADERLESS and self.since:
+        if res.has_stop_point and self.since:
             stop = stop_after_losses(
                 res.law, res.topology, res.initial, {j - 1: k for j, k in self.since.items()}
             )
@@ -186,7 +185,7 @@ def restart_fields(
         "restart_outages": {str(j): [k, r] for j, (k, r) in sorted(outages.items())},
         "predicted_agreement_after_restart": None,
     }
-    if res.user_law is None and res.design.controller is Controller.LEADERLESS and outages:
+    if res.has_stop_point and outages:
         sim = simulate_sampled(
             res.law,
             res.topology,

@@ -11,7 +11,6 @@ from typing import Any
 
 from rallypoint.fleet.fleet_report import FleetReport
 from rallypoint.fleet.going_on import GoingOn
-from rallypoint.model.design import Controller
 from rallypoint.model.metrics import assess
 from rallypoint.model.trajectory import Trajectory
 from rallypoint.report.design_report import delayed_stop_points, fixed_delay
@@ -84,7 +83,7 @@ def summary_body(facts: RunFacts, ref: Trajectory | None) -> dict[str, Any]:
         predicted = final_x0 if final_x0 is not None else res.profile.final(scn.timing.duration)
     elif res.user_law is not None:
         predicted = res.predicted_stop  # the law's own predict, or None: no prediction
-    elif res.design.controller is Controller.LEADERLESS and ref is not None:
+    elif res.has_stop_point and ref is not None:
         predicted = float(ref.x[-1].mean())  # the sampled reference's stop point
     body: dict[str, Any] = {
         "faults": facts.faults,

@@ -207,14 +207,11 @@ def access_plan(
     packs: Mapping[str, Sequence[int]] | None = None,
 ) -> AccessPlan:
     """The facts of a resolved scenario the router's ACL is cut from."""
-    from rallypoint.model.design import Controller
-
     topo = res.topology
-    follows = res.design.controller is Controller.LEADER_FOLLOWER and res.design.uses_absolute
     return AccessPlan(
         fleet=fleet,
         neighbours={i + 1: [j + 1 for j in sorted(topo.neighbours(i))] for i in range(topo.n)},
-        hears_leader=frozenset(i + 1 for i in range(topo.n) if follows and topo.b[i] > 0),
+        hears_leader=frozenset(i + 1 for i in range(topo.n) if res.hears_leader(i)),
         leader=res.profile is not None,
         lockstep=res.scenario.timing.clock == "lockstep",
         launcher_is_router=launcher_is_router,

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from rallypoint.model.agreement import predicted_agreement_sampled
-from rallypoint.model.design import Controller
 from rallypoint.model.errors import RallypointError
 from rallypoint.model.fault_draws import outages_of
 from rallypoint.model.margins import DENSE_AUGMENTED_LIMIT, delay_augmented_matrix, delayed_radius
@@ -238,7 +237,7 @@ class SweepModel:
             groups.setdefault(_fleet_key(self.scenario(spec)), []).append(spec)
         for members in groups.values():
             res = self.resolved(members[0])
-            if res.user_law is not None or res.design.controller is not Controller.LEADERLESS:
+            if not res.has_stop_point:
                 return  # no stop point to predict
             dist, same = self._distribution(res, key[0], [s.seed for s in members])
             self._dists.setdefault(key, dist)
