@@ -33,7 +33,7 @@ subscription time* (:func:`estimate_fields` takes it), never re-parsed from the 
 from __future__ import annotations
 
 import struct
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from rallypoint.wire.general import decode_map
 from rallypoint.wire.messages import (
@@ -391,6 +391,23 @@ def pack_shares(vehicle: int, k: int, t: float, values: tuple[float, ...]) -> by
 _SHARES_N_AT = _SHARES_HEAD.size - 1
 
 
+def _flat_share(
+    vals: tuple[Any, ...], share: tuple[float, ...], name: str, vehicle: int
+) -> tuple[int, tuple[float, ...]]:
+    """(k, share) of an unpacked record (tag, version, type, vehicle, k, t, …), checked: k ≥ 0,
+    vehicle ≥ 1 and the key's, t and every share float finite."""
+    acc = vals[5] - vals[5]
+    for a in share:
+        acc += a - a
+    if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
+        raise _bad_value(name, vals[3:])
+    if vals[3] != vehicle:
+        raise DecodeError(
+            f"{name}.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
+        )
+    return vals[4], share
+
+
 def share_fields(payload: bytes, vehicle: int, width: int) -> tuple[int, tuple[float, ...]]:
     """(k, share) of vehicle ``vehicle``'s share: an estimate record read as the flat share
     (x, v, u, ẑ…) (fast or general codec), or a shares record; DecodeError if the record
@@ -402,17 +419,7 @@ def share_fields(payload: bytes, vehicle: int, width: int) -> tuple[int, tuple[f
         except struct.error:
             _head(payload, SHARES, _SHARES_HEAD.size + 8 * int(n))
             raise
-        share: tuple[float, ...] = vals[7:]
-        acc = vals[5] - vals[5]
-        for a in share:
-            acc += a - a
-        if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
-            raise _bad_value("SharesMsg", vals[3:])
-        if vals[3] != vehicle:
-            raise DecodeError(
-                f"SharesMsg.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
-            )
-        k: int = vals[4]
+        k, share = _flat_share(vals, vals[7:], "SharesMsg", vehicle)
     elif payload[:3] == b"\xc1\x01\x02":  # the estimate layout, read flat: (x, v, u, ẑ…)
         nz = payload[_EST_NZ_AT] if len(payload) > _EST_NZ_AT else 0
         try:
@@ -420,17 +427,7 @@ def share_fields(payload: bytes, vehicle: int, width: int) -> tuple[int, tuple[f
         except struct.error:
             _head(payload, ESTIMATE, _EST_HEAD.size + 8 * int(nz))
             raise
-        share = vals[6:9] + vals[10:]
-        acc = vals[5] - vals[5]
-        for a in share:
-            acc += a - a
-        if vals[3] < 1 or vals[4] < 0 or acc != 0.0:
-            raise _bad_value("EstimateMsg", vals[3:])
-        if vals[3] != vehicle:
-            raise DecodeError(
-                f"EstimateMsg.vehicle: expected {vehicle} (the key's id), got {vals[3]}", "key"
-            )
-        k = vals[4]
+        k, share = _flat_share(vals, vals[6:9] + vals[10:], "EstimateMsg", vehicle)
     else:  # the general codec (or a record that is neither: estimate_fields says why)
         e = estimate_fields(payload, vehicle)
         k, share = e.k, (e.x, e.v, e.u, *e.z)
