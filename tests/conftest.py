@@ -42,8 +42,15 @@ ALL = frozenset({"*"})
 # the list cannot silently fall behind.
 PROCESS_TESTS: dict[str, frozenset[str]] = {
     "test_bench_smoke.py": ALL,
-    # ALL: the module fixture's pool starts processes while any of the file's tests runs.
-    "test_cli.py": ALL,
+    # The rest of the file runs the CLI in process (rallypoint.cli.main.main).
+    "test_cli.py": frozenset(
+        {
+            "test_console_script_help_lists_every_subcommand",
+            "test_process_bad_scenario_is_one_line_exit_2",
+            "test_process_riccati_failure_prints_the_error_alone",
+            "test_process_simulate_writes_its_pngs",
+        }
+    ),
     "test_dashboard_fleet.py": ALL,
     "test_dashboard_layout.py": frozenset(
         {
@@ -93,7 +100,7 @@ PROCESS_TESTS: dict[str, frozenset[str]] = {
             "test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice",
             "test_a_scripted_hang_in_lockstep_changes_nothing_but_time",
             "test_a_scripted_restart_in_realtime_rejoins",
-            "test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice",
+            "test_a_scripted_kill_under_continue_goes_on_without_it_as_the_reference_does",
             "test_continue_stops_the_run_where_the_n_minus_1_table_says_the_rest_is_split",
             "test_a_vehicle_killed_in_realtime_under_continue_leaves_a_fleet_that_converges",
             "test_a_hung_vehicle_under_continue_is_killed_by_pid_and_left_behind",

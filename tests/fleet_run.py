@@ -91,7 +91,7 @@ def up_on_a_host_that_keeps_up(
         if run.summary.get("verdict") == "host overloaded":
             reasons.append(str(run.summary.get("verdict_reason")))
         elif rate > max_miss_rate:
-            reasons.append(f"the fleet missed {rate:.1%} of its steps (> {max_miss_rate:.0%})")
+            reasons.append(f"the fleet missed {rate:.1%} of its steps (> {max_miss_rate:.1%})")
         else:
             return run
         print(f"attempt {attempt + 1}: {reasons[-1]}")
@@ -115,7 +115,7 @@ def skip_if_host_missed(summary: dict[str, Any], max_miss_rate: float) -> None:
     steps: what it did is the host's, whatever its verdict (the reason names the rate)."""
     rate = float(summary.get("deadline_miss_rate") or 0.0)
     if rate > max_miss_rate:
-        pytest.skip(f"{_miss_rate(summary)} (> {max_miss_rate:.0%})")
+        pytest.skip(f"{_miss_rate(summary)} (> {max_miss_rate:.1%})")
 
 
 def the_fault(summary: dict[str, Any], process: str) -> dict[str, Any]:

@@ -1,36 +1,46 @@
-"""End-to-end tests of `rallypoint design` and `rallypoint simulate`, run as real subprocesses.
+"""End-to-end tests of `rallypoint design` and `rallypoint simulate`.
 
-Every command runs as ``python -m rallypoint.cli.main ...`` with its working directory in a
-temporary directory (so nothing is written into the repository) and ``--out`` there too.
-The module-scoped ``runs`` fixture runs them in a small pool, queued in the order of the
-selected tests (``NEEDS`` says which runs each test reads), so the pool works ahead of the
-tests and each test waits about as long as its own runs take; a run no selected test needs
-is never started.
+Nearly every command runs in this process, through ``rallypoint.cli.main.main(argv)``, with
+its working directory a temporary directory (so nothing is written into the repository),
+``--out`` there too, and stdout and stderr captured. The module-scoped ``runs`` fixture runs
+each command once, when a test first reads it, and fails the reading test if the command
+left process-wide state changed (cwd, os.environ, warning filters, numpy or matplotlib
+settings, pyplot figures, ...).
+
+A few tests (``process smoke tests`` below, listed in PROCESS_TESTS in tests/conftest.py)
+run the real console script or ``python -m rallypoint.cli.main``, for what only a process
+shows: the entry point, exit statuses, and warnings on a real stderr.
 """
 
 from __future__ import annotations
 
 import argparse
-import inspect
+import contextlib
+import io
 import json
+import logging
 import math
 import os
+import random
 import re
+import signal
 import subprocess
 import sys
 import threading
 import tomllib
-from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+import traceback
+import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from rallypoint.cli.main import build_parser
+from rallypoint.cli.main import build_parser, main
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
@@ -182,53 +192,113 @@ class Run:
     code: int
     stdout: str
     stderr: str
+    #: process-wide state the run changed and did not put back (in-process runs only)
+    leaks: tuple[str, ...] = ()
 
     def context(self) -> str:
         return f"rallypoint {' '.join(self.args)} -> {self.code}\n{self.stdout}\n{self.stderr}"
 
 
-def run_cli(cwd: Path, *args: str | Path) -> Run:
-    env = dict(os.environ)
-    # Single-threaded BLAS: the subprocesses run in parallel on few cores.
-    env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    env.update(MPLBACKEND="Agg", PYTHONWARNINGS="default")
+# What a subprocess would get: the figures' backend, and the help width of a piped stdout
+# (argparse wraps to $COLUMNS, else the terminal: pin it so `-s` gives the same text).
+RUN_ENV = {"MPLBACKEND": "Agg", "COLUMNS": "80"}
+# One working directory per process: in-process runs take turns.
+_CWD_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _environ(values: dict[str, str]) -> Iterator[None]:
+    """``os.environ`` with ``values`` set, exactly as it was afterwards."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _state() -> dict[str, Any]:
+    """The process-wide state a command could change and leave behind for the next."""
+    legacy = np.random.get_state()
+    state: dict[str, Any] = {
+        "cwd": os.getcwd(),
+        "os.environ": dict(os.environ),
+        "sys.argv": list(sys.argv),
+        "sys.path": list(sys.path),
+        "sys.stdout/sys.stderr": (sys.stdout, sys.stderr),
+        "warnings.filters": list(warnings.filters),
+        "logging root": (logging.root.level, list(logging.root.handlers)),
+        "signal handlers": {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)},
+        "numpy error state": np.geterr(),
+        "numpy print options": np.get_printoptions(),
+        "numpy.random global state": (legacy[0], legacy[1].tobytes(), *legacy[2:]),
+        "random global state": random.getstate(),
+        # dict.items: RcParams.__getitem__ would resolve the backend (importing pyplot).
+        "matplotlib.rcParams": dict(dict.items(matplotlib.rcParams)),
+    }
+    pyplot = sys.modules.get("matplotlib.pyplot")
+    state["open pyplot figures"] = list(pyplot.get_fignums()) if pyplot else []
+    return state
+
+
+def _leaks(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
+    return [key for key in before if before[key] != after[key]]
+
+
+def _exit_code(code: object) -> int:
+    """The exit status the interpreter gives ``SystemExit(code)`` (it prints a str code)."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
+def run_cli(cwd: Path, *args: str | Path, entry: Callable[[list[str]], int] = main) -> Run:
+    """``rallypoint ARGS`` run in this process by ``main``, in ``cwd``, as a process would
+    end: SystemExit becomes its code, an uncaught exception a traceback on stderr and 1.
+
+    Warnings are not shown on stderr here: pytest's ``filterwarnings = error`` makes one
+    an exception, so it ends the run with a traceback (the process tests below look at a
+    real stderr). ``leaks`` names the process-wide state the run left changed.
+    """
     argv = tuple(str(a) for a in args)
-    proc = subprocess.run(
-        [sys.executable, "-m", "rallypoint.cli.main", *argv],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
-    return Run(argv, proc.returncode, proc.stdout, proc.stderr)
-
-
-# The runs each test reads, by test function; ``{param}`` is filled from its parameters.
-NEEDS: dict[str, tuple[str, ...]] = {
-    "test_design_json_worked_example": ("design_json",),
-    "test_design_table_is_readable_and_matches_json": ("design_table", "design_json"),
-    "test_design_leader_follower": ("design_lf_json",),
-    "test_simulate_leaderless_reaches_the_predicted_stop": ("simulate", "design_json"),
-    "test_simulate_writes_valid_pngs": ("simulate",),
-    "test_simulate_compare_conventional": ("simulate_compare",),
-    "test_simulate_conventional_fails": ("simulate_conventional",),
-    "test_simulate_default_output_dir_is_under_cwd": ("simulate_default_out",),
-    "test_top_level_help_lists_every_subcommand": ("help",),
-    "test_subcommand_help": ("help:{cmd}",),
-    "test_bad_config": ("bad:{command}:{name}",),
-    "test_unstable_sample_period_names_the_largest_stable_one": (
-        "bad:design:unstable_sample_period",
-        "design_json",
-    ),
-    "test_bad_cli_flag": ("bad_flag",),
-    "test_bad_override_names_the_key": ("bad_override",),
-}
+    out, err = io.StringIO(), io.StringIO()
+    threads = set(threading.enumerate())
+    with _CWD_LOCK:
+        outer = (os.getcwd(), dict(os.environ))
+        with (
+            _environ(RUN_ENV),
+            contextlib.chdir(cwd),
+            contextlib.redirect_stdout(out),
+            contextlib.redirect_stderr(err),
+        ):
+            before = _state()
+            try:
+                code = entry(list(argv))
+            except SystemExit as exc:
+                code = _exit_code(exc.code)
+            except Exception:
+                traceback.print_exc()
+                code = 1
+            after = _state()
+        leaks = _leaks(before, after)
+        if (os.getcwd(), dict(os.environ)) != outer:
+            leaks.append("the runner's own cwd or os.environ")
+    stray = [t.name for t in set(threading.enumerate()) - threads if not t.daemon and t.is_alive()]
+    if stray:
+        leaks.append(f"non-daemon threads {sorted(stray)}")
+    return Run(argv, code, out.getvalue(), err.getvalue(), tuple(leaks))
 
 
 def _plan() -> dict[str, tuple[str | Path, ...]]:
-    """Every CLI run of this module, by name (paths relative to the fixture's directory)."""
+    """Every in-process CLI run of this module, by name (paths relative to the fixture's
+    directory)."""
     plan: dict[str, tuple[str | Path, ...]] = {
         "simulate_compare": (
             "simulate",
@@ -249,80 +319,52 @@ def _plan() -> dict[str, tuple[str | Path, ...]]:
         "help": ("--help",),
     }
     for command, name in BAD_RUNS:
-        path = Path("bad") / f"{name}.toml"
-        out = ("--out", f"out-{name}") if command == "simulate" else ()
-        plan[f"bad:{command}:{name}"] = (command, path, *out)
+        plan[f"bad:{command}:{name}"] = bad_args(command, name)
     for cmd in SUBCOMMANDS:
         plan[f"help:{cmd}"] = (cmd, "--help")
     return plan
+
+
+def bad_args(command: str, name: str) -> tuple[str, ...]:
+    """The command line of a bad scenario file (``bad/NAME.toml``, relative to the cwd)."""
+    out = ("--out", f"out-{name}") if command == "simulate" else ()
+    return (command, f"bad/{name}.toml", *out)
 
 
 PLAN = _plan()
 
 
 class Runs:
-    """The module's CLI runs, each started at most once: queued ahead by the fixture, or
-    started when first asked for."""
+    """The module's in-process CLI runs, each run once, when first asked for; every read
+    checks that the run put back the process-wide state it changed."""
 
-    def __init__(self, cwd: Path, pool: ThreadPoolExecutor) -> None:
+    def __init__(self, cwd: Path) -> None:
         self.cwd = cwd
-        self._pool = pool
-        self._lock = threading.Lock()
-        self.jobs: dict[str, Future[Run]] = {}
-
-    def start(self, name: str) -> Future[Run]:
-        with self._lock:
-            if name not in self.jobs:
-                self.jobs[name] = self._pool.submit(run_cli, self.cwd, *PLAN[name])
-            return self.jobs[name]
+        self.done: dict[str, Run] = {}
 
     def __getitem__(self, name: str) -> Run:
-        return self.start(name).result(timeout=TIMEOUT)
+        if name not in self.done:
+            self.done[name] = run_cli(self.cwd, *PLAN[name])
+        run = self.done[name]
+        assert not run.leaks, f"left changed: {', '.join(run.leaks)}\n{run.context()}"
+        return run
 
 
-def _needs(item: pytest.Item) -> tuple[str, ...]:
-    templates = NEEDS.get(getattr(item, "originalname", item.name), ())
-    callspec = getattr(item, "callspec", None)
-    params = callspec.params if callspec is not None else {}
-    return tuple(t.format(**params) for t in templates)
-
-
-@pytest.fixture(scope="module")
-def runs(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[Runs]:
-    """The CLI runs of the selected tests, queued in test order (once each)."""
-    cwd = tmp_path_factory.mktemp("cli")
-    bad_dir = cwd / "bad"
+def write_bad_files(directory: Path) -> None:
+    """Every bad scenario with a text, as ``directory/bad/NAME.toml``."""
+    bad_dir = directory / "bad"
     bad_dir.mkdir()
     for name, bad in BAD.items():
         if bad.text is not None:
             (bad_dir / f"{name}.toml").write_text(bad.text, encoding="utf-8")
-    workers = max(2, min(8, os.cpu_count() or 2))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        found = Runs(cwd, pool)
-        here = Path(__file__).resolve()
-        for item in request.session.items:
-            if item.path.resolve() == here:
-                for name in _needs(item):
-                    found.start(name)
-        yield found
-        for job in found.jobs.values():
-            job.cancel()
 
 
-def test_every_test_that_reads_runs_says_which() -> None:
-    # Without its NEEDS entry a test still passes, but waits for its runs unqueued.
-    module = sys.modules[__name__]
-    readers = {
-        name
-        for name, fn in vars(module).items()
-        if name.startswith("test_") and callable(fn) and "runs" in inspect.signature(fn).parameters
-    }
-    assert readers == set(NEEDS)
-    for templates in NEEDS.values():
-        for t in templates:
-            assert t in PLAN or "{" in t, t
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
+    """The CLI runs of the module, all in one temporary working directory."""
+    cwd = tmp_path_factory.mktemp("cli")
+    write_bad_files(cwd)
+    return Runs(cwd)
 
 
 def ok_json(run: Run, code: int = 0) -> Any:
@@ -353,6 +395,77 @@ def leader_final(config: Path) -> float:
     assert lead["profile"] == "square"
     level = math.floor((t_end - lead.get("start", 0.0)) / lead["half_period"])
     return float(lead["high"] if level % 2 == 0 else lead["low"])
+
+
+# ---------------------------------------------------------------- the in-process runner
+
+
+def test_the_runner_sees_state_a_command_leaves_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Without this, a runner that never finds a leak would pass every test below.
+    def leaky(argv: list[str]) -> int:
+        monkeypatch.setenv("RALLYPOINT_TEST_LEAK", "1")  # monkeypatch puts it back
+        monkeypatch.setattr(sys, "argv", ["leaked"])
+        os.chdir(tmp_path)  # the runner's chdir puts it back, but the run moved it
+        np.seterr(divide="ignore" if np.geterr()["divide"] != "ignore" else "warn")
+        print("printed", file=sys.stderr)
+        return 3
+
+    saved = np.geterr()
+    try:
+        run = run_cli(tmp_path / "..", "design", entry=leaky)
+    finally:
+        np.seterr(**saved)
+    assert run.code == 3 and run.stderr == "printed\n" and run.stdout == ""
+    # The last: os.environ, seen again once the runner had put back its own changes.
+    own = "the runner's own cwd or os.environ"
+    assert run.leaks == ("cwd", "os.environ", "sys.argv", "numpy error state", own)
+
+
+def test_the_runner_runs_where_and_ends_like_a_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("MPLBACKEND", raising=False)
+    monkeypatch.setenv("COLUMNS", "200")
+    seen: list[tuple[str, str | None, str | None, list[str]]] = []
+
+    def looks(argv: list[str]) -> int:
+        seen.append((os.getcwd(), os.environ.get("MPLBACKEND"), os.environ.get("COLUMNS"), argv))
+        return 0
+
+    def fails(argv: list[str]) -> int:
+        raise RuntimeError("boom")
+
+    def exits(argv: list[str]) -> int:
+        sys.exit("bye")
+
+    def warns(argv: list[str]) -> int:
+        warnings.warn("careful", UserWarning, stacklevel=1)
+        return 0
+
+    cwd, environ = os.getcwd(), dict(os.environ)
+    run = run_cli(tmp_path, "design", Path("x.toml"), entry=looks)
+    assert (run.code, run.args, run.leaks) == (0, ("design", "x.toml"), ())
+    assert seen == [(str(tmp_path.resolve()), "Agg", "80", ["design", "x.toml"])]
+    run = run_cli(tmp_path, entry=fails)
+    assert run.code == 1 and "Traceback" in run.stderr and "RuntimeError: boom" in run.stderr
+    assert run.leaks == ()
+    run = run_cli(tmp_path, entry=exits)
+    assert (run.code, run.stderr, run.leaks) == (1, "bye\n", ())
+    # filterwarnings = error (pyproject.toml): a warning in process ends the run, where a
+    # process would only print it; so no test here passes with a warning nobody saw.
+    run = run_cli(tmp_path, entry=warns)
+    assert run.code == 1 and "UserWarning: careful" in run.stderr, run.context()
+    assert (os.getcwd(), dict(os.environ)) == (cwd, environ)
+
+
+def test_main_runs_again_the_same_in_process(runs: Runs) -> None:
+    # No parser or other state of one call reaches the next: each reruns identically.
+    names = ("help:simulate", "bad_flag", "bad:design:toml_syntax", "help")
+    first = [runs[name] for name in names]
+    again = [run_cli(runs.cwd, *PLAN[name]) for name in reversed(names)]
+    assert again[::-1] == first
 
 
 # ---------------------------------------------------------------- design
@@ -564,8 +677,6 @@ def test_bad_override_names_the_key(runs: Runs) -> None:
 
 def cli_error(capsys: pytest.CaptureFixture[str], *argv: str | Path) -> str:
     """The one stderr line of a command that must exit 2 (argparse or ConfigError)."""
-    from rallypoint.cli.main import main
-
     try:
         code = main([str(a) for a in argv])
     except SystemExit as exc:
@@ -645,8 +756,6 @@ duration = 45.0
 def test_leader_follower_with_two_components_designs_and_simulates(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from rallypoint.cli.main import main
-
     path = tmp_path / "lf-two.toml"
     path.write_text(LF_TWO_COMPONENTS, encoding="utf-8")
     assert main(["design", str(path), "--json", "--no-delay-margin"]) == 0
@@ -671,3 +780,69 @@ def test_leader_follower_component_without_the_leader_names_it(
     line = cli_error(capsys, "design", path)
     assert f"{path}: graph.absolute: expected " in line
     assert "the component {4, 5} has no vehicle that hears the leader" in line
+
+
+# ---------------------------------------------------------------- process smoke tests
+# Real processes, for what a call of main() cannot show: the console script and
+# `python -m`, the exit status the interpreter gives, and warnings on a real stderr. Every
+# test here is named in PROCESS_TESTS["test_cli.py"] in tests/conftest.py.
+
+
+def run_process(cwd: Path, *args: str | Path, program: tuple[str, ...] | None = None) -> Run:
+    """``rallypoint ARGS`` as a process (``python -m rallypoint.cli.main`` unless
+    ``program``), showing every warning (PYTHONWARNINGS=default)."""
+    env = {**os.environ, **RUN_ENV, "PYTHONWARNINGS": "default"}
+    argv = tuple(str(a) for a in args)
+    proc = subprocess.run(
+        [*(program or (sys.executable, "-m", "rallypoint.cli.main")), *argv],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    return Run(argv, proc.returncode, proc.stdout, proc.stderr)
+
+
+def test_console_script_help_lists_every_subcommand(runs: Runs, tmp_path: Path) -> None:
+    script = Path(sys.executable).with_name("rallypoint")
+    assert script.is_file(), f"{script}: the console script is not installed (make setup)"
+    run = run_process(tmp_path, "--help", program=(str(script),))
+    assert run.code == 0, run.context()
+    assert run.stderr == "", run.context()
+    assert run.stdout.startswith("usage: rallypoint "), run.context()
+    for cmd in SUBCOMMANDS:
+        assert cmd in run.stdout
+    assert run.stdout == runs["help"].stdout  # what the in-process tests read
+
+
+def test_process_bad_scenario_is_one_line_exit_2(runs: Runs, tmp_path: Path) -> None:
+    write_bad_files(tmp_path)
+    run = run_process(tmp_path, *bad_args("simulate", "unknown_nested_key"))
+    line = assert_one_line_error(run)
+    assert "initial.random.x_scael" in line and "did you mean" in line, line
+    assert not (tmp_path / "out-unknown_nested_key").exists()
+    assert run.stderr == runs["bad:simulate:unknown_nested_key"].stderr
+
+
+def test_process_riccati_failure_prints_the_error_alone(runs: Runs, tmp_path: Path) -> None:
+    # scipy warns before the design fails; with every warning shown, the error must still
+    # be the one line on stderr (resolve() holds the warnings of a failed design back).
+    write_bad_files(tmp_path)
+    run = run_process(tmp_path, *bad_args("design", "riccati_failure"))
+    line = assert_one_line_error(run)
+    assert line.startswith("rallypoint: error: bad/riccati_failure.toml: design: expected ")
+    assert "LinAlgError" in line and "Warning" not in run.stderr, run.context()
+
+
+def test_process_simulate_writes_its_pngs(tmp_path: Path) -> None:
+    # Short (it does not settle: exit 1): the full run's figures are checked in process.
+    run = run_process(tmp_path, "simulate", LEADERLESS, "--duration", "2", "--out", "short")
+    assert run.code == 1, run.context()
+    assert "Traceback" not in run.stderr and "Warning" not in run.stderr, run.context()
+    s = json.loads((tmp_path / "short" / "summary.json").read_text())
+    assert s["figures"] == list(RUN_FIGURES) and s["steps"] == 200
+    for figure in RUN_FIGURES:
+        assert_png(tmp_path / "short" / figure)
+    assert (tmp_path / "short" / "reference.rrd").stat().st_size > 0

@@ -2,7 +2,8 @@
 
 With a fixed injected delay every vehicle pairs neighbour j's estimate stamped k − d with
 its own estimate stamped k − d in the consensus terms (docs/algorithm.md §6): the fleet must
-equal the delayed reference step for step and stop where the undelayed loop stops.
+equal the delayed reference step for step and stop where the undelayed loop stops. (Under
+bounded jitter, over a whole run: tests/test_fleet_impairment_host.py.)
 """
 
 from __future__ import annotations
@@ -48,19 +49,4 @@ def test_lockstep_aligned_fixed_delay_equals_the_delayed_reference(tmp_path: Pat
     counts = [p["aligned_fallbacks"] for p in s["processes"]["vehicles"].values()]
     assert counts == [0] * 5  # a fixed delay never reaches past the history
     assert s["died"] == []
-    assert_no_children_left(s)
-
-
-def test_lockstep_aligned_with_bounded_jitter_stops_at_the_undelayed_point(
-    tmp_path: Path,
-) -> None:
-    # 50 ms ± 20 ms: the newest stamps differ at the two ends of an edge, but both read the
-    # common stamp k − 7 (the configured worst case), so the consensus terms still cancel.
-    args = ("--clock", "lockstep", "--duration", "80", "--delay", "50ms", "--jitter", "20ms")
-    run = up(tmp_path, "paper-leaderless", *args, "--staleness", "aligned", "--no-dashboard")
-    s = run.summary
-    print(f"aligned, 50 ± 20 ms: stop {s['reached_agreement']}, error {s['stop_error']:.2e}")
-    assert s["converged"] and run.code == 0
-    assert s["reached_agreement"] == pytest.approx(40.1857797, abs=1e-4)
-    assert s["network"]["totals"]["mean_delay_s"] == pytest.approx(0.05, abs=2e-3)
     assert_no_children_left(s)

@@ -1,5 +1,10 @@
-"""Garbage on every fleet key during a run: nobody crashes, rejects are counted, the fleet
-still reaches stationary consensus."""
+"""Garbage on every fleet key during a run over Zenoh: nobody crashes, rejects are counted
+per key, and the fleet's run is the reference's to the step (garbage changes nothing).
+
+That a garbled fleet still converges over a whole run is tested on the one-process host
+(tests/test_fleet_in_process.py, garbage at the transport); here what matters is the wire:
+real sessions, real sprayed bytes, every process's counts in summary.json.
+"""
 
 from __future__ import annotations
 
@@ -8,14 +13,17 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rallypoint.runtime.ports import free_tcp_port, loopback_endpoint
 from rallypoint.runtime.session import ZenohSettings, open_session
+from rallypoint.scenario.reference_run import reference_run
 from rallypoint.wire.codec import encode
 from rallypoint.wire.keys import Keys
 from rallypoint.wire.messages import EstimateMsg
 from tests.fleet_run import assert_no_children_left, up
+from tests.host_run import resolved_up
 
 pytestmark = pytest.mark.slow
 
@@ -66,6 +74,9 @@ def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
             fleet,
             "--listen",
             loopback_endpoint(port),
+            "--duration",
+            "4",
+            "--no-dashboard",
         )
     finally:
         stop.set()
@@ -73,7 +84,10 @@ def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
     s = run.summary
     assert sent[0] > 1000
     assert s["died"] == [], run.stderr
-    assert s["converged"] and run.code == 0
+    assert set(s["exit_codes"].values()) == {0}
+    # Nothing of the garbage got in: the run is the sampled reference's at every step.
+    ref = reference_run(resolved_up("paper-leaderless", "--clock", "lockstep", "--duration", "4"))
+    np.testing.assert_allclose(run.truth()["x"], ref.trajectory.x, rtol=0, atol=1e-9)
     assert s["rejects_total"] > 100
     for vid, v in s["processes"]["vehicles"].items():
         assert v["rejects"] > 0, f"vehicle {vid} saw no garbage"

@@ -60,6 +60,9 @@ def test_in_process_lockstep_fleet_equals_reference_at_every_step(
     np.testing.assert_allclose(run.x, x_ref, rtol=0, atol=1e-9)
     np.testing.assert_allclose(run.v, v_ref, rtol=0, atol=1e-9)
     assert all(v.stale_steps == 0 for v in run.vehicles)
+    if name == "paper-leader-follower":  # the rally point jumped at 30 s, and was followed
+        assert res.profile is not None and res.profile.value(0.0) != res.profile.value(33.99)
+        assert run.reference_final == res.profile.value(33.99)
 
 
 def test_in_process_fleet_with_a_fixed_link_delay_equals_the_delayed_reference() -> None:

@@ -1,5 +1,9 @@
 """The fleet as real processes over Zenoh on the realtime clock (wall-clock deadlines).
 
+(Ring-20 as written, 120 s at 50 Hz, converges under virtual time:
+test_fleet_virtual_realtime.py; 20 real processes at 50 Hz with the dashboard beside them:
+test_dashboard_fleet.py.)
+
 Reported numbers (stop-point error, deadline-miss rate) are printed for the record; the
 assertions are on where the fleet stops, never on wall-clock timings.
 """
@@ -27,17 +31,20 @@ from tests.live_up import start_up
 
 pytestmark = pytest.mark.slow
 #: above this miss rate a realtime run is the host's (skipped, naming it), never judged:
-#: one step in 16 missed already moved paper-leaderless's stop point by 0.13 (stale
-#: neighbour estimates, §6); ring-20 at 50 Hz missed 0.01–0.04 % of its steps on a quiet
-#: host of this kind (docs/benchmarks.md)
+#: each missed deadline is a stale neighbour estimate, and under ``hold`` every one moves the
+#: stop point a little, for good (docs/algorithm.md §6): one step in 60 missed moved
+#: paper-leaderless's by 0.51 on a CI host. 5 vehicles at 100 Hz miss none on a quiet
+#: 2-core host of this kind, so the bound is well clear of a host that keeps time.
+STOP_POINT_MAX_MISS_RATE = 0.002
 LIVE_COMMAND_MAX_MISS_RATE = 0.02
-RING_20_MAX_MISS_RATE = 0.02
 
 
 def test_realtime_paper_leaderless_stops_at_the_reference_point(tmp_path: Path) -> None:
-    # 5 vehicles at 100 Hz miss no step on a quiet 2-core host; one in 16 missed (a slow or
-    # shared host) already moved the stop point by 0.13 (stale neighbour estimates, §6).
-    run = up_on_a_host_that_keeps_up(tmp_path, "paper-leaderless", max_miss_rate=0.02)
+    # The exact stop point under realtime code (deadline timers, hold-last) is tested under
+    # virtual time (test_fleet_virtual_realtime.py); this is the wall clock's, in processes.
+    run = up_on_a_host_that_keeps_up(
+        tmp_path, "paper-leaderless", max_miss_rate=STOP_POINT_MAX_MISS_RATE
+    )
     s = run.summary
     print(f"stop error {s['stop_error']:.3e}, deadline miss rate {s['deadline_miss_rate']:.4f}")
     assert s["clock"] == "realtime" and s["sample_period"] == 0.01
@@ -101,34 +108,6 @@ def test_realtime_leader_follower_obeys_a_live_command(tmp_path: Path) -> None:
     # run leaves it 55 s or more: converged, exit 0, and nothing else passes.
     np.testing.assert_allclose(s["final_x"], 25.0, atol=0.05)
     assert s["converged"] and proc.returncode == 0, (proc.returncode, s["verdict_reason"])
-    assert_no_children_left(s)
-
-
-def test_ring_20_converges_in_realtime(tmp_path: Path) -> None:
-    # The scenario as written: 20 vehicles at 50 Hz on the wall clock (the dashboard has its
-    # own ring-20 test; here only the fleet runs).
-    # 20 vehicle processes at 50 Hz need ~1.1 of this VM's 2 cores when the host runs at
-    # full speed (docs/benchmarks.md); one attempt only, as the run takes two minutes.
-    run = up_on_a_host_that_keeps_up(
-        tmp_path,
-        "ring-20",
-        "--no-dashboard",
-        "--duration",
-        "120",
-        max_miss_rate=RING_20_MAX_MISS_RATE,
-        attempts=1,
-    )
-    s = run.summary
-    print(
-        f"ring-20: stop error {s['stop_error']}, miss rate {s['deadline_miss_rate']}, "
-        f"max |v| {s['final_max_speed']}, converged {s['converged']}"
-    )
-    assert s["vehicles"] == 20 and s["died"] == []
-    # At rest at one common point by the scenario's own criteria: the reference settles at
-    # ~73 s and is 27× inside the 1e-3 speed tolerance at 120 s, so a run the host kept time
-    # for converges (exit 0); one it did not was skipped above, naming its miss rate.
-    assert s["final_spread"] < 0.05
-    assert s["converged"] and run.code == 0, (run.code, s["verdict_reason"])
     assert_no_children_left(s)
 
 

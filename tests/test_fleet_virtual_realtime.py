@@ -53,3 +53,16 @@ def test_an_impaired_virtual_realtime_run_is_the_same_run_every_time() -> None:
     received = sum(link["received"] for link in links.values())
     assert 0.15 < lost / (lost + received) < 0.25  # the configured 20 % loss, measured
     assert a.summary["links"] == b.summary["links"]
+
+
+def test_ring_20_as_written_converges_in_virtual_realtime() -> None:
+    # The scenario as shipped: 20 vehicles at 50 Hz for 120 s. The reference settles at
+    # ~73 s and is 27× inside the 1e-3 speed tolerance at 120 s: converged, exit 0.
+    res = resolve(load_scenario(config("ring-20"), {}))
+    assert res.scenario.timing.clock == "realtime" and res.topology.n == 20
+    run = run_virtual_realtime(res)
+    s = run.summary
+    print(f"ring-20: stop error {s['stop_error']}, max |v| {s['final_max_speed']}")
+    assert set(run.exit_codes.values()) == {0}, run.exit_codes
+    assert s["deadline_misses"] == 0 and s["final_spread"] < 0.05
+    assert s["converged"] is True and s["verdict"] == "converged", s["verdict_reason"]

@@ -134,21 +134,18 @@ def test_faults_survive_the_run_config_round_trip(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_a_scripted_kill_under_continue_goes_on_without_it_the_same_way_twice(
+def test_a_scripted_kill_under_continue_goes_on_without_it_as_the_reference_does(
     tmp_path: Path,
 ) -> None:
     """Lockstep, ``continue``: vehicle 3 is killed at t = 5 s; the survivors drop it and
-    converge, equal at every step to the reference with that loss, the same twice."""
+    converge, equal at every step to the reference with that loss. (That a scripted kill
+    gives the same run twice: test_a_scripted_kill_in_lockstep_gives_the_same_summary_twice.)"""
     scn = scenario_with(
         tmp_path,
         "paper-leaderless",
         _fault("vehicle-3", "kill", 5.0) + '[supervision]\nvehicle = "continue"\n',
     )
-    args = ("--clock", "lockstep", "--no-dashboard")
-    a, b = up(tmp_path / "a", scn, *args), up(tmp_path / "b", scn, *args)
-    _same_but_the_detector(a.summary, b.summary)
-    for key in ("lost_vehicles", "reached_agreement", "verdict_reason", "died"):
-        assert a.summary[key] == b.summary[key], key
+    a = up(tmp_path / "a", scn, "--clock", "lockstep", "--no-dashboard")
     s = a.summary
     assert s["lost_vehicles"] == {"3": 501}  # killed at the start of step 500
     assert s["survivors"] == [1, 2, 4, 5] and s["died"] == []

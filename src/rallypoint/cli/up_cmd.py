@@ -27,7 +27,7 @@ from rallypoint.runtime.session import SessionError
 from rallypoint.runtime.tls import CredentialError
 from rallypoint.runtime.tls_args import add_credential_arguments, given_credentials
 
-__all__ = ["add_parser", "run", "up_supports"]
+__all__ = ["add_parser", "run", "scenario_overrides", "up_supports"]
 
 
 def add_parser(sub: Any) -> None:
@@ -160,9 +160,9 @@ async def _launch(launcher: Launcher) -> LaunchResult:
     return await launcher.run()
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the fleet; print the final table."""
-    overrides = {
+def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario overrides (dotted keys) ``up``'s flags stand for, as it applies them."""
+    return {
         "vehicles": args.vehicles,
         "timing.duration": args.duration,
         "timing.clock": args.clock,
@@ -171,6 +171,11 @@ def run(args: argparse.Namespace) -> int:
         "processes.vehicles_per_process": args.pack,
         **network_overrides(args),
     }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the fleet; print the final table."""
+    overrides = scenario_overrides(args)
     sink, url = rerun_sink(args)
     spawn_set(args.spawn)  # a bad list is refused before the scenario is loaded
     res = load_resolved(args.config, overrides)

@@ -27,7 +27,7 @@ from rallypoint.fleet.programs import _die_with_launcher
 from rallypoint.runtime.briefs import BriefError, VehicleBrief, read_brief
 from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.session import SessionError, ZenohNode, use_fleet_zenoh_runtime
-from rallypoint.runtime.shared_transport import SharedTransport
+from rallypoint.runtime.shared_transport import PackHub, SharedTransport
 from rallypoint.runtime.vehicle_node import VehicleNode
 
 __all__ = ["main", "read_pack", "run_pack"]
@@ -92,8 +92,9 @@ async def run_pack(briefs: Sequence[VehicleBrief]) -> int:
         return done
 
     async with ZenohNode(briefs[0].run.zenoh_settings()) as node:
+        hub = PackHub(node, loop)
         for b in briefs:
-            vehicle = VehicleNode(b, stopper(b.id), SharedTransport(node))
+            vehicle = VehicleNode(b, stopper(b.id), SharedTransport(node, hub))
             tasks[b.id] = asyncio.ensure_future(vehicle.run_async())
             tasks[b.id].add_done_callback(on_done(b.id))
 

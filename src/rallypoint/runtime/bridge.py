@@ -193,17 +193,28 @@ class Publisher:
 
 
 def declare_publisher(
-    session: zenoh.Session, key: str, *, reliable: bool = True, express: bool = False
+    session: zenoh.Session,
+    key: str,
+    *,
+    reliable: bool = True,
+    express: bool = False,
+    remote_only: bool = False,
 ) -> Publisher:
     """Declare a publisher on ``key``.
 
     ``reliable=True`` (estimates, controls, sensors) uses ``CongestionControl.BLOCK``: at
     2 kHz ``DROP`` was measured to lose messages. ``reliable=False`` (truth for the
     dashboard, health) uses ``DROP`` so a slow consumer never stalls a control loop.
-    ``express`` skips Zenoh's batching (lower latency, more packets).
+    ``express`` skips Zenoh's batching (lower latency, more packets). ``remote_only``: the
+    session's own subscribers never get these puts (Zenoh would call them inside ``put``,
+    on the publisher's thread; a pack delivers between its nodes itself, see
+    :mod:`rallypoint.runtime.shared_transport`).
     """
     congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-    zpub = session.declare_publisher(key, congestion_control=congestion, express=express)
+    where = zenoh.Locality.REMOTE if remote_only else None
+    zpub = session.declare_publisher(
+        key, congestion_control=congestion, express=express, allowed_destination=where
+    )
     return Publisher(zpub, key, reliable)
 
 

@@ -243,9 +243,14 @@ class ZenohNode:
         self._owned.append(handle)
         return handle
 
-    def publisher(self, key: str, *, reliable: bool = True, express: bool = False) -> Publisher:
+    def publisher(
+        self, key: str, *, reliable: bool = True, express: bool = False, remote_only: bool = False
+    ) -> Publisher:
         """Declare an owned publisher (see :func:`rallypoint.runtime.bridge.declare_publisher`)."""
-        return self.own(declare_publisher(self.session, key, reliable=reliable, express=express))
+        pub = declare_publisher(
+            self.session, key, reliable=reliable, express=express, remote_only=remote_only
+        )
+        return self.own(pub)
 
     def subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> BridgeSubscriber:
         """Declare an owned subscriber delivering ``(key, payload)`` into the running loop."""

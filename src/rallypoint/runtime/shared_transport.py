@@ -6,28 +6,124 @@ its own keys, publishers, subscriptions and liveliness token. :class:`SharedTran
 what each node is given: it declares through the shared transport and, when its node
 closes it, undeclares only what that node declared; the host that opened the shared
 transport closes it after the last node (docs/runtime.md, "Hosts").
+
+Between the nodes of one pack, a :class:`PackHub` delivers. Left to Zenoh, a put reaches
+the same session's subscribers *inside* ``put``, on the publisher's thread — and a vehicle
+publishes with its own lock held. Vehicle 1's step then ran vehicle 2's handler, which
+completed vehicle 2's step and published, which re-entered vehicle 1 (the lock is
+re-entrant) before vehicle 1 had moved on from step k: it ran step k twice, and its
+neighbours saw two different estimates stamped k (counted as conflicts); on two threads
+the same chain deadlocked the pack. So a pack's publishers are remote-only, and the hub
+hands each put to the pack's other subscribers on the event loop, after ``put`` returns,
+in the order published — as a message from outside arrives, on a thread of its own.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Self, TypeVar
 
+import zenoh
+
 from rallypoint.runtime.liveliness import AliveSet
+from rallypoint.runtime.session import ZenohNode
 from rallypoint.runtime.transport import KeyPublisher, Transport, Undeclarable
 
-__all__ = ["SharedTransport"]
+__all__ = ["PackHub", "SharedTransport"]
 
 _U = TypeVar("_U", bound=Undeclarable)
 
 
-class SharedTransport:
-    """One node's share of ``base`` (a :class:`Transport` the host keeps open)."""
+@dataclass(eq=False)
+class _LocalSub:
+    """A pack node's subscription, as the hub matches and calls it."""
 
-    def __init__(self, base: Transport) -> None:
+    hub: PackHub
+    key_expr: zenoh.KeyExpr
+    one_key: str | None  # the subscription's own key, handed over (as DirectSubscriber does)
+    direct: Callable[[str, bytes, int], None] | None
+    plain: Callable[[str, bytes], None] | None
+
+    def call(self, key: str, payload: bytes) -> None:
+        """Deliver one put (on the loop)."""
+        name = self.one_key or key
+        if self.direct is not None:
+            self.direct(name, payload, time.monotonic_ns())
+        elif self.plain is not None:
+            self.plain(name, payload)
+
+    def undeclare(self) -> None:
+        """Stop receiving the pack's puts."""
+        with contextlib.suppress(ValueError):
+            self.hub.subs.remove(self)
+
+
+class PackHub:
+    """Delivery between the nodes of one pack (module docstring): remote-only publishers on
+    ``node``, and each put handed to the pack's matching subscribers on ``loop``."""
+
+    def __init__(self, node: ZenohNode, loop: asyncio.AbstractEventLoop) -> None:
+        self.node = node
+        self.loop = loop
+        self.subs: list[_LocalSub] = []
+        self.delivered = 0
+
+    def publisher(self, key: str, *, reliable: bool, express: bool) -> KeyPublisher:
+        """A publisher whose puts reach other processes through Zenoh, and this pack's nodes
+        through the hub."""
+        remote = self.node.publisher(key, reliable=reliable, express=express, remote_only=True)
+        return _HubPublisher(self, key, remote)
+
+    def subscribe(
+        self,
+        key_expr: str,
+        direct: Callable[[str, bytes, int], None] | None = None,
+        plain: Callable[[str, bytes], None] | None = None,
+    ) -> _LocalSub:
+        """The pack's puts on ``key_expr``, to ``direct(key, payload, received_ns)`` or
+        ``plain(key, payload)`` on the loop."""
+        one_key = None if any(c in key_expr for c in "*$") else key_expr
+        sub = _LocalSub(self, zenoh.KeyExpr(key_expr), one_key, direct, plain)
+        self.subs.append(sub)
+        return sub
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        """Queue ``payload`` for every pack subscriber whose key expression meets ``key``."""
+        expr = zenoh.KeyExpr(key)
+        for sub in self.subs:
+            if sub.key_expr.intersects(expr):
+                self.delivered += 1
+                self.loop.call_soon_threadsafe(sub.call, key, payload)
+
+
+class _HubPublisher:
+    """A pack node's publisher: Zenoh for the other processes, the hub for the pack."""
+
+    def __init__(self, hub: PackHub, key: str, remote: KeyPublisher) -> None:
+        self.hub = hub
+        self.key = key
+        self.remote = remote
+
+    def put(self, payload: bytes) -> None:
+        self.remote.put(payload)
+        self.hub.deliver(self.key, payload)
+
+    def undeclare(self) -> None:
+        self.remote.undeclare()
+
+
+class SharedTransport:
+    """One node's share of ``base`` (a :class:`Transport` the host keeps open); with
+    ``hub``, the node's puts and subscriptions also meet its pack's through the hub."""
+
+    def __init__(self, base: Transport, hub: PackHub | None = None) -> None:
         self.base = base
+        self.hub = hub
         self._owned: list[Undeclarable] = []
         self.closed = False
 
@@ -56,16 +152,23 @@ class SharedTransport:
 
     def publisher(self, key: str, *, reliable: bool = True, express: bool = False) -> KeyPublisher:
         """A publisher on ``key``, this node's."""
+        if self.hub is not None:
+            return self._own(self.hub.publisher(key, reliable=reliable, express=express))
         return self._own(self.base.publisher(key, reliable=reliable, express=express))
 
     def subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> Undeclarable:
         """A subscription delivering on the running loop, this node's."""
+        if self.hub is not None:
+            self._own(self.hub.subscribe(key_expr, plain=on_sample))
         return self._own(self.base.subscribe(key_expr, on_sample))
 
     def subscribe_direct(
         self, key_expr: str, on_sample: Callable[[str, bytes, int], None]
     ) -> Undeclarable:
-        """A subscription delivering on the receive thread, this node's."""
+        """A subscription delivering on the receive thread (the pack's puts: on the loop),
+        this node's."""
+        if self.hub is not None:
+            self._own(self.hub.subscribe(key_expr, direct=on_sample))
         return self._own(self.base.subscribe_direct(key_expr, on_sample))
 
     def token(self, key: str) -> Undeclarable:
