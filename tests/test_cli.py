@@ -471,6 +471,7 @@ def test_main_runs_again_the_same_in_process(runs: Runs) -> None:
 # ---------------------------------------------------------------- design
 
 
+@pytest.mark.slow
 def test_design_json_worked_example(runs: Runs) -> None:
     rep = ok_json(runs["design_json"])
     g = rep["gains"]
@@ -492,6 +493,7 @@ def test_design_json_worked_example(runs: Runs) -> None:
     assert rep["vehicles"] == 5 and rep["absolute"] == [1, 2]
 
 
+@pytest.mark.slow
 def test_design_table_is_readable_and_matches_json(runs: Runs) -> None:
     run = runs["design_table"]
     assert run.code == 0, run.context()
@@ -510,6 +512,7 @@ def test_design_table_is_readable_and_matches_json(runs: Runs) -> None:
     assert f"margin {rep['delay_margin_periods']} periods" in text
 
 
+@pytest.mark.slow
 def test_design_leader_follower(runs: Runs) -> None:
     rep = ok_json(runs["design_lf_json"])
     assert rep["controller"] == "leader_follower"
@@ -525,6 +528,7 @@ def test_design_leader_follower(runs: Runs) -> None:
 # ---------------------------------------------------------------- simulate
 
 
+@pytest.mark.slow
 def test_simulate_leaderless_reaches_the_predicted_stop(runs: Runs) -> None:
     run = runs["simulate"]
     assert run.code == 0, run.context()
@@ -548,11 +552,13 @@ def test_simulate_leaderless_reaches_the_predicted_stop(runs: Runs) -> None:
 
 
 @pytest.mark.parametrize("figure", RUN_FIGURES)
+@pytest.mark.slow
 def test_simulate_writes_valid_pngs(runs: Runs, figure: str) -> None:
     assert runs["simulate"].code == 0
     assert_png(runs.cwd / "leaderless" / figure)
 
 
+@pytest.mark.slow
 def test_simulate_compare_conventional(runs: Runs) -> None:
     run = runs["simulate_compare"]
     assert run.code == 0, run.context()  # the leaderless run itself converges
@@ -572,6 +578,7 @@ def test_simulate_compare_conventional(runs: Runs) -> None:
     assert "conventional: converged NO" in run.stdout
 
 
+@pytest.mark.slow
 def test_simulate_conventional_fails(runs: Runs) -> None:
     run = runs["simulate_conventional"]
     printed = ok_json(run, code=1)  # --json: the summary on stdout
@@ -646,6 +653,7 @@ def test_bad_config(runs: Runs, command: str, name: str) -> None:
         assert not out.exists() or not any(out.iterdir()), f"{out} was written"
 
 
+@pytest.mark.slow
 def test_unstable_sample_period_names_the_largest_stable_one(runs: Runs) -> None:
     line = runs["bad:design:unstable_sample_period"].stderr
     m = re.search(r"largest stable one \(([\d.]+) ms\)", line)

@@ -18,6 +18,8 @@ import contextlib
 import re
 from typing import Any
 
+import pytest
+
 from rallypoint.fleet.in_process import InProcessRun, run_in_process, run_virtual_realtime
 from rallypoint.report.verdict import Verdict
 from rallypoint.runtime.memory_bus import MemoryTransport
@@ -109,6 +111,7 @@ def test_a_lockstep_estimate_race_fails_the_verdict_naming_the_key_and_its_count
     assert s["cause"] == s["verdict_reason"] and s["died"] == []
 
 
+@pytest.mark.slow
 def test_a_realtime_estimate_race_fails_the_verdict_naming_the_key_and_its_count() -> None:
     run = run_virtual_realtime(_resolved("realtime"), rogue=_estimates_of_3(100.0))
     n = _assert_contradicted(run.summary, "vehicle/3/estimate", "estimates")
@@ -121,6 +124,7 @@ def test_a_realtime_control_race_is_counted_by_the_physics() -> None:
     assert run.physics is not None and run.physics.control_conflicts == {3: n}
 
 
+@pytest.mark.slow
 def test_a_lockstep_stall_from_a_control_race_says_so() -> None:
     # Forged controls racing vehicle 3's genuine ones push its plant beyond the run's value
     # bound: vehicle 3 rejects its sensor readings (reason "bound") and the lockstep fleet

@@ -96,6 +96,7 @@ def test_without_a_leader_the_whole_duration_counts() -> None:
     assert short.status == "warn" and short.message.endswith("too short to settle")
 
 
+@pytest.mark.slow
 def test_the_shipped_leader_follower_scenario_leaves_the_margin_its_check_asks_for() -> None:
     res = resolve(load_scenario(config("paper-leader-follower")))
     check = duration_check(res)
@@ -104,6 +105,7 @@ def test_the_shipped_leader_follower_scenario_leaves_the_margin_its_check_asks_f
     assert all(c.status == "ok" for c in design_checks(res)), [c.line() for c in design_checks(res)]
 
 
+@pytest.mark.slow
 def test_a_small_leader_follower_fleet_lists_no_uncomputed_margin() -> None:
     # `check` printed "aligned ... margin not computed (N > 200)" for a fleet of 5: aligned
     # is a policy leader-follower cannot run (refused at load), so it is not listed.

@@ -23,6 +23,7 @@ def _design(capsys: pytest.CaptureFixture[str], *args: str) -> dict[str, object]
     return out
 
 
+@pytest.mark.slow
 def test_design_gives_the_stop_distribution_under_loss_and_picks_a_policy(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -46,6 +47,7 @@ def test_design_gives_the_stop_distribution_under_loss_and_picks_a_policy(
     assert isinstance(ranking, list) and ranking[0]["policy"] == "aligned"
 
 
+@pytest.mark.slow
 def test_without_random_faults_design_says_nothing_new_and_the_numbers_stay(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -79,6 +81,7 @@ def test_bad_impairment_is_one_line_and_exit_2(
     assert len([line for line in err.splitlines() if "error" in line]) == 1
 
 
+@pytest.mark.slow
 def test_check_prints_the_runs_stop_distribution(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["check", PAPER, "--loss", "0.3", "--clock", "lockstep", "--json"])
     doc = json.loads(capsys.readouterr().out)

@@ -106,6 +106,7 @@ def assert_units_on_every_axis(fig: Figure) -> None:
 # ---------------------------------------------------------------- files on disk
 
 
+@pytest.mark.slow
 def test_write_run_figures_writes_four_valid_pngs(tmp_path: Path) -> None:
     traj = make_trajectory()
     baseline = make_trajectory(drift=0.5)
@@ -132,12 +133,14 @@ def test_write_run_figures_writes_four_valid_pngs(tmp_path: Path) -> None:
     assert int(red.sum()) > 2000
 
 
+@pytest.mark.slow
 def test_write_run_figures_without_compare_writes_three(tmp_path: Path) -> None:
     paths = write_run_figures(make_trajectory(), tmp_path, name="demo")
     assert sorted(p.name for p in paths) == ["convergence.png", "disturbances.png", "states.png"]
     assert not (tmp_path / "compare.png").exists()
 
 
+@pytest.mark.slow
 def test_each_public_plot_returns_its_path(tmp_path: Path) -> None:
     traj = make_trajectory()
     got = [
@@ -458,6 +461,7 @@ def test_compare_draws_the_predicted_stop_in_the_stationary_column_only() -> Non
         _compare_figure(a, b, title="c", predicted_stop=float("inf"))
 
 
+@pytest.mark.slow
 def test_write_run_figures_passes_the_stop_point_to_compare_and_tolerances_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

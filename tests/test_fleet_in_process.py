@@ -49,6 +49,7 @@ def _run(res: Resolved, **kw: object) -> InProcessRun:
     ("name", "duration"),
     [("paper-leaderless", 6.0), ("paper-leader-follower", 34.0), ("paper-conventional", 6.0)],
 )
+@pytest.mark.slow
 def test_in_process_lockstep_fleet_equals_reference_at_every_step(
     name: str, duration: float
 ) -> None:
@@ -74,6 +75,7 @@ def test_in_process_fleet_with_a_fixed_link_delay_equals_the_delayed_reference()
     np.testing.assert_allclose(run.v, v, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_duplicates_and_reordering_at_the_transport_change_nothing_in_lockstep() -> None:
     # Lockstep consumes stamps, not arrivals: a copy delivered twice or late is the same
     # message, so the run stays bit-identical to the reference.
@@ -151,6 +153,7 @@ def test_an_exception_in_a_step_stops_the_fleet_loudly(
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.slow
 def test_lockstep_never_stalls_when_the_transport_drops_messages(seed: int) -> None:
     # 1 % of all deliveries vanish at the transport (not the impairment layer): every node
     # re-sends what it last published when the fleet goes quiet, receivers admit each stamp
@@ -175,6 +178,7 @@ def test_lockstep_never_stalls_when_the_transport_drops_messages(seed: int) -> N
     assert resent > 0
 
 
+@pytest.mark.slow
 def test_the_paper_law_as_a_plugin_stops_where_it_always_has() -> None:
     # Issue 20: the stationary law behind the law interface changes no number (40 s, 10 ms).
     run = _run(_resolved("paper-leaderless", 40.0))

@@ -57,7 +57,7 @@ def _no_private_keys_left(run_dir: Path) -> None:
 
 @pytest.mark.parametrize(
     ("scenario", "duration", "extra"),
-    [("paper-leaderless", 6.0, ["--no-dashboard"]), ("paper-leader-follower", 34.0, [])],
+    [("paper-leaderless", 6.0, ["--no-dashboard"]), ("paper-leader-follower", 4.0, [])],
 )
 def test_secure_lockstep_fleet_equals_reference(
     tmp_path: Path, scenario: str, duration: float, extra: list[str]

@@ -240,6 +240,7 @@ def test_vehicles_must_be_the_topologys_in_order() -> None:
     ("config", "duration"),
     [("paper-leaderless", 20.0), ("paper-leader-follower", 34.0), ("paper-conventional", 6.0)],
 )
+@pytest.mark.slow
 def test_the_stationary_law_equals_the_vectorised_reference(config: str, duration: float) -> None:
     sl = pytest.importorskip("rallypoint.model.stationary_law")
     from rallypoint.scenario.load import load_scenario

@@ -32,6 +32,7 @@ def _final_mean(policy: str, delay: int, duration: float = 200.0) -> tuple[float
 
 
 @pytest.mark.parametrize("delay", [1, 2, 5, 10])
+@pytest.mark.slow
 def test_aligned_stops_where_the_undelayed_loop_does(delay: int) -> None:
     topo, des, ini = we.leaderless()
     undelayed = predicted_agreement_sampled(SampledLaw.build(des, TS), topo, ini)
@@ -46,6 +47,7 @@ def test_aligned_stops_where_the_undelayed_loop_does(delay: int) -> None:
 
 @pytest.mark.parametrize("policy", ["hold", "predict", "aligned"])
 @pytest.mark.parametrize("delay", [0, 1, 3, 10])
+@pytest.mark.slow
 def test_delay_aware_prediction_equals_the_delayed_reference(policy: str, delay: int) -> None:
     topo, des, ini = we.leaderless()
     law = SampledLaw.build(des, TS)
@@ -58,6 +60,7 @@ def test_delay_aware_prediction_equals_the_delayed_reference(policy: str, delay:
         assert predicted == pytest.approx(predicted_agreement_sampled(law, topo, ini), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_delay_aware_prediction_with_sinusoidal_disturbances() -> None:
     # e^{S_d T_s} has eigenvalues e^{±iωT_s} and 1: the oscillating and constant parts of the
     # plant's disturbance are projected separately. The fleet keeps a within-period
@@ -83,6 +86,7 @@ def test_ramp_has_no_exact_delay_aware_prediction() -> None:
     assert predicted_stop_point(SampledLaw.build(des, TS), topo, ini, 2, "hold") is None
 
 
+@pytest.mark.slow
 def test_aligned_delay_margin_is_confirmed_by_the_delayed_reference() -> None:
     topo, des, ini = we.leaderless()
     margin = delay_margin_periods(des, topo, TS, policy="aligned")

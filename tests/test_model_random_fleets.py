@@ -28,6 +28,7 @@ CASES = [
 
 
 @pytest.mark.parametrize(("n", "seed", "preset", "g2"), CASES)
+@pytest.mark.slow
 def test_reaches_predicted_stationary_consensus(n: int, seed: int, preset: str, g2: float) -> None:
     shape = PRESETS[preset]()
     topo = random_topology(n, seed)

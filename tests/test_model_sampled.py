@@ -39,6 +39,7 @@ def test_max_stable_sample_period_of_worked_example() -> None:
     assert _spread_growth(1.03 * t_max, 120.0) > 0.1
 
 
+@pytest.mark.slow
 def test_delay_margin_is_a_few_tens_of_periods() -> None:
     topo, des, _ = we.leaderless()
     dm = delay_margin_periods(des, topo, 0.01)

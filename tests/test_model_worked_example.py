@@ -35,6 +35,7 @@ def test_continuous_stop_point_lemma1() -> None:
 
 
 @pytest.mark.parametrize(("ts", "expected"), [(0.01, 40.18578), (0.001, 40.16512)])
+@pytest.mark.slow
 def test_sampled_stop_point(ts: float, expected: float) -> None:
     topo, des, ini = we.leaderless()
     law = SampledLaw.build(des, ts)

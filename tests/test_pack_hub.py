@@ -30,9 +30,7 @@ def test_a_put_reaches_the_packs_other_node_once_after_put_returns_on_the_loop()
             loop_thread = threading.get_ident()
 
             def on_b(key: str, payload: bytes, now: int) -> None:
-                heard.append(
-                    (key, payload, in_put.is_set(), threading.get_ident() == loop_thread)
-                )
+                heard.append((key, payload, in_put.is_set(), threading.get_ident() == loop_thread))
 
             b.subscribe_direct("fleet/vehicle/1/estimate", on_b)
             wild: list[str] = []

@@ -251,6 +251,7 @@ def test_the_packing_counts_a_processs_overhead_once_per_pack(ring_200: Any) -> 
     assert demand(rt, FleetPlan(pack=25)).cpu_cores < demand(rt, FleetPlan()).cpu_cores / 2
 
 
+@pytest.mark.slow
 def test_a_fleet_that_does_not_fit_unpacked_is_told_a_packing_that_does(ring_200: Any) -> None:
     small = Machine(mem_available=3 << 30, cores=2.0, nofile=65536, nproc=1 << 20, user_tasks=10)
     checks = preflight(ring_200, FleetPlan(dashboard=False), small, quick=True)
@@ -269,6 +270,7 @@ def test_a_fleet_that_does_not_fit_unpacked_is_told_a_packing_that_does(ring_200
     assert packing.status == "FAIL" and "at most 200 vehicles per process" in packing.message
 
 
+@pytest.mark.slow
 def test_check_pack_prints_the_packed_fleets_needs(capsys: pytest.CaptureFixture[str]) -> None:
     """``check --pack K`` on a large fleet: preflight only, no fleet started (N > 200 skips
     the delay-margin search)."""

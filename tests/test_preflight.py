@@ -100,6 +100,7 @@ def test_limits_on_threads_and_open_files_fail(leaderless: Any) -> None:
     assert by_name(checks, "open files").status == "FAIL"
 
 
+@pytest.mark.slow
 def test_realtime_cpu_beyond_the_cores_is_a_warning_and_lockstep_is_not() -> None:
     res = load_resolved(str(RING), {"vehicles": 200, "timing.clock": "realtime"})
     one = Machine(mem_available=64 << 30, cores=1.0, nofile=65536, nproc=1 << 20, user_tasks=1)

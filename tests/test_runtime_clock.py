@@ -142,6 +142,7 @@ def test_percentile_is_numpys_bit_for_bit() -> None:
 
 
 @pytest.mark.parametrize(("wake", "spin_s"), [("thread", 0.0), ("asyncio", 0.0), ("thread", 0.001)])
+@pytest.mark.slow
 async def test_200_step_loop_at_10ms(wake: str, spin_s: float) -> None:
     clock = RealtimeClock(
         time.time_ns() + 20_000_000,

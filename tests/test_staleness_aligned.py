@@ -130,6 +130,7 @@ def test_briefs_carry_the_history_only_for_aligned() -> None:
         assert {v.staleness for v in vehicles} == {policy}
 
 
+@pytest.mark.slow
 def test_design_reports_margins_and_delayed_stop_points_per_policy() -> None:
     from rallypoint.report.design_report import design_report, render_design
     from rallypoint.scenario.resolve import resolve

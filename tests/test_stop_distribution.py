@@ -62,6 +62,7 @@ def _samples(res: Resolved, seeds: list[int], policy: str | None = None) -> np.n
 # ----------------------------------------------------------------------- exactness
 
 
+@pytest.mark.slow
 def test_no_impairment_gives_the_exact_point_with_no_spread() -> None:
     res = _res(**{"timing.duration": 80.0})
     exact = predicted_agreement_sampled(res.law, res.topology, res.initial)
@@ -131,6 +132,7 @@ def test_a_sample_is_the_lockstep_run_of_its_seed(tmp_path: Path, name: str) -> 
     assert abs(got[1] - float(run.x[-1].mean())) > 1e-6
 
 
+@pytest.mark.slow
 def test_the_issues_zenoh_fleets_are_reproduced_seed_by_seed() -> None:
     # `up --loss 0.3 --seed 1..4` for 80 s, lockstep over Zenoh (issue 24): stop errors
     # aligned −0.080/+0.129/+0.023/+0.047, hold −0.405/−0.271/−0.302/−0.334.
@@ -146,6 +148,7 @@ def test_the_issues_zenoh_fleets_are_reproduced_seed_by_seed() -> None:
         np.testing.assert_allclose(got, errors, rtol=0, atol=5e-4 + 1e-9)
 
 
+@pytest.mark.slow
 def test_the_issues_simulated_means_within_sampling_error() -> None:
     # The issue's independent simulation (12 seeds, 80 s): mean stop error / std. Here 60
     # seeds at 40 s (settled to 1e-4 under these losses); a mean must agree within four

@@ -601,6 +601,7 @@ def test_heatmap_axes_and_colourbar_have_units() -> None:
         plot_heatmap(heatmap_spec(2, 2), [0.0], [0.0, 0.02, 0.05], margin_s=None)
 
 
+@pytest.mark.slow
 def test_write_heatmaps_valid_pngs_with_partial_grid(tmp_path: Path) -> None:
     m = meta([0.0, 0.1, 0.5], [0.0, 0.05], 2)
     specs = expand_grid(m.losses, m.delays_s, m.seeds)[:-3]  # as if interrupted
@@ -730,6 +731,7 @@ def test_margin_for_policy() -> None:
     assert "aligned" in str(old.for_policy("aligned").error)
 
 
+@pytest.mark.slow
 def test_per_policy_heatmaps_draw_each_policys_margin(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -94,6 +94,7 @@ def test_the_overrides_are_the_up_command_lines() -> None:
     assert o["network.jitter"] == 0.0 and o["timing.clock"] == "lockstep"
 
 
+@pytest.mark.slow
 def test_each_random_cell_gets_the_stop_distribution_of_seeds_none_of_the_sweeps() -> None:
     meta = sweep_meta([0.0, 0.3], [0.0, 0.05], [1, 2], policies=["hold", "aligned"])
     model = SweepModel(LEADERLESS, meta, samples=40)

@@ -405,6 +405,7 @@ def test_design_with_hooks_prints_them(tmp_path: Path, capsys: pytest.CaptureFix
 # --- simulate -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_simulate_a_user_law_without_prediction(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -35,6 +35,7 @@ def _resolved(name: str, duration: float) -> Resolved:
     ("name", "duration"),
     [("paper-leaderless", 8.0), ("ring-20", 8.0), ("paper-leader-follower", 12.0)],
 )
+@pytest.mark.slow
 def test_fleet_going_on_without_a_killed_vehicle_equals_the_reference_with_that_loss(
     name: str, duration: float
 ) -> None:
@@ -86,6 +87,7 @@ def test_the_reference_with_a_loss_zeroes_the_lost_actuator_and_cuts_only_its_ed
     assert len(cut.edges) == len(res.topology.edges) - len(res.topology.neighbours(2))
 
 
+@pytest.mark.slow
 def test_survivors_stop_where_the_prediction_from_the_loss_step_says() -> None:
     res = _resolved("paper-leaderless", 150.0)
     losses = {2: 1001}
@@ -112,6 +114,7 @@ def test_without_vehicles_renumbers_and_keeps_the_survivors_edges() -> None:
     assert reduced.b == (0.0, 0.0, 0.0)
 
 
+@pytest.mark.slow
 def test_the_reference_with_an_outage_holds_what_was_heard_then_starts_a_fresh_observer() -> None:
     """``restart`` (hold-last while out, a fresh observer at R): the prediction's model."""
     res = _resolved("paper-leaderless", 60.0)

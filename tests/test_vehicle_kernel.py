@@ -54,6 +54,7 @@ def laws(draw: st.DrawFn) -> SampledLaw:
 
 @settings(max_examples=300, deadline=None)
 @given(law=laws(), data=st.data())
+@pytest.mark.slow
 def test_the_kernel_is_the_sampled_law(law: SampledLaw, data: st.DataObject) -> None:
     kern = VehicleKernel.of_law(law)
     n = law.Phi.shape[0]

@@ -274,6 +274,7 @@ def test_bad_vehicle_ids_in_key_builders_are_rejected(i: Any) -> None:
 
 @settings(max_examples=400, deadline=None)
 @given(any_message)
+@pytest.mark.slow
 def test_every_message_round_trips(msg: Message) -> None:
     payload = encode(msg)
     assert decode(payload, type(msg)) == msg
@@ -500,6 +501,7 @@ def test_arbitrary_bytes_only_ever_raise_decode_error(payload: bytes) -> None:
 
 @settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property
 @given(st.sampled_from(SAMPLES), st.data())
+@pytest.mark.slow
 def test_mutated_payloads_only_ever_raise_decode_error(msg: Message, data: st.DataObject) -> None:
     payload = bytearray(encode(msg))
     for _ in range(data.draw(st.integers(1, 4))):
@@ -526,6 +528,7 @@ msgpack_values = st.recursive(
 
 @settings(max_examples=1000, deadline=None)  # a loaded host: time is not the property
 @given(st.sampled_from(SAMPLES), st.data())
+@pytest.mark.slow
 def test_arbitrary_field_values_only_ever_raise_decode_error(
     msg: Message, data: st.DataObject
 ) -> None:
@@ -584,6 +587,7 @@ def test_encode_truth_refuses_what_the_message_refuses(
         encode_truth(1, 0.1, *arrays)
 
 
+@pytest.mark.slow
 def test_encode_truth_keeps_the_payload_limit_and_non_array_errors() -> None:
     from rallypoint.wire.codec import encode_truth
 
