@@ -88,9 +88,12 @@ def up_on_a_host_that_keeps_up(
     for attempt in range(attempts):
         run = up(tmp / f"attempt-{attempt + 1}", scenario, *args)
         rate = float(run.summary.get("deadline_miss_rate") or 0.0)
+        print(f"attempt {attempt + 1}: {rate:.2%} of the steps missed their deadline")
         if run.summary.get("verdict") == "host overloaded":
             reasons.append(str(run.summary.get("verdict_reason")))
         elif rate > max_miss_rate:
+            # A slow host is no excuse for a crash: only a run that stayed whole is the host's.
+            assert run.summary.get("died") == [], (run.summary.get("died"), run.stderr)
             reasons.append(f"the fleet missed {rate:.1%} of its steps (> {max_miss_rate:.1%})")
         else:
             return run

@@ -76,7 +76,6 @@ def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
             loopback_endpoint(port),
             "--duration",
             "4",
-            "--no-dashboard",
         )
     finally:
         stop.set()
@@ -96,4 +95,8 @@ def test_garbage_on_every_key_is_counted_and_survived(tmp_path: Path) -> None:
         assert by_key.get(f"vehicle/{vid}/sensor", 0) > 0, by_key
         assert any(k.endswith("/estimate") and n > 0 for k, n in by_key.items()), by_key
         assert sum(by_key.values()) == v["rejects"]
+    # the dashboard, sprayed on the truth, health and reference keys it reads, refused its
+    # share and logged every genuine sample
+    samples = s["dashboard"]["samples"]
+    assert samples["rejected"] > 0 and samples["logged"] > 0, samples
     assert_no_children_left(s)

@@ -69,3 +69,55 @@ def test_a_closed_node_hears_nothing_more_from_its_pack() -> None:
         return len(got) + len(hub.subs)
 
     assert asyncio.run(main()) == 0
+
+
+def test_a_put_queued_for_a_node_that_then_closes_is_never_handed_to_it() -> None:
+    async def main() -> tuple[int, int]:
+        got: list[bytes] = []
+        async with ZenohNode(_settings()) as node:
+            hub = PackHub(node, asyncio.get_running_loop())
+            a, b = SharedTransport(node, hub), SharedTransport(node, hub)
+            b.subscribe_direct("fleet/x", lambda _k, p, _n: got.append(p))
+            pub = a.publisher("fleet/x")
+            pub.put(b"queued")  # queued on the loop, not yet run
+            b.close()
+            await asyncio.sleep(0.05)
+            pub.undeclare()
+            pub.put(b"after undeclare")
+            queued = hub.delivered
+            a.close()
+        return len(got), queued
+
+    assert asyncio.run(main()) == (0, 1)
+
+
+def test_puts_from_other_threads_reach_the_pack_in_order_on_the_loop() -> None:
+    # A step runs on the receive thread that completed it: its puts come from there.
+    async def main() -> tuple[list[bytes], set[bool]]:
+        got: list[bytes] = []
+        on_loop: set[bool] = set()
+        async with ZenohNode(_settings()) as node:
+            loop = asyncio.get_running_loop()
+            hub = PackHub(node, loop)
+            a, b = SharedTransport(node, hub), SharedTransport(node, hub)
+            loop_thread = threading.get_ident()
+
+            def on_b(_key: str, payload: bytes, _now: int) -> None:
+                got.append(payload)
+                on_loop.add(threading.get_ident() == loop_thread)
+
+            b.subscribe_direct("fleet/vehicle/3/estimate", on_b)
+            pub = a.publisher("fleet/vehicle/3/estimate")
+            sender = threading.Thread(target=lambda: [pub.put(b"%d" % k) for k in range(200)])
+            sender.start()
+            await asyncio.to_thread(sender.join)
+            for _ in range(100):
+                if len(got) == 200:
+                    break
+                await asyncio.sleep(0.01)
+            a.close()
+            b.close()
+        return got, on_loop
+
+    got, on_loop = asyncio.run(main())
+    assert got == [b"%d" % k for k in range(200)] and on_loop == {True}

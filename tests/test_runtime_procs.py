@@ -126,3 +126,31 @@ def test_alive_pids_counts_zombies_as_dead(tmp_path: Path) -> None:
     assert Path(f"/proc/{proc.pid}").exists()  # still a zombie entry until reaped
     assert proc.wait(timeout=5) == 0
     assert alive_pids([os.getpid()]) == {os.getpid()}
+
+
+SLOW_EXIT = """
+import sys, time
+from rallypoint.fleet.programs import exit_as_decided
+exit_as_decided(int(sys.argv[1]))
+print("decided", flush=True)
+time.sleep(30)  # an interpreter exit that outlasts the launcher's grace
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_after_the_exit_is_decided_exits_with_that_code(sig: int) -> None:
+    # Before: the launcher's SIGINT during a slow exit raised KeyboardInterrupt in it, and
+    # the same lockstep run reported 0 one time and -2 the next.
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SLOW_EXIT, "3"], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "decided\n"
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 3
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()

@@ -23,7 +23,7 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
-from rallypoint.fleet.programs import _die_with_launcher
+from rallypoint.fleet.programs import _die_with_launcher, exit_as_decided
 from rallypoint.runtime.briefs import BriefError, VehicleBrief, read_brief
 from rallypoint.runtime.participant import exit_code_for
 from rallypoint.runtime.session import SessionError, ZenohNode, use_fleet_zenoh_runtime
@@ -124,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     use_fleet_zenoh_runtime()
     try:
-        return asyncio.run(run_pack(briefs))
+        return exit_as_decided(asyncio.run(run_pack(briefs)))
     except BriefError as exc:  # a vehicle's law cannot be loaded or built
         print(f"rallypoint pack: error: {exc}", file=sys.stderr)
         return 2

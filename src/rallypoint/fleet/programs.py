@@ -18,7 +18,14 @@ import os
 import signal
 import sys
 
-__all__ = ["LAUNCHER_PID_ENV", "add_arguments", "brief_from_args", "main", "run_role"]
+__all__ = [
+    "LAUNCHER_PID_ENV",
+    "add_arguments",
+    "brief_from_args",
+    "exit_as_decided",
+    "main",
+    "run_role",
+]
 
 #: set by the launcher in its children's environment: the pid they must not outlive
 LAUNCHER_PID_ENV = "RALLYPOINT_LAUNCHER_PID"
@@ -251,6 +258,27 @@ async def _supervise(brief: Brief) -> int:
         return exit_code_for(reason[0] if reason else None)
 
 
+def exit_as_decided(code: int) -> int:
+    """From here on, a stop signal ends the process with ``code`` at once.
+
+    Called once the node has stopped and its exit code is decided. The interpreter's exit
+    that follows (Zenoh's threads, the executor) can outlast the launcher's grace on a
+    loaded host, and the launcher then sends SIGINT: with the event loop's handlers gone,
+    that used to raise KeyboardInterrupt in the exit itself and end the process with -2 —
+    one run of the same lockstep scenario reporting 0, the next -2. The signal now only
+    hurries an exit already decided.
+    """
+
+    def now(_sig: int, _frame: object) -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, now)
+    return code
+
+
 def main(role: str, argv: Sequence[str] | None = None) -> int:
     """Parse, read or cut the brief, run the node; exit 2 with one line on bad input."""
     p = argparse.ArgumentParser(prog=f"rallypoint {role}", description=f"Run one {role} process.")
@@ -272,7 +300,7 @@ def run_role(role: str, args: argparse.Namespace) -> int:
     use_fleet_zenoh_runtime()
     t0 = time.monotonic()
     try:
-        return asyncio.run(_supervise(brief))
+        return exit_as_decided(asyncio.run(_supervise(brief)))
     except BriefError as exc:  # e.g. the law the brief names cannot be loaded or built
         print(f"rallypoint {role}: error: {exc}", file=sys.stderr)
         return 2

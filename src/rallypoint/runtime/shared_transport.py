@@ -15,7 +15,9 @@ re-entrant) before vehicle 1 had moved on from step k: it ran step k twice, and 
 neighbours saw two different estimates stamped k (counted as conflicts); on two threads
 the same chain deadlocked the pack. So a pack's publishers are remote-only, and the hub
 hands each put to the pack's other subscribers on the event loop, after ``put`` returns,
-in the order published — as a message from outside arrives, on a thread of its own.
+in the order published. A message from another process is handled on a Zenoh receive
+thread; one from a pack neighbour on the event loop, beside the deadline timers and health
+ticks — a thread that holds no vehicle's lock when it starts.
 """
 
 from __future__ import annotations
@@ -48,9 +50,13 @@ class _LocalSub:
     one_key: str | None  # the subscription's own key, handed over (as DirectSubscriber does)
     direct: Callable[[str, bytes, int], None] | None
     plain: Callable[[str, bytes], None] | None
+    live: bool = True
 
     def call(self, key: str, payload: bytes) -> None:
-        """Deliver one put (on the loop)."""
+        """Deliver one put (on the loop), unless this node closed since it was queued: a
+        closed node's handlers would step, and publish, on undeclared publishers."""
+        if not self.live:
+            return
         name = self.one_key or key
         if self.direct is not None:
             self.direct(name, payload, time.monotonic_ns())
@@ -58,19 +64,25 @@ class _LocalSub:
             self.plain(name, payload)
 
     def undeclare(self) -> None:
-        """Stop receiving the pack's puts."""
-        with contextlib.suppress(ValueError):
-            self.hub.subs.remove(self)
+        """Stop receiving the pack's puts, queued ones included."""
+        self.live = False
+        self.hub.remove(self)
 
 
 class PackHub:
     """Delivery between the nodes of one pack (module docstring): remote-only publishers on
-    ``node``, and each put handed to the pack's matching subscribers on ``loop``."""
+    ``node``, and each put handed to the pack's matching subscribers on ``loop``.
+
+    Puts come from any thread (a step runs on the receive thread that completed it), while
+    subscriptions come and go on the loop: the subscriber set is an immutable tuple,
+    replaced whole, so a put reads one consistent snapshot without a lock.
+    """
 
     def __init__(self, node: ZenohNode, loop: asyncio.AbstractEventLoop) -> None:
         self.node = node
         self.loop = loop
-        self.subs: list[_LocalSub] = []
+        self.subs: tuple[_LocalSub, ...] = ()
+        self._matching: dict[str, tuple[_LocalSub, ...]] = {}
         self.delivered = 0
 
     def publisher(self, key: str, *, reliable: bool, express: bool) -> KeyPublisher:
@@ -89,16 +101,26 @@ class PackHub:
         ``plain(key, payload)`` on the loop."""
         one_key = None if any(c in key_expr for c in "*$") else key_expr
         sub = _LocalSub(self, zenoh.KeyExpr(key_expr), one_key, direct, plain)
-        self.subs.append(sub)
+        self.subs = (*self.subs, sub)
+        self._matching = {}
         return sub
 
+    def remove(self, sub: _LocalSub) -> None:
+        """Forget ``sub`` (idempotent)."""
+        self.subs = tuple(s for s in self.subs if s is not sub)
+        self._matching = {}
+
     def deliver(self, key: str, payload: bytes) -> None:
-        """Queue ``payload`` for every pack subscriber whose key expression meets ``key``."""
-        expr = zenoh.KeyExpr(key)
-        for sub in self.subs:
-            if sub.key_expr.intersects(expr):
-                self.delivered += 1
-                self.loop.call_soon_threadsafe(sub.call, key, payload)
+        """Queue ``payload`` for every pack subscriber whose key expression meets ``key``
+        (the publisher's own node included, as Zenoh would)."""
+        matching = self._matching.get(key)
+        if matching is None:
+            expr = zenoh.KeyExpr(key)
+            matching = tuple(s for s in self.subs if s.key_expr.intersects(expr))
+            self._matching[key] = matching
+        for sub in matching:
+            self.delivered += 1
+            self.loop.call_soon_threadsafe(sub.call, key, payload)
 
 
 class _HubPublisher:
@@ -108,12 +130,30 @@ class _HubPublisher:
         self.hub = hub
         self.key = key
         self.remote = remote
+        self.closed = False
 
     def put(self, payload: bytes) -> None:
+        if self.closed:
+            return  # as an undeclared Zenoh publisher sends nothing
+        dropped = getattr(self.remote, "test_dropped", 0)
         self.remote.put(payload)
-        self.hub.deliver(self.key, payload)
+        if getattr(self.remote, "test_dropped", 0) == dropped:  # the test drop is the put's
+            self.hub.deliver(self.key, payload)
 
     def undeclare(self) -> None:
+        self.closed = True
+        self.remote.undeclare()
+
+
+class _Both:
+    """A pack node's subscription: Zenoh's (other processes) and the hub's (the pack)."""
+
+    def __init__(self, remote: Undeclarable, local: _LocalSub) -> None:
+        self.remote = remote
+        self.local = local
+
+    def undeclare(self) -> None:
+        self.local.undeclare()
         self.remote.undeclare()
 
 
@@ -158,18 +198,20 @@ class SharedTransport:
 
     def subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> Undeclarable:
         """A subscription delivering on the running loop, this node's."""
+        remote = self.base.subscribe(key_expr, on_sample)
         if self.hub is not None:
-            self._own(self.hub.subscribe(key_expr, plain=on_sample))
-        return self._own(self.base.subscribe(key_expr, on_sample))
+            return self._own(_Both(remote, self.hub.subscribe(key_expr, plain=on_sample)))
+        return self._own(remote)
 
     def subscribe_direct(
         self, key_expr: str, on_sample: Callable[[str, bytes, int], None]
     ) -> Undeclarable:
         """A subscription delivering on the receive thread (the pack's puts: on the loop),
         this node's."""
+        remote = self.base.subscribe_direct(key_expr, on_sample)
         if self.hub is not None:
-            self._own(self.hub.subscribe(key_expr, direct=on_sample))
-        return self._own(self.base.subscribe_direct(key_expr, on_sample))
+            return self._own(_Both(remote, self.hub.subscribe(key_expr, direct=on_sample)))
+        return self._own(remote)
 
     def token(self, key: str) -> Undeclarable:
         """A liveliness token, this node's: it goes when this node closes."""
