@@ -25,13 +25,9 @@ from rallypoint.model.sampled import SampledLaw
 from tests import worked_example as we
 from tests.fleet_run import scenario_with
 from tests.host_run import host_up
-from tests.test_fleet_impairment import REALTIME_IMPAIRMENT
+from tests.test_fleet_impairment import REALTIME_IMPAIRMENT, _binomial_ok
 
 pytestmark = pytest.mark.slow
-
-
-def _binomial_ok(measured: float, p: float, n: float) -> bool:
-    return abs(measured - p) <= 5 * math.sqrt(p * (1 - p) / n) + 1e-12
 
 
 @pytest.mark.parametrize(

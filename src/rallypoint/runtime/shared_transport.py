@@ -74,16 +74,23 @@ class PackHub:
     ``node``, and each put handed to the pack's matching subscribers on ``loop``.
 
     Puts come from any thread (a step runs on the receive thread that completed it), while
-    subscriptions come and go on the loop: the subscriber set is an immutable tuple,
-    replaced whole, so a put reads one consistent snapshot without a lock.
+    subscriptions come and go on the loop: the subscriber set and its cached matches are
+    one immutable pair, replaced whole, so a put reads one consistent snapshot without a
+    lock.
     """
 
     def __init__(self, node: ZenohNode, loop: asyncio.AbstractEventLoop) -> None:
         self.node = node
         self.loop = loop
-        self.subs: tuple[_LocalSub, ...] = ()
-        self._matching: dict[str, tuple[_LocalSub, ...]] = {}
+        # (subscribers, their matches per key): replaced as one, so a put on another thread
+        # never caches a match against a set that has changed since it read it
+        self._subs: tuple[tuple[_LocalSub, ...], dict[str, tuple[_LocalSub, ...]]] = ((), {})
         self.delivered = 0
+
+    @property
+    def subs(self) -> tuple[_LocalSub, ...]:
+        """The pack's subscriptions, in the order declared."""
+        return self._subs[0]
 
     def publisher(self, key: str, *, reliable: bool, express: bool) -> KeyPublisher:
         """A publisher whose puts reach other processes through Zenoh, and this pack's nodes
@@ -101,23 +108,21 @@ class PackHub:
         ``plain(key, payload)`` on the loop."""
         one_key = None if any(c in key_expr for c in "*$") else key_expr
         sub = _LocalSub(self, zenoh.KeyExpr(key_expr), one_key, direct, plain)
-        self.subs = (*self.subs, sub)
-        self._matching = {}
+        self._subs = ((*self.subs, sub), {})
         return sub
 
     def remove(self, sub: _LocalSub) -> None:
         """Forget ``sub`` (idempotent)."""
-        self.subs = tuple(s for s in self.subs if s is not sub)
-        self._matching = {}
+        self._subs = (tuple(s for s in self.subs if s is not sub), {})
 
     def deliver(self, key: str, payload: bytes) -> None:
         """Queue ``payload`` for every pack subscriber whose key expression meets ``key``
         (the publisher's own node included, as Zenoh would)."""
-        matching = self._matching.get(key)
+        subs, by_key = self._subs
+        matching = by_key.get(key)
         if matching is None:
             expr = zenoh.KeyExpr(key)
-            matching = tuple(s for s in self.subs if s.key_expr.intersects(expr))
-            self._matching[key] = matching
+            matching = by_key[key] = tuple(s for s in subs if s.key_expr.intersects(expr))
         for sub in matching:
             self.delivered += 1
             self.loop.call_soon_threadsafe(sub.call, key, payload)
